@@ -1,0 +1,28 @@
+# Two commands: `make demo` (the main job) and `make test` (the test suite).
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[test,bench]"
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/stemu demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider --cov=protocol --cov-report=term-missing:skip-covered
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+bench: $(STAMP)
+	$(PY) bench/sensor.py && $(PY) bench/protocol.py && $(PY) bench/dynamics.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info
