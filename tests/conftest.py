@@ -1,0 +1,31 @@
+"""Shared fixtures: seeded RNG, the navigation catalogue, the paper camera, path to shared data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED = ROOT.parent / "shared"
+DATA = Path(__file__).resolve().parent / "data"
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20261213)
+
+
+@pytest.fixture(scope="session")
+def nav_catalog():
+    import catalog
+
+    return catalog.load(mag_limit=6.0, epoch=2026.0)
+
+
+@pytest.fixture(scope="session")
+def paper_camera():
+    from emulator.camera import Camera
+
+    return Camera.preset("paper")
