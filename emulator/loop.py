@@ -1,0 +1,209 @@
+"""One tracker frame, end to end: clock -> dynamics -> sky -> render -> tracker.
+
+:class:`Simulation` owns the scenario's pieces and advances them one camera frame at a time.
+It never touches bytes or links (that is ``firmware_bridge``) and never reads the wall clock.
+Frame ``k`` is exposed around ``t_k = k * interval``; the attitude and rate at ``t_k`` are the
+mid-exposure truth, and the render integrates the smear of the body rate over the exposure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from datetime import datetime
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+import catalog
+from emulator.camera import Camera
+from emulator.frames import ARCSEC_PER_RAD, canonical_xyzw, nanoseconds
+from emulator.scenario import Scenario
+from emulator.tracker import Tracker, TrackerOutput, TrackerSettings
+
+__all__ = ["FrameResult", "Simulation", "Truth", "attitude_error_arcsec", "julian_year"]
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What really happened at a frame's mid-exposure (for recording and scoring)."""
+
+    t_ns: int
+    sensor_from_icrf_xyzw: tuple[float, float, float, float]
+    body_from_icrf_xyzw: tuple[float, float, float, float]
+    rate_body_rad_s: tuple[float, float, float]
+    wheel_speeds_rad_s: tuple[float, ...]
+    n_stars_in_view: int
+    sun_icrf: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    moon_icrf: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    earth_icrf: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    blinded_by: str | None = None
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    output: TrackerOutput
+    truth: Truth
+    image: np.ndarray | None = None
+
+    @property
+    def error_arcsec(self) -> float | None:
+        """Boresight-plus-roll attitude error of a valid output against the truth (arcsec)."""
+        if not self.output.valid:
+            return None
+        return attitude_error_arcsec(self.output.quaternion_xyzw, self.truth.sensor_from_icrf_xyzw)
+
+
+def attitude_error_arcsec(q_est_xyzw, q_true_xyzw) -> float:
+    """Angle of the rotation between two attitudes, in arcsec."""
+    d = Rotation.from_quat(q_est_xyzw) * Rotation.from_quat(q_true_xyzw).inv()
+    return float(d.magnitude() * ARCSEC_PER_RAD)
+
+
+def julian_year(epoch_utc: str | datetime) -> float:
+    """Julian epoch (e.g. 2026.2) of a UTC time, for catalogue proper motion."""
+    if isinstance(epoch_utc, str):
+        epoch_utc = datetime.fromisoformat(epoch_utc.replace("Z", "+00:00"))
+    j2000 = datetime.fromisoformat("2000-01-01T12:00:00+00:00")
+    return 2000.0 + (epoch_utc - j2000).total_seconds() / (365.25 * 86400.0)
+
+
+class Simulation:
+    """The emulator's world for one scenario, advanced one tracker frame at a time."""
+
+    def __init__(self, scenario: Scenario, *, keep_images: bool = False) -> None:
+        from emulator.render import Renderer, SensorModel
+
+        from emulator.dynamics import OrbitConfig, Spacecraft
+        from emulator.sky import Sky
+
+        self.scenario = scenario
+        self.keep_images = keep_images
+        tcfg = scenario.tracker
+        self.rng = np.random.default_rng(scenario.seed)
+        self.spacecraft = Spacecraft(
+            spacecraft_config(scenario),
+            orbit=OrbitConfig.circular(
+                altitude_m=scenario.orbit.altitude_km * 1e3,
+                i_rad=math.radians(scenario.orbit.inclination_deg),
+                raan_rad=math.radians(scenario.orbit.raan_deg),
+            ) if scenario.orbit.tle_line1 is None else OrbitConfig(
+                tle_line1=scenario.orbit.tle_line1, tle_line2=scenario.orbit.tle_line2),
+            epoch_utc=scenario.epoch_utc,
+        )
+        self.camera = Camera.preset(tcfg.camera)
+        year = julian_year(scenario.epoch_utc)
+        self.nav_catalog = catalog.load(mag_limit=tcfg.mag_limit, epoch=round(year, 3))
+        render_cat = catalog.load(mag_limit=tcfg.render_mag_limit, epoch=round(year, 3))
+        self.sky = Sky(render_cat)
+        sensor = SensorModel.preset(tcfg.camera)
+        overrides = {k: v for k, v in (("psf_sigma_px", tcfg.psf_sigma_px), ("read_noise_e", tcfg.read_noise_e),
+                                       ("exposure_s", tcfg.exposure_s)) if v is not None}
+        self.sensor_model = dataclasses.replace(sensor, **overrides)
+        self.renderer = Renderer(self.camera, self.sensor_model, seed=scenario.seed)
+        self.tracker = Tracker(
+            self.nav_catalog, self.camera,
+            TrackerSettings(identifier=tcfg.identifier, boot_time_s=tcfg.boot_time_s),
+        )
+        self.interval_ns = nanoseconds(tcfg.interval_s)
+        self.exposure_s = tcfg.exposure_s
+        self.frame_index = 0
+        self.forced_blinding: str | None = None
+
+    # -- control hooks (used by firmware_bridge and the scenario timeline) ------------------
+    def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None) -> None:
+        """Apply camera exposure/interval set by the flight computer (Sagitta Camera parameter)."""
+        if exposure_s is not None:
+            if not (math.isfinite(exposure_s) and 0 < exposure_s <= 10):
+                raise ValueError(f"exposure_s must be in (0, 10] s, got {exposure_s!r}")
+            self.exposure_s = float(exposure_s)
+        if interval_s is not None:
+            if not (math.isfinite(interval_s) and 0.01 <= interval_s <= 10):
+                raise ValueError(f"interval_s must be in [0.01, 10] s, got {interval_s!r}")
+            t_next = self.next_frame_time_ns()
+            self.interval_ns = nanoseconds(interval_s)
+            self._origin_ns, self.frame_index = t_next, 0
+
+    _origin_ns: int = 0
+
+    def next_frame_time_ns(self) -> int:
+        """Scenario time of the next frame's mid-exposure."""
+        return self._origin_ns + self.frame_index * self.interval_ns
+
+    @property
+    def duration_ns(self) -> int:
+        return nanoseconds(self.scenario.duration_s)
+
+    def done(self) -> bool:
+        return self.next_frame_time_ns() > self.duration_ns
+
+    # -- one frame -------------------------------------------------------------------------------
+    def step_frame(self) -> FrameResult:
+        """Advance the dynamics to the next frame, render it and run the tracker on it."""
+        from emulator.sky import bright_body_check
+
+        t_ns = self.next_frame_time_ns()
+        self.frame_index += 1
+        sc = self.spacecraft
+        sc.step_to(t_ns)
+        sensor_name = self.scenario.tracker.sensor
+        sensor_from_icrf = sc.sensor_from_icrf(sensor_name)
+        env = sc.environment()
+        velocity = None
+        if self.scenario.tracker.aberration:
+            velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
+        stars = self.sky.stars_in_view(sensor_from_icrf, self.camera, observer_velocity_icrf_m_s=velocity)
+        bodies = bright_body_check(sensor_from_icrf, self.camera, env)
+        body_from_sensor = sc.attitude() * sensor_from_icrf.inv()
+        rate_sensor = body_from_sensor.inv().apply(sc.rate_body())
+        result = self.renderer.render(
+            stars, rng=self.rng, rate_sensor_rad_s=rate_sensor, exposure_s=self.exposure_s, bodies=bodies,
+        )
+        blinded = self.forced_blinding or bodies.blinded_by
+        output = self.tracker.process(result.image, t_ns, blinded_by=blinded)
+        truth = Truth(
+            t_ns=t_ns,
+            sensor_from_icrf_xyzw=_tuple(canonical_xyzw(sensor_from_icrf.as_quat())),
+            body_from_icrf_xyzw=_tuple(canonical_xyzw(sc.attitude().as_quat())),
+            rate_body_rad_s=_tuple(sc.rate_body()),
+            wheel_speeds_rad_s=_tuple(sc.wheel_speeds()),
+            n_stars_in_view=len(stars.ids),
+            sun_icrf=_tuple(env.sun_icrf), moon_icrf=_tuple(env.moon_icrf), earth_icrf=_tuple(env.earth_icrf),
+            blinded_by=blinded,
+        )
+        return FrameResult(output, truth, result.image if self.keep_images else None)
+
+    def run(self, n_frames: int | None = None) -> list[FrameResult]:
+        """Open-loop: step frames until the scenario ends (or ``n_frames``)."""
+        out = []
+        while not self.done() and (n_frames is None or len(out) < n_frames):
+            out.append(self.step_frame())
+        return out
+
+
+def spacecraft_config(scenario: Scenario):
+    """The dynamics configuration of a scenario's spacecraft section."""
+    from emulator.dynamics import SensorMount, SpacecraftConfig
+    from emulator.dynamics.config import pyramid_wheels
+
+    spec = scenario.spacecraft
+    kwargs: dict = {
+        "mass_kg": spec.mass_kg,
+        "initial_body_from_icrf_xyzw": spec.initial_attitude_xyzw,
+        "initial_rate_body_rad_s": tuple(math.radians(w) for w in spec.initial_rate_deg_s),
+        "gravity_gradient": spec.gravity_gradient,
+        "timestep_s": spec.timestep_s,
+    }
+    if spec.inertia_kg_m2 is not None:
+        kwargs["inertia_kg_m2"] = spec.inertia_kg_m2
+    kwargs["wheels"] = pyramid_wheels() if spec.wheels == 4 else pyramid_wheels()[: spec.wheels]
+    if spec.tracker_body_from_sensor_xyzw is not None:
+        kwargs["sensors"] = (SensorMount(scenario.tracker.sensor, spec.tracker_body_from_sensor_xyzw, (0, 0, -0.3)),)
+    return SpacecraftConfig(**kwargs)
+
+
+def _tuple(v) -> tuple:
+    return tuple(float(x) for x in np.asarray(v).ravel())
+
+
