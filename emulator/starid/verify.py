@@ -1,0 +1,214 @@
+"""The shared verifier: does a candidate attitude explain the observed stars, and how surely?
+
+Given a hypothesis ``sensor_from_icrf`` (from any identifier), the verifier
+
+1. predicts the catalogue stars on the detector,
+2. matches every observed direction to its nearest predicted star within ``match_radius_px``
+   (one to one: a catalogue star keeps its closest observation),
+3. refines the attitude on all matches (weighted SVD, :mod:`emulator.attitude`), matches
+   again, and refines once more,
+4. scores the result with a false-match probability and accepts it below a strict threshold.
+
+The false-match probability is a look-elsewhere-corrected binomial tail. Under a wrong
+attitude each of the ``n`` observed stars lands within ``r`` of one of the ``m`` predicted
+stars with probability ``p = m * pi * r^2 / Omega`` (``Omega`` = the detector's solid angle,
+``r`` = the largest residual of the accepted matches, floored at ``evidence_floor_px``). The
+``n_fixed`` stars the hypothesis was fitted to are not evidence (2: two stars fix an attitude),
+so the chance of ``k`` matches or more is ``P(X >= k - n_fixed)`` with
+``X ~ Binomial(n - n_fixed, p)``; it is multiplied by ``n_hypotheses``, the number of
+hypotheses the caller considered (explicitly or implicitly, e.g. every database entry a hash
+lookup compared against), and capped at 1. A second, independent check uses the stars that are
+*missing*: an accepted attitude must match at least ``min_fraction`` of
+``min(n, m)`` (a wrong attitude in a rich region predicts many stars nobody sees).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from scipy.special import bdtrc
+
+from catalog import StarCatalog
+from emulator.attitude import fisher_covariance, wahba_matrix
+from emulator.camera import Camera
+
+__all__ = ["Verification", "Verifier", "false_match_probability"]
+
+
+def false_match_probability(
+    k: int, n: int, m: int, radius_rad: float, fov_solid_angle_sr: float,
+    n_hypotheses: float = 1.0, n_fixed: int = 2,
+) -> float:
+    """Probability that a wrong hypothesis matches ``k`` of ``n`` observed stars by chance.
+
+    See the module docstring; ``m`` predicted stars, match radius ``radius_rad``.
+    """
+    free = n - n_fixed
+    need = k - n_fixed
+    if need <= 0 or free <= 0:
+        return 1.0
+    p = min(1.0, m * np.pi * radius_rad**2 / fov_solid_angle_sr)
+    tail = float(bdtrc(need - 1, free, p))  # P(X > need - 1) = P(X >= need)
+    return float(min(1.0, max(n_hypotheses, 1.0) * tail))
+
+
+@dataclass(frozen=True, eq=False)
+class Verification:
+    """An accepted hypothesis.
+
+    Attributes:
+        sensor_from_icrf: attitude refined on all matches.
+        matrix: the same as a 3x3 array.
+        obs: (M,) indices into the observed vectors given to :meth:`Verifier.verify`.
+        rows: (M,) catalogue rows they matched.
+        residuals_rad: (M,) angles between observed and predicted directions.
+        covariance_rad2: QUEST covariance (sensor frame).
+        false_match_probability: see the module docstring.
+        n_predicted: catalogue stars predicted on the detector.
+    """
+
+    sensor_from_icrf: Rotation
+    matrix: np.ndarray
+    obs: np.ndarray
+    rows: np.ndarray
+    residuals_rad: np.ndarray
+    covariance_rad2: np.ndarray
+    false_match_probability: float
+    n_predicted: int
+
+
+class Verifier:
+    """Checks candidate attitudes against the catalogue (one instance per catalogue + camera).
+
+    Args:
+        match_radius_px: an observed star matches a predicted one within this distance.
+        max_false_probability: accept only below this false-match probability.
+        min_matches: accept only with at least this many matched stars.
+        min_fraction: accept only if matches >= min_fraction * min(observed, predicted).
+        n_fixed: stars a hypothesis is fitted to (not counted as evidence).
+        evidence_floor_px: smallest radius used for the chance-match probability.
+        centroid_sigma_px: noise per axis for the covariance; None estimates it from residuals.
+    """
+
+    def __init__(
+        self,
+        catalog: StarCatalog,
+        camera: Camera,
+        *,
+        match_radius_px: float = 2.0,
+        max_false_probability: float = 1e-6,
+        min_matches: int = 4,
+        min_fraction: float = 0.5,
+        n_fixed: int = 2,
+        evidence_floor_px: float = 0.5,
+        centroid_sigma_px: float | None = None,
+    ) -> None:
+        for name, value, lo, hi in (
+            ("match_radius_px", match_radius_px, 1e-3, 1e3),
+            ("max_false_probability", max_false_probability, 0.0, 1.0),
+            ("min_fraction", min_fraction, 0.0, 1.0),
+            ("evidence_floor_px", evidence_floor_px, 0.0, 1e3),
+        ):
+            if not (np.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
+        if min_matches < 2 or n_fixed < 0:
+            raise ValueError(f"min_matches must be >= 2 and n_fixed >= 0, got {min_matches}, {n_fixed}")
+        if centroid_sigma_px is not None and not (centroid_sigma_px > 0):
+            raise ValueError(f"centroid_sigma_px must be > 0 px, got {centroid_sigma_px}")
+        self.catalog = catalog
+        self.camera = camera
+        f = camera.focal_length_px
+        self.focal_px = f
+        self.match_radius_rad = match_radius_px / f
+        self.max_false_probability = float(max_false_probability)
+        self.min_matches = int(min_matches)
+        self.min_fraction = float(min_fraction)
+        self.n_fixed = int(n_fixed)
+        self.evidence_floor_rad = evidence_floor_px / f
+        self.centroid_sigma_rad = None if centroid_sigma_px is None else centroid_sigma_px / f
+        self.fov_solid_angle_sr = camera.width * camera.height / f**2
+        self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
+        self._cos_half_diag = np.cos(camera.half_diagonal_rad)
+        self._cos_match = np.cos(self.match_radius_rad)
+        self._lim = np.array([camera.cx + 0.5, camera.cy + 0.5,
+                              camera.width - 0.5 - camera.cx, camera.height - 0.5 - camera.cy]) / f
+
+    def predict(self, matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Catalogue rows on the detector under ``matrix`` (sensor_from_icrf) and their
+        sensor-frame directions."""
+        if len(self._unit) == 0:
+            return np.zeros(0, dtype=np.intp), np.zeros((0, 3))
+        rows = np.flatnonzero(self._unit @ matrix[2] > self._cos_half_diag)
+        v = self._unit[rows] @ matrix.T
+        tx = v[:, 0] / v[:, 2]
+        ty = v[:, 1] / v[:, 2]
+        lim = self._lim
+        on = (tx >= -lim[0]) & (ty >= -lim[1]) & (tx <= lim[2]) & (ty <= lim[3])
+        return rows[on], v[on]
+
+    def _match(self, matrix: np.ndarray, v_obs: np.ndarray, cos_limit: float):
+        rows, v_pred = self.predict(matrix)
+        if len(rows) == 0:
+            return rows, rows, np.zeros(0), 0
+        dots = v_obs @ v_pred.T
+        best = np.argmax(dots, axis=1)
+        bd = dots[np.arange(len(v_obs)), best]
+        obs = np.flatnonzero(bd > cos_limit)
+        if len(obs) == 0:
+            return obs, obs, np.zeros(0), len(rows)
+        best = best[obs]
+        bd = bd[obs]
+        if len(np.unique(best)) < len(best):  # one to one: each star keeps its closest observation
+            order = np.lexsort((-bd, best))
+            first = np.ones(len(order), dtype=bool)
+            first[1:] = best[order][1:] != best[order][:-1]
+            keep = np.sort(order[first])
+            obs, best, bd = obs[keep], best[keep], bd[keep]
+        return obs, rows[best], bd, len(rows)
+
+    def _fit(self, v_obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return wahba_matrix(v_obs, self._unit[rows])
+
+    def verify(
+        self,
+        matrix: np.ndarray,
+        v_obs: np.ndarray,
+        *,
+        n_hypotheses: float = 1.0,
+        accept: bool = True,
+    ) -> Verification | None:
+        """Check a hypothesis ``matrix`` (3x3 sensor_from_icrf) against observed sensor-frame
+        unit vectors ``v_obs`` (N, 3). Returns the refined, scored match, or None if it fails
+        (with ``accept=False`` it is returned whatever its score, None only without matches)."""
+        obs, rows, _, m = self._match(matrix, v_obs, np.cos(2.0 * self.match_radius_rad))
+        if len(obs) < 2:
+            return None
+        for _ in range(2):
+            matrix = self._fit(v_obs[obs], rows)
+            obs, rows, bd, m = self._match(matrix, v_obs, self._cos_match)
+            if len(obs) < 2:
+                return None
+        matrix = self._fit(v_obs[obs], rows)
+        pred = self._unit[rows] @ matrix.T
+        b = v_obs[obs]
+        res = np.arctan2(np.linalg.norm(np.cross(b, pred), axis=1), np.sum(b * pred, axis=1))
+        k, n = len(obs), len(v_obs)
+        radius = max(float(res.max()), self.evidence_floor_rad)
+        prob = false_match_probability(k, n, m, radius, self.fov_solid_angle_sr,
+                                       n_hypotheses, self.n_fixed)
+        if accept and (
+            prob > self.max_false_probability
+            or k < self.min_matches
+            or k < self.min_fraction * min(n, m)
+        ):
+            return None
+        if self.centroid_sigma_rad is not None:
+            cov = fisher_covariance(b, np.full(k, self.centroid_sigma_rad))
+        else:
+            dof = 2 * k - 3
+            s2 = float(np.sum(res**2) / dof) if dof > 0 else np.inf
+            s2 = max(s2, 1e-6 / self.focal_px**2)
+            cov = fisher_covariance(b, np.full(k, np.sqrt(s2)))
+        return Verification(Rotation.from_matrix(matrix), matrix, obs, rows, res, cov, prob, m)
