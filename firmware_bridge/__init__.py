@@ -1,0 +1,52 @@
+"""The link to the flight computer: transports, pacing, device endpoints, the reference OBC.
+
+Links are opened by URL (:func:`open_link`): ``pty://[/stable/symlink]``,
+``serial:///dev/ttyUSB0?baud=115200&parity=N``, ``tcp://127.0.0.1:PORT`` and ``mem://name``.
+"""
+
+from __future__ import annotations
+
+from firmware_bridge.errors import (
+    BackendImportError,
+    BridgeError,
+    LinkClosedError,
+    LinkError,
+    LinkTimeoutError,
+    LinkUnavailableError,
+    LockstepTimeoutError,
+    UnknownSchemeError,
+    UrlError,
+)
+from firmware_bridge.link import Link, LinkStats, wait_readable
+from firmware_bridge.memory_link import MemoryLink, memory_pair
+from firmware_bridge.pacing import BytePacer, LockstepPacer, Pacer, PacingSummary, RealTimePacer
+from firmware_bridge.registry import SCHEMES, open_link
+from firmware_bridge.spy_link import ByteEvent, ByteListener, ByteLog, SpyLink
+
+__all__ = [
+    "SCHEMES",
+    "BackendImportError",
+    "BridgeError",
+    "ByteEvent",
+    "ByteListener",
+    "ByteLog",
+    "BytePacer",
+    "Link",
+    "LinkClosedError",
+    "LinkError",
+    "LinkStats",
+    "LinkTimeoutError",
+    "LinkUnavailableError",
+    "LockstepPacer",
+    "LockstepTimeoutError",
+    "MemoryLink",
+    "Pacer",
+    "PacingSummary",
+    "RealTimePacer",
+    "SpyLink",
+    "UnknownSchemeError",
+    "UrlError",
+    "memory_pair",
+    "open_link",
+    "wait_readable",
+]

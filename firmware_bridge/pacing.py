@@ -1,0 +1,215 @@
+"""Pacing: when simulated events happen on the wall clock. Two pacers, one interface.
+
+:class:`RealTimePacer` maps scenario time to wall time from **one absolute start**
+(``wall = wall_start + (t_ns - t_start_ns)``); it never sleeps a relative ``dt``, so errors do
+not accumulate. While waiting it hands the time to a ``service(timeout_s)`` callback (which
+answers the flight computer's bytes) and spins only the last fraction of a millisecond. Each
+wait records the *lateness* of the event against its deadline; an event whose preparation
+already finished after its deadline is an **overrun**.
+
+:class:`LockstepPacer` never waits for the wall clock: simulation time advances as fast as the
+work allows. After each frame it waits (with a timeout) for the flight computer's per-step
+reply, so the run is deterministic whatever the machine load: see
+:meth:`LockstepPacer.wait_for_reply`.
+
+:class:`BytePacer` optionally releases a frame's bytes at the configured baud rate
+(10 bits per byte for 8N1), again from an absolute schedule.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import LockstepTimeoutError
+
+__all__ = ["BytePacer", "LockstepPacer", "Pacer", "PacingSummary", "RealTimePacer"]
+
+Service = Callable[[float], None]
+
+_HIST_EDGES_US = (0, 50, 100, 200, 500, 1000, 2000, 5000, 10000, 50000)
+
+
+@dataclass
+class PacingSummary:
+    """What the run summary reports about timing."""
+
+    mode: str
+    events: int = 0
+    overruns: int = 0
+    lateness_median_us: float = 0.0
+    lateness_p99_us: float = 0.0
+    lateness_max_us: float = 0.0
+    histogram_us: dict[str, int] = field(default_factory=dict)
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    reply_timeouts: int = 0
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+    def lines(self) -> list[str]:
+        out = [f"pacing {self.mode}: {self.events} events, {self.sim_s:.1f} s simulated in {self.wall_s:.2f} s "
+               f"wall ({self.real_time_factor:.1f}x real time), overruns {self.overruns}"]
+        if self.mode == "realtime":
+            out.append(f"  emission lateness: median {self.lateness_median_us:.0f} us, p99 "
+                       f"{self.lateness_p99_us:.0f} us, max {self.lateness_max_us:.0f} us")
+            out.append("  histogram (us): " + ", ".join(f"{k}: {v}" for k, v in self.histogram_us.items()))
+        return out
+
+
+class Pacer(abc.ABC):
+    """When to run an event of scenario time ``t_ns``."""
+
+    mode = ""
+
+    def __init__(self) -> None:
+        self._wall0 = 0
+        self._sim0 = 0
+        self._sim_last = 0
+        self.lateness_ns: list[int] = []
+        self.overruns = 0
+        self.reply_timeouts = 0
+
+    def start(self, t_start_ns: int = 0) -> None:
+        """Fix the origin: scenario time ``t_start_ns`` is now."""
+        self._wall0 = time.perf_counter_ns()
+        self._sim0 = self._sim_last = t_start_ns
+
+    @abc.abstractmethod
+    def wait_until(self, t_ns: int, service: Service) -> None:
+        """Return when the event at ``t_ns`` is due, calling ``service`` while waiting."""
+
+    def sim_now_ns(self) -> int:
+        """Scenario time that corresponds to now (for stamping received bytes)."""
+        return self._sim_last
+
+    def summary(self) -> PacingSummary:
+        lat = np.asarray(self.lateness_ns, dtype=float) / 1e3
+        hist: dict[str, int] = {}
+        if lat.size:
+            counts, _ = np.histogram(lat, bins=[*_HIST_EDGES_US, np.inf])
+            labels = [f"{a}-{b}" for a, b in zip(_HIST_EDGES_US[:-1], _HIST_EDGES_US[1:], strict=True)]
+            labels.append(f">{_HIST_EDGES_US[-1]}")
+            hist = {k: int(c) for k, c in zip(labels, counts, strict=True)}
+        return PacingSummary(
+            mode=self.mode, events=len(self.lateness_ns), overruns=self.overruns,
+            lateness_median_us=float(np.median(lat)) if lat.size else 0.0,
+            lateness_p99_us=float(np.percentile(lat, 99)) if lat.size else 0.0,
+            lateness_max_us=float(lat.max()) if lat.size else 0.0,
+            histogram_us=hist, wall_s=(time.perf_counter_ns() - self._wall0) / 1e9,
+            sim_s=(self._sim_last - self._sim0) / 1e9, reply_timeouts=self.reply_timeouts,
+        )
+
+
+class RealTimePacer(Pacer):
+    """Absolute-deadline real-time pacing; ``spin_s`` is the busy-wait tail before a deadline."""
+
+    mode = "realtime"
+
+    def __init__(self, spin_s: float = 0.0004, overrun_threshold_s: float = 0.0) -> None:
+        super().__init__()
+        if not 0 <= spin_s <= 0.01:
+            raise ValueError(f"spin_s must be in [0, 0.01] s, got {spin_s}")
+        self.spin_ns = int(spin_s * 1e9)
+        self.overrun_threshold_ns = int(overrun_threshold_s * 1e9)
+
+    def deadline_ns(self, t_ns: int) -> int:
+        """``perf_counter_ns`` value at which scenario time ``t_ns`` happens."""
+        return self._wall0 + (t_ns - self._sim0)
+
+    def sim_now_ns(self) -> int:
+        return self._sim0 + (time.perf_counter_ns() - self._wall0)
+
+    def wait_until(self, t_ns: int, service: Service) -> None:
+        deadline = self.deadline_ns(t_ns)
+        if time.perf_counter_ns() - deadline > self.overrun_threshold_ns:
+            self.overruns += 1
+        while True:
+            remaining = deadline - time.perf_counter_ns()
+            if remaining <= self.spin_ns:
+                break
+            service(min(remaining - self.spin_ns, 20_000_000) / 1e9)
+        while time.perf_counter_ns() < deadline:
+            pass
+        self.lateness_ns.append(time.perf_counter_ns() - deadline)
+        self._sim_last = max(self._sim_last, t_ns)
+
+    def wait_for_reply(self, done: Callable[[], bool], service: Service, frame: int, what: str) -> bool:
+        """Real time never waits for the flight computer: only report whether it answered."""
+        return done()
+
+
+class LockstepPacer(Pacer):
+    """As fast as possible; each step waits for the flight computer's reply (``timeout_s``)."""
+
+    mode = "lockstep"
+
+    def __init__(self, timeout_s: float = 5.0) -> None:
+        super().__init__()
+        if not 0 < timeout_s <= 3600:
+            raise ValueError(f"timeout_s must be in (0, 3600] s, got {timeout_s}")
+        self.timeout_s = timeout_s
+
+    def wait_until(self, t_ns: int, service: Service) -> None:
+        service(0.0)
+        self._sim_last = max(self._sim_last, t_ns)
+
+    def wait_for_reply(self, done: Callable[[], bool], service: Service, frame: int, what: str) -> bool:
+        """Service the links until ``done()``; raise :class:`LockstepTimeoutError` after ``timeout_s``."""
+        deadline = time.monotonic() + self.timeout_s
+        while not done():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self.reply_timeouts += 1
+                raise LockstepTimeoutError(
+                    f"lockstep frame {frame}: the flight computer sent no {what} within {self.timeout_s} s; "
+                    "is it running and connected? (raise flight_computer.reply_timeout_s if it is slow)",
+                    link=None, frame=frame, waited_s=self.timeout_s)
+            service(min(remaining, 0.05))
+        return True
+
+
+class BytePacer:
+    """Releases queued bytes at ``baud`` (``bits_per_byte`` per byte) from an absolute schedule."""
+
+    def __init__(self, write: Callable[[bytes], int], baud: int, bits_per_byte: int = 10) -> None:
+        if not 50 <= baud <= 10_000_000:
+            raise ValueError(f"baud must be 50..10000000, got {baud}")
+        self._write = write
+        self.byte_ns = bits_per_byte * 1_000_000_000 // baud
+        self._queue = bytearray()
+        self._t0 = 0
+        self._released = 0
+
+    def send(self, data: bytes) -> None:
+        if not self._queue:
+            self._t0 = time.perf_counter_ns()
+            self._released = 0
+        self._queue += data
+
+    @property
+    def pending(self) -> int:
+        return len(self._queue)
+
+    def pump(self) -> None:
+        """Write every byte whose time has come."""
+        if not self._queue:
+            return
+        due = (time.perf_counter_ns() - self._t0) // self.byte_ns + 1 - self._released
+        if due > 0:
+            chunk = bytes(self._queue[:due])
+            del self._queue[:due]
+            self._write(chunk)
+            self._released += len(chunk)
+
+    def next_due_s(self) -> float:
+        if not self._queue:
+            return float("inf")
+        t = self._t0 + self._released * self.byte_ns
+        return max(0.0, (t - time.perf_counter_ns()) / 1e9)
