@@ -77,19 +77,20 @@ def make_verifier(catalog: StarCatalog, camera: Camera, verify: bool, options: d
 
 def finish_solution(ident: Any, hyp: Hypothesis | None, v_obs: np.ndarray, index: np.ndarray,
                     pts: np.ndarray, tried: int) -> Solution | None:
-    """Refine, verify (when the identifier has a verifier) and package a hypothesis."""
+    """Refine, verify (when the identifier has a verifier) and package a hypothesis.
+
+    ``tried`` (database entries compared so far) is the verifier's look-elsewhere factor.
+    """
     if hyp is None or len(hyp.obs) < ident.min_matches:
         return None
     att = ident.solve(hyp, v_obs)
     fmp = float("nan")
     obs, cat = hyp.obs, hyp.cat
     if ident.verifier is not None:
-        result = ident.verifier.verify(att.sensor_from_icrf, pts)
-        if result is None:
+        ver = ident.verifier.verify(att.sensor_from_icrf.as_matrix(), v_obs, n_hypotheses=max(tried, 1))
+        if ver is None:
             return None
-        att, obs, cat, fmp = result
-    else:
-        obs, cat = hyp.obs, hyp.cat
+        att, obs, cat, fmp = ver, ver.obs, ver.rows, ver.false_match_probability
     matches = np.column_stack([index[obs], ident.catalog.ids[cat]])
     rot = att.sensor_from_icrf
     if not isinstance(rot, Rotation):
