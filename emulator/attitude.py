@@ -50,9 +50,11 @@ def wahba_matrix(v_sensor: np.ndarray, v_icrf: np.ndarray, weights: np.ndarray |
     else:
         b = (v_sensor * weights[:, None]).T @ v_icrf
     u, _, vt = np.linalg.svd(b)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0.0:
+    a = u @ vt
+    if np.linalg.det(a) < 0.0:  # a reflection: flip the weakest axis
         u[:, 2] = -u[:, 2]
-    return u @ vt
+        a = u @ vt
+    return a
 
 
 def fisher_covariance(v_sensor: np.ndarray, sigma_rad: np.ndarray) -> np.ndarray:
@@ -63,7 +65,8 @@ def fisher_covariance(v_sensor: np.ndarray, sigma_rad: np.ndarray) -> np.ndarray
     """
     w = 1.0 / np.square(sigma_rad)
     info = np.eye(3) * w.sum() - (v_sensor * w[:, None]).T @ v_sensor
-    if np.linalg.cond(info) > 1e12:
+    det = np.linalg.det(info)
+    if not np.isfinite(det) or det <= 1e-12 * np.trace(info) ** 3:
         return np.full((3, 3), np.inf)
     return np.linalg.inv(info)
 

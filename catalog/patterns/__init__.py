@@ -10,9 +10,19 @@ from catalog.patterns.lpt import (
     catalog_digest,
     tangent_basis,
 )
+from catalog.patterns.pairs import (
+    PAIR_DB_VERSION,
+    PairDatabase,
+    build_pair_database,
+    load_pair_database,
+)
 
 __all__ = [
+    "PAIR_DB_VERSION",
     "AngularDatabase",
+    "PairDatabase",
+    "build_pair_database",
+    "load_pair_database",
     "NeighbourTable",
     "RadialDatabase",
     "build_angular_database",

@@ -31,10 +31,10 @@ from scipy.spatial.transform import Rotation
 from scipy.special import bdtrc
 
 from catalog import StarCatalog
-from emulator.attitude import fisher_covariance, wahba_matrix
+from emulator.attitude import wahba_matrix
 from emulator.camera import Camera
 
-__all__ = ["Verification", "Verifier", "false_match_probability"]
+__all__ = ["Verification", "Verifier", "false_match_probability", "rotation_from_matrix"]
 
 
 def false_match_probability(
@@ -132,6 +132,7 @@ class Verifier:
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
         self._cos_half_diag = np.cos(camera.half_diagonal_rad)
         self._cos_match = np.cos(self.match_radius_rad)
+        self._cos_loose = np.cos(2.0 * self.match_radius_rad)
         self._lim = np.array([camera.cx + 0.5, camera.cy + 0.5,
                               camera.width - 0.5 - camera.cx, camera.height - 0.5 - camera.cy]) / f
 
@@ -160,7 +161,7 @@ class Verifier:
             return obs, obs, np.zeros(0), len(rows)
         best = best[obs]
         bd = bd[obs]
-        if len(np.unique(best)) < len(best):  # one to one: each star keeps its closest observation
+        if np.bincount(best).max() > 1:  # one to one: each star keeps its closest observation
             order = np.lexsort((-bd, best))
             first = np.ones(len(order), dtype=bool)
             first[1:] = best[order][1:] != best[order][:-1]
@@ -181,19 +182,25 @@ class Verifier:
     ) -> Verification | None:
         """Check a hypothesis ``matrix`` (3x3 sensor_from_icrf) against observed sensor-frame
         unit vectors ``v_obs`` (N, 3). Returns the refined, scored match, or None if it fails
-        (with ``accept=False`` it is returned whatever its score, None only without matches)."""
-        obs, rows, _, m = self._match(matrix, v_obs, np.cos(2.0 * self.match_radius_rad))
-        if len(obs) < 2:
+        (with ``accept=False`` it is returned whatever its score, None only without matches).
+
+        The hypothesis is matched with twice the match radius, refined on those matches, and
+        matches whose residual then exceeds the match radius are dropped (and the attitude
+        refined again)."""
+        need = self.min_matches if accept else 2
+        obs, rows, _, m = self._match(matrix, v_obs, self._cos_loose)
+        if len(obs) < need:
             return None
-        for _ in range(2):
-            matrix = self._fit(v_obs[obs], rows)
-            obs, rows, bd, m = self._match(matrix, v_obs, self._cos_match)
-            if len(obs) < 2:
-                return None
         matrix = self._fit(v_obs[obs], rows)
-        pred = self._unit[rows] @ matrix.T
         b = v_obs[obs]
-        res = np.arctan2(np.linalg.norm(np.cross(b, pred), axis=1), np.sum(b * pred, axis=1))
+        res = np.linalg.norm(b - self._unit[rows] @ matrix.T, axis=1)  # chord = angle here
+        good = res <= self.match_radius_rad
+        if not good.all():
+            obs, rows, b = obs[good], rows[good], b[good]
+            if len(obs) < need:
+                return None
+            matrix = self._fit(b, rows)
+            res = np.linalg.norm(b - self._unit[rows] @ matrix.T, axis=1)
         k, n = len(obs), len(v_obs)
         radius = max(float(res.max()), self.evidence_floor_rad)
         prob = false_match_probability(k, n, m, radius, self.fov_solid_angle_sr,
@@ -205,10 +212,33 @@ class Verifier:
         ):
             return None
         if self.centroid_sigma_rad is not None:
-            cov = fisher_covariance(b, np.full(k, self.centroid_sigma_rad))
+            sigma = self.centroid_sigma_rad
         else:
             dof = 2 * k - 3
             s2 = float(np.sum(res**2) / dof) if dof > 0 else np.inf
-            s2 = max(s2, 1e-6 / self.focal_px**2)
-            cov = fisher_covariance(b, np.full(k, np.sqrt(s2)))
-        return Verification(Rotation.from_matrix(matrix), matrix, obs, rows, res, cov, prob, m)
+            sigma = np.sqrt(max(s2, 1e-6 / self.focal_px**2))
+        info = (np.eye(3) * k - b.T @ b) / sigma**2
+        try:
+            cov = np.linalg.inv(info)
+        except np.linalg.LinAlgError:
+            cov = np.full((3, 3), np.inf)
+        return Verification(rotation_from_matrix(matrix), matrix, obs, rows, res, cov, prob, m)
+
+
+def rotation_from_matrix(m: np.ndarray) -> Rotation:
+    """A scipy Rotation of an orthonormal matrix (Shepperd's method; faster than from_matrix)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    tr = a + e + i
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = ((h - f) / s, (c - g) / s, (d - b) / s, 0.25 * s)
+    elif a > e and a > i:
+        s = 2.0 * np.sqrt(1.0 + a - e - i)
+        q = (0.25 * s, (b + d) / s, (c + g) / s, (h - f) / s)
+    elif e > i:
+        s = 2.0 * np.sqrt(1.0 + e - a - i)
+        q = ((b + d) / s, 0.25 * s, (f + h) / s, (c - g) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 + i - a - e)
+        q = ((c + g) / s, (f + h) / s, 0.25 * s, (d - b) / s)
+    return Rotation.from_quat(q)
