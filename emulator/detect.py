@@ -1,0 +1,400 @@
+"""Star detection: background, threshold, labelling, rejection and sub-pixel centroids.
+
+1. Background and noise: medians of 64 px tiles of a 4x-subsampled image (a smooth map when the
+   tiles differ by more than a quarter of the noise, e.g. stray-light gradients) and the noise
+   as 1.4826 x the median absolute deviation from it.
+2. Candidates: the image binned ``bin_factor`` x ``bin_factor`` (a cheap matched filter),
+   thresholded at ``threshold_sigma`` times the binned noise, labelled with OpenCV's
+   ``connectedComponentsWithStats``.
+3. Rejection: single-pixel events (hot pixels, short cosmic-ray hits) whose peak holds more
+   than ``max_peak_fraction`` of the 3x3 flux, and fits narrower than ``min_sigma_px``.
+4. Centroids: point sources by a weighted least-squares fit (Gauss–Newton, batched over all stars)
+   of a pixel-integrated Gaussian plus a flat background, weights ``1 / (noise^2 + signal /
+   gain)`` — the maximum-likelihood estimate for shot plus read noise, which reaches the
+   Cramér–Rao bound and has no pixel-phase bias on Gaussian PSFs (``bench/sensor.py``).
+   Intensity-weighted centres were measured too and are biased toward the pixel centre
+   (~0.02-0.05 px at sigma 0.7 px) and far noisier at low SNR. Streaks (components longer than
+   ``streak_min_px``) take the intensity-weighted centre of the background-subtracted pixels
+   of the dilated component, i.e. the star's mean position over the exposure.
+5. Flux (ADU above background) and SNR ``flux / sqrt(flux / gain + n_eff noise^2)``, brightest first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.special import erf
+
+__all__ = ["Detections", "detect", "estimate_background"]
+
+_SQRT2 = np.sqrt(2.0)
+_INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
+_DTYPES = (np.uint8, np.uint16, np.int16, np.int32, np.float32, np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """Detected stars, brightest first.
+
+    Attributes:
+        xy: centroids (N, 2) in pixels (x = column, y = row).
+        flux: background-subtracted flux in ADU (N,).
+        snr: signal-to-noise ratio (N,).
+        sigma_px: fitted Gaussian sigma (point sources) or RMS length / sqrt(12) proxy (streaks).
+        streak: True where the centroid is a streak's mean position.
+        saturated: True where the star has saturated pixels (they are left out of the fit).
+        background: median background (ADU); noise: background noise sigma (ADU).
+        n_rejected: candidates rejected as hot pixels or cosmic rays.
+    """
+
+    xy: np.ndarray
+    flux: np.ndarray
+    snr: np.ndarray
+    sigma_px: np.ndarray
+    streak: np.ndarray
+    saturated: np.ndarray
+    background: float
+    noise: float
+    n_rejected: int = 0
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+
+def _check_image(image: np.ndarray) -> np.ndarray:
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array, got {type(image)!r}")
+    if image.dtype.type not in _DTYPES:
+        raise ValueError(f"image dtype must be one of uint8, uint16, int16, int32, float32, float64; got {image.dtype}")
+    if image.ndim != 2 or min(image.shape) < 16:
+        raise ValueError(f"image must be 2-D with both sides >= 16 px, got shape {image.shape}")
+    if image.dtype.kind == "f" and not np.all(np.isfinite(image)):
+        raise ValueError("image must be finite (no NaN or inf)")
+    return image
+
+
+def estimate_background(image: np.ndarray, tile_px: int = 128) -> tuple[np.ndarray, float, float]:
+    """Coarse background map (tiles), its median and the noise sigma, all in ADU."""
+    step = 8 if min(image.shape) >= 512 else (4 if min(image.shape) >= 128 else 1)
+    sub = image[::step, ::step].astype(np.float32)
+    t = max(tile_px // step, 4)
+    th, tw = sub.shape[0] // t, sub.shape[1] // t
+    if th == 0 or tw == 0:
+        th, tw, t = 1, 1, min(sub.shape)
+    tiles = sub[: th * t, : tw * t].reshape(th, t, tw, t).swapaxes(1, 2).reshape(th, tw, t * t)
+    bg = np.median(tiles, axis=2)
+    resid = tiles - bg[:, :, None]
+    noise = 1.4826 * float(np.median(np.abs(resid)))
+    if noise <= 0.0:  # quantised, very quiet images: fall back to the standard deviation of the core
+        core = resid[np.abs(resid) < 3.0 * max(np.std(resid), 1e-3)]
+        noise = float(np.std(core)) if core.size else 0.0
+    return bg, float(np.median(bg)), max(noise, 0.3)
+
+
+def _background_map(bg_tiles: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    return cv2.resize(bg_tiles.astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def detect(
+    image: np.ndarray,
+    *,
+    threshold_sigma: float = 5.0,
+    min_pixels: int = 1,
+    max_stars: int = 100,
+    bin_factor: int = 2,
+    psf_sigma_px: float | None = None,
+    gain_e_per_adu: float = 1.0,
+    max_peak_fraction: float = 0.6,
+    min_sigma_px: float = 0.35,
+    streak_min_px: float = 8.0,
+    saturation_adu: float | None = None,
+    iterations: int = 12,
+) -> Detections:
+    """Stars in ``image`` (2-D, uint8/uint16/int/float), brightest first.
+
+    Args:
+        threshold_sigma: detection threshold over the background, in binned-noise sigmas.
+        min_pixels: smallest component (binned pixels) kept.
+        max_stars: at most this many detections are returned (the brightest).
+        bin_factor: candidate search on an image binned by 1, 2 or 4.
+        psf_sigma_px: fix the PSF sigma in the fit (``None`` fits it per star).
+        gain_e_per_adu: for the shot-noise weights and SNR (1.0 if unknown).
+        max_peak_fraction: reject candidates whose peak pixel holds more of the 3x3 flux.
+        min_sigma_px: reject fits narrower than this (cosmic rays, hot pixel pairs).
+        streak_min_px: components longer than this (full-resolution px) are streaks.
+        saturation_adu: pixels at or above are left out of fits; ``None``: the image maximum if
+            at least two pixels share it.
+    """
+    img = _check_image(image)
+    _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
+                   max_peak_fraction, min_sigma_px, streak_min_px)
+    h, w = img.shape
+    bg_tiles, bg_med, noise = estimate_background(img)
+    flat = float(bg_tiles.max() - bg_tiles.min()) < 0.25 * noise
+    b = bin_factor
+    hb, wb = h // b, w // b
+    base = img if img.dtype in (np.uint8, np.uint16) else img.astype(np.float32)
+    binned = base[: hb * b, : wb * b]
+    if b > 1:
+        binned = cv2.resize(binned, (wb, hb), interpolation=cv2.INTER_AREA)
+    thr = threshold_sigma * noise / b
+    if flat:
+        mask = binned > bg_med + thr
+        bg_full = None
+    else:
+        bg_full = _background_map(bg_tiles, (h, w))
+        bg_binned = cv2.resize(bg_full[: hb * b, : wb * b], (wb, hb), interpolation=cv2.INTER_AREA)
+        mask = binned > bg_binned + thr
+    empty = Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
+                       np.zeros(0, bool), bg_med, noise, 0)
+    n_on = int(np.count_nonzero(mask))
+    if n_on == 0:
+        return empty
+    ltype = cv2.CV_16U if n_on < 65000 else cv2.CV_32S
+    _, labels, stats, cents = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8, ltype=ltype)
+    keep = stats[1:, cv2.CC_STAT_AREA] >= min_pixels
+    stats, cents = stats[1:][keep], cents[1:][keep]
+    if len(stats) == 0:
+        return empty
+    if saturation_adu is None:
+        vmax = float(img.max())
+        saturation_adu = vmax if np.count_nonzero(img == img.max()) >= 2 else np.inf
+    cand = _Candidates(img, bg_full, bg_med, noise, stats, cents, b, streak_min_px, labels)
+    cand.reject_sharp(max_peak_fraction)
+    cand.limit(4 * max_stars + 20)
+    points = _fit_points(cand, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations, min_sigma_px)
+    streaks = _streak_centroids(cand, gain_e_per_adu)
+    rows = [r for r in (points, streaks) if r is not None]
+    if not rows:
+        return Detections(empty.xy, empty.flux, empty.snr, empty.sigma_px, empty.streak, empty.saturated,
+                          bg_med, noise, cand.n_rejected)
+    xy, flux, snr, sig, streak, sat, n_bad = (np.concatenate([r[i] for r in rows]) if i < 6 else
+                                               sum(r[6] for r in rows) for i in range(7))
+    order = np.argsort(-flux, kind="stable")[:max_stars]
+    return Detections(xy[order], flux[order], snr[order], sig[order], streak[order].astype(bool),
+                      sat[order].astype(bool), bg_med, noise, cand.n_rejected + int(n_bad))
+
+
+def _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain,
+                   max_peak_fraction, min_sigma_px, streak_min_px) -> None:
+    checks = [
+        ("threshold_sigma", threshold_sigma, 1.0, 1000.0),
+        ("min_pixels", min_pixels, 1, 10000),
+        ("max_stars", max_stars, 1, 100000),
+        ("gain_e_per_adu", gain, 1e-3, 1e4),
+        ("max_peak_fraction", max_peak_fraction, 0.1, 1.0),
+        ("min_sigma_px", min_sigma_px, 0.0, 10.0),
+        ("streak_min_px", streak_min_px, 2.0, 10000.0),
+    ]
+    if psf_sigma_px is not None:
+        checks.append(("psf_sigma_px", psf_sigma_px, 0.3, 20.0))
+    for name, v, lo, hi in checks:
+        if not (np.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"{name} must be in [{lo}, {hi}], got {v}")
+    if bin_factor not in (1, 2, 4):
+        raise ValueError(f"bin_factor must be 1, 2 or 4, got {bin_factor}")
+
+
+class _Candidates:
+    """Connected components mapped back to full resolution."""
+
+    def __init__(self, img, bg_full, bg_med, noise, stats, cents, b, streak_min_px, labels) -> None:
+        self.img, self.bg_full, self.bg_med, self.noise = img, bg_full, bg_med, noise
+        self.labels, self.b = labels, b
+        h, w = img.shape
+        x0 = stats[:, cv2.CC_STAT_LEFT] * b
+        y0 = stats[:, cv2.CC_STAT_TOP] * b
+        x1 = np.minimum(x0 + stats[:, cv2.CC_STAT_WIDTH] * b, w)
+        y1 = np.minimum(y0 + stats[:, cv2.CC_STAT_HEIGHT] * b, h)
+        self.box = np.stack([x0, y0, x1, y1], axis=1)
+        length = np.hypot(x1 - x0, y1 - y0)
+        self.is_streak = length > streak_min_px * np.sqrt(2)
+        # full-resolution peak: the brightest pixel within b + 1 px of the component's centroid
+        r = b + 1
+        n = 2 * r + 1
+        cx = np.clip(np.rint((cents[:, 0] + 0.5) * b - 0.5).astype(np.int64) - r, 0, w - n)
+        cy = np.clip(np.rint((cents[:, 1] + 0.5) * b - 0.5).astype(np.int64) - r, 0, h - n)
+        off = np.arange(n)
+        win = img[cy[:, None, None] + off[None, :, None], cx[:, None, None] + off[None, None, :]]
+        k = np.argmax(win.reshape(len(cx), -1), axis=1)
+        self.peak = np.stack([cx + k % n, cy + k // n], axis=1)
+        self.peak_val = win.reshape(len(cx), -1)[np.arange(len(cx)), k].astype(float)
+        self.n_rejected = 0
+
+    def bg_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        if self.bg_full is None:
+            return np.full(len(x), self.bg_med, dtype=float)
+        return self.bg_full[y, x].astype(float)
+
+    def _keep(self, keep: np.ndarray) -> None:
+        for name in ("box", "is_streak", "peak", "peak_val"):
+            setattr(self, name, getattr(self, name)[keep])
+
+    def reject_sharp(self, max_peak_fraction: float) -> None:
+        """Drop single-pixel events: the peak holds most of the 3x3 flux (a PSF cannot)."""
+        h, w = self.img.shape
+        px = np.clip(self.peak[:, 0], 1, w - 2)
+        py = np.clip(self.peak[:, 1], 1, h - 2)
+        bg = self.bg_at(px, py)
+        s3 = np.zeros(len(px))
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                s3 += self.img[py + dy, px + dx].astype(float) - bg
+        peak = self.peak_val - bg
+        sharp = (peak > max_peak_fraction * np.maximum(s3, 1e-9)) & ~self.is_streak
+        self.n_rejected += int(np.count_nonzero(sharp))
+        self._keep(~sharp)
+
+    def limit(self, n: int) -> None:
+        if len(self.peak_val) > n:
+            self._keep(np.argsort(-self.peak_val, kind="stable")[:n])
+
+
+def _windows(cand: _Candidates, idx: np.ndarray, r: int):
+    """Stacked (M, n, n) windows centred on the peaks (shifted to stay on the image)."""
+    h, w = cand.img.shape
+    n = 2 * r + 1
+    x0 = np.clip(cand.peak[idx, 0] - r, 0, w - n)
+    y0 = np.clip(cand.peak[idx, 1] - r, 0, h - n)
+    off = np.arange(n)
+    win = cand.img[(y0[:, None, None] + off[None, :, None]), (x0[:, None, None] + off[None, None, :])]
+    return win.astype(float), x0, y0
+
+
+def _moments_sigma(win: np.ndarray, bg: np.ndarray) -> np.ndarray:
+    n = win.shape[1]
+    off = np.arange(n, dtype=float)
+    s = np.clip(win - bg[:, None, None], 0, None)
+    tot = s.sum(axis=(1, 2)) + 1e-9
+    mx = (s.sum(axis=1) * off).sum(axis=1) / tot
+    my = (s.sum(axis=2) * off).sum(axis=1) / tot
+    vx = (s.sum(axis=1) * (off[None] - mx[:, None]) ** 2).sum(axis=1) / tot
+    vy = (s.sum(axis=2) * (off[None] - my[:, None]) ** 2).sum(axis=1) / tot
+    return np.sqrt(np.clip(0.5 * (vx + vy) - 1.0 / 12.0, 0.09, None)), mx, my
+
+
+def _fit_points(cand, psf_sigma, gain, sat_adu, iterations, min_sigma_px):
+    idx = np.flatnonzero(~cand.is_streak)
+    if idx.size == 0:
+        return None
+    bg0 = cand.bg_at(cand.peak[idx, 0], cand.peak[idx, 1])
+    if psf_sigma is None:
+        w5, _, _ = _windows(cand, idx, 3)
+        s_est = float(np.median(_moments_sigma(w5, bg0)[0]))
+    else:
+        s_est = psf_sigma
+    r = int(np.clip(np.ceil(3.0 * s_est + 0.5), 3, 10))
+    win, x0, y0 = _windows(cand, idx, r)
+    sat = win >= sat_adu
+    s0, mx, my = _moments_sigma(win, bg0)
+    sig0 = np.full(len(idx), s_est) if psf_sigma is None else np.full(len(idx), psf_sigma)
+    p = np.column_stack([mx, my, np.clip((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0, None), bg0, sig0])
+    p = _gauss_newton(win, p, sat, cand.noise, gain, psf_sigma is None, iterations)
+    xy = np.column_stack([x0 + p[:, 0], y0 + p[:, 1]])
+    flux, sig = p[:, 2], p[:, 4]
+    n = win.shape[1]
+    ok = (np.isfinite(xy).all(axis=1) & (flux > 0) & (sig >= min_sigma_px)
+          & (p[:, 0] > -0.5) & (p[:, 0] < n - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < n - 0.5))
+    n_eff = 4.0 * np.pi * sig ** 2
+    snr = flux / np.sqrt(np.clip(flux, 0, None) / gain + n_eff * cand.noise ** 2)
+    return (xy[ok], flux[ok], snr[ok], sig[ok], np.zeros(ok.sum(), bool), sat.any(axis=(1, 2))[ok],
+            int(np.count_nonzero(~ok)))
+
+
+def _model(p: np.ndarray, n: int, fit_sigma: bool):
+    """Pixel-integrated Gaussian model (M, n, n) and its Jacobian (M, P, n, n)."""
+    edges = np.arange(n + 1, dtype=float) - 0.5
+    s = p[:, 4][:, None]
+
+    def axis(c):
+        u = (edges[None, :] - c[:, None]) / s
+        cdf = 0.5 * erf(u / _SQRT2)
+        pdf = _INV_SQRT2PI * np.exp(-0.5 * u * u)
+        e = np.diff(cdf, axis=1)
+        de_dc = -np.diff(pdf, axis=1) / s
+        de_ds = -np.diff(u * pdf, axis=1) / s
+        return e, de_dc, de_ds
+
+    ex, dex, dsx = axis(p[:, 0])
+    ey, dey, dsy = axis(p[:, 1])
+    a = p[:, 2][:, None, None]
+    shape = ey[:, :, None] * ex[:, None, :]
+    model = a * shape + p[:, 3][:, None, None]
+    jac = [a * ey[:, :, None] * dex[:, None, :], a * dey[:, :, None] * ex[:, None, :], shape,
+           np.ones_like(shape)]
+    if fit_sigma:
+        jac.append(a * (dsy[:, :, None] * ex[:, None, :] + ey[:, :, None] * dsx[:, None, :]))
+    return model, np.stack(jac, axis=1)
+
+
+def _gauss_newton(win, p, sat, noise, gain, fit_sigma, iterations):
+    """Iteratively reweighted Gauss–Newton; saturated pixels get zero weight."""
+    m, n = win.shape[0], win.shape[1]
+    npar = 5 if fit_sigma else 4
+    ridge = 1e-9 * np.eye(npar)
+    active = np.ones(m, bool)
+    for _ in range(iterations):
+        pa = p[active]
+        model, jac = _model(pa, n, fit_sigma)
+        wts = np.where(sat[active], 0.0,
+                       1.0 / (noise ** 2 + np.clip(model - pa[:, 3][:, None, None], 0, None) / gain))
+        jf = jac.reshape(len(pa), npar, -1)
+        jw = jf * wts.reshape(len(pa), 1, -1)
+        hess = np.einsum("mpk,mqk->mpq", jw, jf)
+        grad = np.einsum("mpk,mk->mp", jw, (win[active] - model).reshape(len(pa), -1))
+        hess += ridge * np.diagonal(hess, axis1=1, axis2=2).max(axis=1)[:, None, None]
+        try:
+            step = np.linalg.solve(hess, grad[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            break
+        step[:, :2] = np.clip(step[:, :2], -1.0, 1.0)
+        if fit_sigma:
+            step[:, 4] = np.clip(step[:, 4], -0.3 * pa[:, 4], 0.3 * pa[:, 4])
+        pa = pa.copy()
+        pa[:, :npar] += step
+        pa[:, 2] = np.maximum(pa[:, 2], 1e-3)
+        pa[:, 4] = np.clip(pa[:, 4], 0.2, 8.0)
+        p[active] = pa
+        idx = np.flatnonzero(active)
+        done = np.all(np.abs(step[:, :2]) < 1e-4, axis=1)
+        active[idx[done]] = False
+        if not active.any():
+            break
+    return p
+
+
+def _streak_centroids(cand, gain):
+    idx = np.flatnonzero(cand.is_streak)
+    if idx.size == 0:
+        return None
+    img, b = cand.img, cand.b
+    h, w = img.shape
+    out = []
+    for i in idx:
+        x0, y0, x1, y1 = cand.box[i]
+        pad = 3
+        xa, ya, xb, yb = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+        lab_val = cand.labels[min(cand.peak[i, 1] // b, cand.labels.shape[0] - 1),
+                              min(cand.peak[i, 0] // b, cand.labels.shape[1] - 1)]
+        lab = (cand.labels[ya // b:(yb + b - 1) // b, xa // b:(xb + b - 1) // b] == lab_val).astype(np.uint8)
+        lab = cv2.dilate(lab, np.ones((3, 3), np.uint8), iterations=2)
+        lab = np.kron(lab, np.ones((b, b), np.uint8))[: yb - ya, : xb - xa] if b > 1 else lab[: yb - ya, : xb - xa]
+        sub = img[ya:yb, xa:xb]
+        ring = sub[lab == 0]
+        bg = float(np.median(ring)) if ring.size > 8 else cand.bg_at(np.array([x0]), np.array([y0]))[0]
+        s = (sub - bg) * lab[: sub.shape[0], : sub.shape[1]]
+        tot = float(s.sum())
+        if tot <= 0:
+            continue
+        yy, xx = np.mgrid[ya:yb, xa:xb]
+        cx, cy = float((s * xx).sum() / tot), float((s * yy).sum() / tot)
+        npx = int(lab.sum())
+        length = float(np.sqrt(max((s * ((xx - cx) ** 2 + (yy - cy) ** 2)).sum() / tot, 0.0)))
+        snr = tot / np.sqrt(tot / gain + npx * cand.noise ** 2)
+        out.append((cx, cy, tot, snr, length))
+    if not out:
+        return None
+    a = np.array(out)
+    return a[:, :2], a[:, 2], a[:, 3], a[:, 4], np.ones(len(a), bool), np.zeros(len(a), bool), 0

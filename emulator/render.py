@@ -1,0 +1,427 @@
+"""A physically based star-field renderer: photons -> electrons -> ADU (uint16) plus the truth.
+
+Per frame (all draws from the ``rng`` passed in; the fixed pattern from the ``seed``):
+
+1. photometry: a star of magnitude ``m`` gives ``zero_point * 10**(-0.4 m) * pi (D/2)^2 *
+   transmission * qe * exposure`` photo-electrons;
+2. optics: a pixel-integrated Gaussian PSF (``psf_sigma_px``, optional aspect ratio and a defocus
+   disc), averaged over sub-exposures along the star's track on the detector (body rate smear,
+   integrated with the midpoint rule at <= 0.2 sigma steps), optionally at the row's own time
+   (rolling shutter);
+3. detector: photon shot noise (exact Poisson in each star's window), PRNU (multiplicative),
+   dark current with hot pixels, DSNU (fixed offset), sky background, stray light from bright
+   bodies near the field, Earth/Moon discs in the field, a washed-out frame when the Sun is in
+   its exclusion cone, cosmic-ray hits, full-well clipping (no blooming), read noise, gain,
+   bias, ADC quantisation (floor) and clipping to ``adc_bits``.
+
+Background noise: the dark/sky/stray-light electrons and the read noise are drawn together as
+one Gaussian per pixel with the exact mean and variance (``read^2 + mean electrons``) — exact
+in the first two moments, and accurate as a distribution whenever the read noise or the
+background dominates (as in every preset: read noise >= 4 e-). The Gaussian field comes from
+OpenCV's ``randn`` seeded from ``rng`` for every frame (4x faster than NumPy's), so every frame's
+noise is fresh and the run is still fully determined by the generator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+from scipy.special import erf
+
+from emulator.camera import Camera
+from emulator.sky import BodyStatus, StarsInView
+
+__all__ = ["RenderResult", "Renderer", "SENSOR_PRESETS", "SensorModel", "StarTruth", "pixel_psf"]
+
+ZERO_POINT_HP = 2.0e10
+"""Photons s^-1 m^-2 from a star of Hp = 0 over the Hipparcos Hp band (assumption, +-30 %):
+Vega-system photon flux density at 545 nm of 1.0e8 photons s^-1 m^-2 nm^-1 (Bessell, Castelli &
+Plez 1998, A&A 333, 231: f_lambda = 3.63e-9 erg s^-1 cm^-2 A^-1 for V = 0) times an effective Hp
+band width of 200 nm (the Hp band spans ~340-890 nm; ESA 1997, The Hipparcos and Tycho
+Catalogues, vol. 1, sect. 1.3)."""
+
+_ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Optics photometry and detector of a star tracker (SI units; ``_e`` = electrons).
+
+    ``zero_point``: photons s^-1 m^-2 at magnitude 0 in the band (see :data:`ZERO_POINT_HP`).
+    ``dsnu_e``: rms of the per-pixel fixed offset (dark signal non-uniformity) in electrons.
+    ``prnu``: rms fractional pixel response non-uniformity.
+    Glare levels are e- s^-1 px^-1 at ``glare_reference_rad`` from the body (Sun: centre; Earth and
+    Moon: limb) and fall as the inverse cube of the angle; disc surface brightnesses are in
+    mag arcsec^-2.
+    """
+
+    exposure_s: float = 0.1
+    aperture_diameter_m: float = 0.02
+    qe: float = 0.6
+    transmission: float = 0.8
+    zero_point: float = ZERO_POINT_HP
+    psf_sigma_px: float = 1.0
+    psf_aspect: float = 1.0
+    psf_defocus_px: float = 0.0
+    read_noise_e: float = 10.0
+    dark_current_e_s: float = 50.0
+    bias_adu: float = 100.0
+    gain_e_per_adu: float = 4.0
+    full_well_e: float = 13_500.0
+    adc_bits: int = 12
+    prnu: float = 0.01
+    dsnu_e: float = 2.0
+    hot_pixel_fraction: float = 1e-4
+    hot_pixel_dark_e_s: float = 5_000.0
+    dead_pixel_fraction: float = 1e-5
+    cosmic_ray_rate_per_cm2_s: float = 5.0
+    cosmic_ray_mean_e: float = 3_000.0
+    rolling_shutter_line_s: float | None = None
+    sky_background_mag_arcsec2: float | None = 22.0
+    sun_glare_e_s_px: float = 2.0e4
+    earth_glare_e_s_px: float = 2.0e3
+    moon_glare_e_s_px: float = 50.0
+    glare_reference_rad: float = np.deg2rad(30.0)
+    earth_disc_mag_arcsec2: float = 4.0
+    moon_disc_mag_arcsec2: float = 3.6
+
+    def __post_init__(self) -> None:
+        positive = {"exposure_s": (0.0, 100.0), "aperture_diameter_m": (0.0, 2.0),
+                    "zero_point": (0.0, 1e14), "gain_e_per_adu": (0.0, 1e4),
+                    "full_well_e": (0.0, 1e8), "psf_aspect": (0.0, 10.0)}
+        for name, (lo, hi) in positive.items():
+            v = getattr(self, name)
+            if not (np.isfinite(v) and lo < v <= hi):
+                raise ValueError(f"{name} must be in ({lo}, {hi}], got {v}")
+        if not (np.isfinite(self.psf_sigma_px) and 0.3 <= self.psf_sigma_px <= 50.0):
+            raise ValueError(f"psf_sigma_px must be in [0.3, 50] px (narrower PSFs are undersampled), "
+                             f"got {self.psf_sigma_px}")
+        for name in ("qe", "transmission", "prnu", "hot_pixel_fraction", "dead_pixel_fraction"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        for name in ("psf_defocus_px", "read_noise_e", "dark_current_e_s", "dsnu_e",
+                     "hot_pixel_dark_e_s", "cosmic_ray_rate_per_cm2_s", "cosmic_ray_mean_e",
+                     "sun_glare_e_s_px", "earth_glare_e_s_px", "moon_glare_e_s_px", "bias_adu"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0.0 <= v < 1e9):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        if not (isinstance(self.adc_bits, (int, np.integer)) and 8 <= self.adc_bits <= 16):
+            raise ValueError(f"adc_bits must be an integer in [8, 16], got {self.adc_bits}")
+        rs = self.rolling_shutter_line_s
+        if rs is not None and not (np.isfinite(rs) and 0.0 <= rs < 1.0):
+            raise ValueError(f"rolling_shutter_line_s must be None or in [0, 1) s, got {rs}")
+        if not (np.isfinite(self.glare_reference_rad) and 0 < self.glare_reference_rad < np.pi):
+            raise ValueError(f"glare_reference_rad must be in (0, pi), got {self.glare_reference_rad}")
+
+    @classmethod
+    def preset(cls, name: str, **changes: object) -> SensorModel:
+        """The sensor of a camera preset (``paper``, ``sagitta``, ``st16rt2``), with overrides."""
+        try:
+            base = SENSOR_PRESETS[name]()
+        except KeyError:
+            raise ValueError(f"unknown sensor preset {name!r}; known: {sorted(SENSOR_PRESETS)}") from None
+        return replace(base, **changes) if changes else base
+
+    @property
+    def adc_max(self) -> int:
+        return (1 << self.adc_bits) - 1
+
+    def electrons_per_s(self, mag: np.ndarray) -> np.ndarray:
+        """Photo-electrons per second collected from stars of magnitude ``mag``."""
+        area = np.pi * (self.aperture_diameter_m / 2.0) ** 2
+        return self.zero_point * 10.0 ** (-0.4 * np.asarray(mag, float)) * area * self.transmission * self.qe
+
+    def surface_e_s_px(self, mag_arcsec2: float, camera: Camera) -> float:
+        """Electrons per second per pixel from a surface of ``mag_arcsec2`` brightness."""
+        pixel_arcsec = _ARCSEC_PER_RAD / camera.focal_length_px
+        return float(self.electrons_per_s(mag_arcsec2)) * pixel_arcsec ** 2
+
+
+def _paper() -> SensorModel:
+    """Seed-paper sensor. Assumptions: CMV4000-class detector (ams datasheet: 13.5 ke- full well,
+    13 e- read noise, 125 e-/s dark at 25 C), 19 mm aperture (f/1.4 on the 26.8 mm focal length
+    implied by 12 deg over 1024 x 5.5 um), 0.1 s exposure, 12-bit ADC at 3.3 e-/ADU."""
+    return SensorModel(exposure_s=0.1, aperture_diameter_m=0.019, qe=0.6, psf_sigma_px=1.0,
+                       read_noise_e=13.0, dark_current_e_s=125.0, gain_e_per_adu=3.3,
+                       full_well_e=13_500.0, adc_bits=12)
+
+
+def _sagitta() -> SensorModel:
+    """Arcsec Sagitta. Assumptions: CMV4000 binned 2x2 digitally (4x full well, 2x read noise),
+    ~25 mm aperture (f/1.4 on ~35 mm), 0.2 s exposure, 12-bit output at 13 e-/ADU."""
+    return SensorModel(exposure_s=0.2, aperture_diameter_m=0.025, qe=0.6, psf_sigma_px=0.8,
+                       read_noise_e=26.0, dark_current_e_s=500.0, gain_e_per_adu=13.0,
+                       full_well_e=54_000.0, adc_bits=12, bias_adu=100.0)
+
+
+def _st16rt2() -> SensorModel:
+    """ST-16RT2. Assumptions: MT9P031 (datasheet: 70 dB dynamic range, 38 dB max SNR -> ~6.5 ke-
+    full well, ~2 e- read noise) binned 2x2 digitally, ~20 mm aperture, 0.1 s exposure."""
+    return SensorModel(exposure_s=0.1, aperture_diameter_m=0.020, qe=0.5, psf_sigma_px=0.9,
+                       read_noise_e=4.0, dark_current_e_s=40.0, gain_e_per_adu=6.4,
+                       full_well_e=26_000.0, adc_bits=12, bias_adu=64.0)
+
+
+SENSOR_PRESETS = {"paper": _paper, "sagitta": _sagitta, "st16rt2": _st16rt2}
+
+
+@dataclass(frozen=True, eq=False)
+class StarTruth:
+    """Rendered stars: catalogue ids, true centroids (px, at the star's mid-exposure), mean electrons."""
+
+    ids: np.ndarray
+    xy: np.ndarray
+    electrons: np.ndarray
+    mag: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass(frozen=True, eq=False)
+class RenderResult:
+    """The image (H, W) uint16 and the truth behind it."""
+
+    image: np.ndarray
+    truth: StarTruth
+    exposure_s: float
+    cosmic_ray_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    washed_out: bool = False
+
+
+def pixel_psf(x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
+              x_lo: int, y_lo: int, wx: int, wy: int) -> np.ndarray:
+    """Mean over sub-positions (x0[k], y0[k]) of a unit-flux Gaussian integrated over pixels.
+
+    Returns the (wy, wx) window whose pixel (0, 0) is pixel (row y_lo, col x_lo).
+    """
+    xe = np.arange(x_lo, x_lo + wx + 1, dtype=float) - 0.5
+    ye = np.arange(y_lo, y_lo + wy + 1, dtype=float) - 0.5
+    cx = 0.5 * erf((xe[None, :] - np.asarray(x0)[:, None]) / (np.sqrt(2.0) * sigma_x))
+    cy = 0.5 * erf((ye[None, :] - np.asarray(y0)[:, None]) / (np.sqrt(2.0) * sigma_y))
+    ex = np.diff(cx, axis=1)
+    ey = np.diff(cy, axis=1)
+    return ey.T @ ex / len(ex)
+
+
+def _disc_offsets(radius_px: float) -> np.ndarray:
+    """Points uniformly covering a disc (sunflower pattern) for the defocus blur."""
+    if radius_px <= 0:
+        return np.zeros((1, 2))
+    n = int(np.clip(np.ceil(4 * radius_px ** 2), 7, 200))
+    k = np.arange(n) + 0.5
+    r = radius_px * np.sqrt(k / n)
+    a = k * np.pi * (3.0 - np.sqrt(5.0))
+    return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+
+
+class Renderer:
+    """Renders frames of one camera + sensor; the fixed pattern is drawn once from ``seed``."""
+
+    def __init__(self, camera: Camera, sensor: SensorModel, seed: int) -> None:
+        if not isinstance(camera, Camera) or not isinstance(sensor, SensorModel):
+            raise ValueError("camera must be a Camera and sensor a SensorModel")
+        self.camera, self.sensor, self.seed = camera, sensor, int(seed)
+        h, w = camera.height, camera.width
+        fp = np.random.default_rng(np.random.SeedSequence([self.seed, 0x5EED]))
+        self.prnu_map = (1.0 + sensor.prnu * fp.standard_normal((h, w))).astype(np.float32)
+        self.dsnu_map = (sensor.dsnu_e * fp.standard_normal((h, w))).astype(np.float32)
+        n = h * w
+        self.hot_pixels = fp.choice(n, size=int(round(sensor.hot_pixel_fraction * n)), replace=False)
+        self.dead_pixels = fp.choice(n, size=int(round(sensor.dead_pixel_fraction * n)), replace=False)
+        self.prnu_map.reshape(-1)[self.dead_pixels] = 0.0
+        self._maps: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._noise = np.empty((h, w), np.float32)
+        self._dirs: np.ndarray | None = None
+
+    # -- background ---------------------------------------------------------------------
+
+    def background_e(self, exposure_s: float, extra_e_s: np.ndarray | float = 0.0) -> np.ndarray:
+        """Mean background electrons per pixel (dark, hot pixels, sky, ``extra_e_s`` light)."""
+        s, cam = self.sensor, self.camera
+        sky = 0.0 if s.sky_background_mag_arcsec2 is None else s.surface_e_s_px(s.sky_background_mag_arcsec2, cam)
+        dark = np.full((cam.height, cam.width), s.dark_current_e_s * exposure_s, np.float32)
+        dark.reshape(-1)[self.hot_pixels] = s.hot_pixel_dark_e_s * exposure_s
+        dark.reshape(-1)[self.dead_pixels] = 0.0
+        return dark + (sky + extra_e_s) * exposure_s * self.prnu_map
+
+    def _noise_maps(self, exposure_s: float, extra_e_s: np.ndarray | float | None):
+        key = float(exposure_s)
+        if extra_e_s is None and key in self._maps:
+            return self._maps[key]
+        s = self.sensor
+        mean_e = self.background_e(exposure_s, 0.0 if extra_e_s is None else extra_e_s)
+        np.minimum(mean_e, s.full_well_e, out=mean_e)
+        sigma_adu = (np.sqrt(s.read_noise_e ** 2 + mean_e) / s.gain_e_per_adu).astype(np.float32)
+        mean_adu = ((mean_e + self.dsnu_map) / s.gain_e_per_adu + (s.bias_adu + 0.5)).astype(np.float32)
+        sat_adu = np.float32(s.bias_adu + 0.5 + s.full_well_e / s.gain_e_per_adu)
+        maps = (mean_adu, sigma_adu, sat_adu)
+        if extra_e_s is None:
+            if len(self._maps) > 4:
+                self._maps.clear()
+            self._maps[key] = maps
+        return maps
+
+    def _pixel_dirs(self) -> np.ndarray:
+        if self._dirs is None:
+            cam = self.camera
+            yy, xx = np.mgrid[0:cam.height, 0:cam.width]
+            self._dirs = cam.unproject(np.stack([xx.ravel(), yy.ravel()], 1)).astype(np.float32)
+        return self._dirs
+
+    def _body_light_e_s(self, bodies: BodyStatus) -> np.ndarray | None:
+        """Stray light and in-field discs (e-/s/px), or None when nothing reaches the detector."""
+        s, cam = self.sensor, self.camera
+        gx = np.linspace(-0.5, cam.width - 0.5, 17)
+        gy = np.linspace(-0.5, cam.height - 0.5, 17)
+        gxx, gyy = np.meshgrid(gx, gy)
+        grid_dirs = cam.unproject(np.stack([gxx.ravel(), gyy.ravel()], 1))
+        coarse = np.zeros(len(grid_dirs))
+        for view, level, limb in ((bodies.sun, s.sun_glare_e_s_px, False),
+                                  (bodies.earth, s.earth_glare_e_s_px, True),
+                                  (bodies.moon, s.moon_glare_e_s_px, True)):
+            ang = np.arccos(np.clip(grid_dirs @ view.v_sensor, -1.0, 1.0))
+            if limb:
+                ang = ang - view.radius_rad
+            scale = bodies.sunlit_fraction if view is bodies.sun else 1.0
+            coarse += scale * level * (s.glare_reference_rad / np.maximum(ang, np.deg2rad(0.5))) ** 3
+        light = cv2.resize(coarse.reshape(17, 17).astype(np.float32), (cam.width, cam.height),
+                           interpolation=cv2.INTER_LINEAR)
+        for view, mag in ((bodies.earth, s.earth_disc_mag_arcsec2), (bodies.moon, s.moon_disc_mag_arcsec2)):
+            if view.in_fov:
+                inside = (self._pixel_dirs() @ view.v_sensor.astype(np.float32)) >= np.cos(view.radius_rad)
+                if np.any(inside):
+                    disc = inside.reshape(cam.height, cam.width).astype(np.float32)
+                    disc = cv2.GaussianBlur(disc, (0, 0), s.psf_sigma_px)
+                    light += disc * np.float32(s.surface_e_s_px(mag, cam))
+        if bodies.sun.excluded:
+            light += np.float32(4.0 * s.full_well_e / min(self._exposure, 1.0))
+        return light
+
+    # -- stars ----------------------------------------------------------------------------
+
+    def _tracks(self, v: np.ndarray, rate: np.ndarray, exposure_s: float) -> np.ndarray:
+        """Pixel positions (K, N, 2) of the stars at K midpoint times over the exposure."""
+        cam = self.camera
+        speed_px = float(np.linalg.norm(rate[:2]) * exposure_s * cam.focal_length_px
+                         + np.abs(rate[2]) * exposure_s * cam.half_diagonal_rad * cam.focal_length_px)
+        k = int(np.clip(np.ceil(speed_px / (0.2 * self.sensor.psf_sigma_px)), 1, 2000))
+        t = (np.arange(k) + 0.5) / k * exposure_s - exposure_s / 2.0
+        if k == 1 or not np.any(rate):
+            return cam.project(v)[None, :, :]
+        rot = Rotation.from_rotvec(-np.outer(t, rate)).as_matrix()  # (K, 3, 3)
+        vk = np.einsum("kij,nj->kni", rot, v)
+        return cam.project(vk.reshape(-1, 3)).reshape(k, len(v), 2)
+
+    def _star_times(self, v: np.ndarray, rate: np.ndarray) -> np.ndarray:
+        """Rolling shutter: each star is imaged at its own row's mid-exposure (2 fixed-point passes)."""
+        line_s = self.sensor.rolling_shutter_line_s
+        t = np.zeros(len(v))
+        if not line_s or not np.any(rate):
+            return t
+        for _ in range(3):
+            vt = Rotation.from_rotvec(-t[:, None] * rate[None, :]).apply(v)
+            t = (self.camera.project(vt)[:, 1] - self.camera.cy) * line_s
+        return t
+
+    def _add_stars(self, frame: np.ndarray, stars: StarsInView, rate: np.ndarray, exposure_s: float,
+                   rng: np.random.Generator, sat_adu: np.float32) -> tuple[np.ndarray, np.ndarray]:
+        s, cam = self.sensor, self.camera
+        v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
+        t_star = self._star_times(v, rate)
+        v_mid = Rotation.from_rotvec(-t_star[:, None] * rate[None, :]).apply(v) if np.any(t_star) else v
+        tracks = self._tracks(v_mid, rate, exposure_s)
+        truth_xy = cam.project(v_mid)
+        electrons = s.electrons_per_s(stars.mag) * exposure_s
+        offsets = _disc_offsets(s.psf_defocus_px)
+        sx, sy = s.psf_sigma_px, s.psf_sigma_px * s.psf_aspect
+        pad_x = int(np.ceil(4.5 * sx + s.psf_defocus_px)) + 1
+        pad_y = int(np.ceil(4.5 * sy + s.psf_defocus_px)) + 1
+        h, w = frame.shape
+        gain = np.float32(s.gain_e_per_adu)
+        for i in range(len(v)):
+            p = tracks[:, i, :]
+            if not np.all(np.isfinite(p)):
+                continue
+            if len(offsets) > 1:
+                p = (p[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+            x_lo = max(int(np.floor(p[:, 0].min())) - pad_x, 0)
+            x_hi = min(int(np.ceil(p[:, 0].max())) + pad_x, w - 1)
+            y_lo = max(int(np.floor(p[:, 1].min())) - pad_y, 0)
+            y_hi = min(int(np.ceil(p[:, 1].max())) + pad_y, h - 1)
+            if x_hi < x_lo or y_hi < y_lo:
+                continue
+            win = pixel_psf(p[:, 0], p[:, 1], sx, sy, x_lo, y_lo, x_hi - x_lo + 1, y_hi - y_lo + 1)
+            sl = (slice(y_lo, y_hi + 1), slice(x_lo, x_hi + 1))
+            lam = win * electrons[i] * self.prnu_map[sl]
+            counts = rng.poisson(lam).astype(np.float32) / gain
+            frame[sl] = np.minimum(frame[sl] + counts, sat_adu)
+        return truth_xy, electrons
+
+    def _add_cosmic_rays(self, frame: np.ndarray, exposure_s: float, rng: np.random.Generator,
+                         sat_adu: np.float32) -> np.ndarray:
+        s, cam = self.sensor, self.camera
+        area_cm2 = cam.width * cam.height * (cam.pixel_pitch_m * 100.0) ** 2
+        n = rng.poisson(s.cosmic_ray_rate_per_cm2_s * area_cm2 * exposure_s)
+        xy = np.column_stack([rng.uniform(0, cam.width - 1, n), rng.uniform(0, cam.height - 1, n)])
+        for x, y in xy:
+            length = rng.uniform(0.0, 4.0)
+            ang = rng.uniform(0.0, np.pi)
+            m = max(int(np.ceil(length * 2)), 1)
+            f = (np.arange(m) + 0.5) / m - 0.5
+            px = np.clip(np.rint(x + f * length * np.cos(ang)).astype(int), 0, cam.width - 1)
+            py = np.clip(np.rint(y + f * length * np.sin(ang)).astype(int), 0, cam.height - 1)
+            charge = rng.exponential(s.cosmic_ray_mean_e) / m / s.gain_e_per_adu
+            np.add.at(frame, (py, px), np.float32(charge))
+            frame[py, px] = np.minimum(frame[py, px], sat_adu)
+        return xy
+
+    # -- the frame ----------------------------------------------------------------------
+
+    def render(
+        self,
+        stars: StarsInView,
+        *,
+        rng: np.random.Generator,
+        rate_sensor_rad_s: np.ndarray | None = None,
+        exposure_s: float | None = None,
+        bodies: BodyStatus | None = None,
+        cosmic_rays: bool = True,
+    ) -> RenderResult:
+        """One frame of ``stars`` (apparent sensor-frame directions at mid-exposure).
+
+        ``rate_sensor_rad_s`` is the sensor's angular velocity in its own frame (smear);
+        ``exposure_s`` overrides the sensor's exposure; ``bodies`` adds stray light and discs.
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng)!r}")
+        t_exp = self.sensor.exposure_s if exposure_s is None else exposure_s
+        if not (isinstance(t_exp, (int, float, np.floating)) and np.isfinite(t_exp) and 0 < t_exp <= 100):
+            raise ValueError(f"exposure_s must be in (0, 100] s, got {t_exp}")
+        rate = np.zeros(3) if rate_sensor_rad_s is None else np.asarray(rate_sensor_rad_s, float)
+        if rate.shape != (3,) or not np.all(np.isfinite(rate)) or np.linalg.norm(rate) > 10.0:
+            raise ValueError(f"rate_sensor_rad_s must be 3 finite numbers with norm <= 10 rad/s, got {rate}")
+        v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
+        if not np.all(np.isfinite(v)):
+            raise ValueError("stars.v_sensor must be finite unit vectors")
+        self._exposure = float(t_exp)
+        extra = self._body_light_e_s(bodies) if bodies is not None else None
+        mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp), extra)
+        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+        frame = self._noise
+        cv2.randn(frame, 0.0, 1.0)
+        np.multiply(frame, sigma_adu, out=frame)
+        np.add(frame, mean_adu, out=frame)
+        if extra is not None:
+            np.minimum(frame, sat_adu, out=frame)
+        truth_xy, electrons = self._add_stars(frame, stars, rate, float(t_exp), rng, sat_adu)
+        cr_xy = self._add_cosmic_rays(frame, float(t_exp), rng, sat_adu) if cosmic_rays else np.zeros((0, 2))
+        np.clip(frame, 0.0, float(self.sensor.adc_max), out=frame)
+        image = frame.astype(np.uint16)
+        truth = StarTruth(np.asarray(stars.ids), truth_xy, electrons, np.asarray(stars.mag, float))
+        washed = bool(bodies is not None and bodies.sun.excluded)
+        return RenderResult(image, truth, float(t_exp), cr_xy, washed)
