@@ -1,0 +1,204 @@
+"""Device endpoints: a protocol device model bound to a link and to the simulated spacecraft.
+
+:class:`TrackerEndpoint` serves a star-tracker model (``SagittaDevice`` / ``ST16Device``) on
+one link. :class:`WheelEndpoint` serves one or several emulated reaction wheels on one link:
+every wheel sees every byte, and NSP addressing decides which one answers, so four wheels can
+share one multi-drop port (RS-485 style) or have a port each. :class:`EmulatedWheel` binds one
+``WheelDevice`` to a MuJoCo wheel joint: commands go to the wheel's mode controller, telemetry
+comes from the simulated wheel (speed, motor current, a first-order winding temperature, bus
+and logic voltages), the physical limits clip (logged) and an overspeed sets the fault flag.
+
+Problems on the wire never raise: they are counted by the device model and reported here as
+one log line naming the link and what happened (garbage, bad check, NACK, clipped command).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+
+from .link import Link
+
+__all__ = ["EmulatedWheel", "TrackerEndpoint", "WheelEndpoint", "WheelPhysics"]
+
+log = logging.getLogger("firmware_bridge")
+
+_READ_CHUNK = 4096
+
+
+def _report_counters(link: Link, what: str, before: object, after: object, skip: set[str]) -> None:
+    """Log one line per counter of a stats dataclass that grew (bad input seen on the link)."""
+    for f in fields(after):  # type: ignore[arg-type]
+        if f.name in skip:
+            continue
+        grew = getattr(after, f.name) - getattr(before, f.name)
+        if grew > 0:
+            log.warning("[%s] %s: %d x %s", link.name, what, grew, f.name.replace("_", " "))
+
+
+class TrackerEndpoint:
+    """A tracker device model on one link; ``commands`` counts well-formed frames received."""
+
+    _QUIET = {"frames_ok", "replies", "async_frames"}
+
+    def __init__(self, name: str, link: Link, device, write: Callable[[bytes], int] | None = None) -> None:
+        self.name = name
+        self.link = link
+        self.device = device
+        self._write = write or link.write
+        self._stats = device.stats
+        self.commands = 0
+        self.frames_out = 0
+
+    def service(self, t_ns: int) -> bool:
+        """Answer whatever the flight computer sent; return True if bytes arrived."""
+        data = self.link.read(_READ_CHUNK, timeout=0)
+        if not data:
+            return False
+        for reply in self.device.receive(data, t_ns):
+            self._write(reply)
+        stats = self.device.stats
+        self.commands += stats.frames_ok - self._stats.frames_ok
+        _report_counters(self.link, "tracker input dropped", self._stats, stats, self._QUIET)
+        self._stats = stats
+        return True
+
+    def on_frame(self, report, t_ns: int) -> int:
+        """Push the telemetry the device sends for one camera frame; return frames written."""
+        frames = self.device.on_frame(report, t_ns) or []
+        for frame in frames:
+            self._write(frame)
+        self.frames_out += len(frames)
+        self._stats = self.device.stats
+        return len(frames)
+
+
+@dataclass(frozen=True)
+class WheelPhysics:
+    """Electrical/thermal constants of the emulated wheel (declared assumptions)."""
+
+    torque_constant_nm_a: float = 0.03
+    winding_resistance_ohm: float = 2.0
+    thermal_resistance_k_w: float = 8.0
+    thermal_time_constant_s: float = 300.0
+    ambient_c: float = 20.0
+    bus_voltage_v: float = 28.0
+    vcc_v: float = 3.3
+    idle_current_a: float = 0.05
+
+
+class EmulatedWheel:
+    """One ``WheelDevice`` driving MuJoCo wheel ``index`` of ``spacecraft``."""
+
+    def __init__(self, device, spacecraft, index: int, physics: WheelPhysics = WheelPhysics()) -> None:
+        n = len(spacecraft.config.wheels)
+        if not 0 <= index < n:
+            raise ValueError(f"wheel index must be in [0, {n - 1}], got {index}")
+        self.device = device
+        self.spacecraft = spacecraft
+        self.index = index
+        self.physics = physics
+        self.config = spacecraft.config.wheels[index]
+        self.temperature_c = physics.ambient_c
+        self._t_thermal_ns: int | None = None
+        self._command = device.command
+        self._rejected = device.stats.rejected_setpoint
+        self.writes = 0
+        self.clipped = 0
+        self.silent = False
+
+    @property
+    def label(self) -> str:
+        return f"wheel 0x{self.device.address:02X} ({self.device.profile.name}, joint {self.index})"
+
+    def telemetry(self, t_ns: int):
+        from protocol.wheel import WheelTelemetry
+
+        sc = self.spacecraft
+        speed = float(sc.wheel_speeds()[self.index])
+        motor = float(sc.wheel_motor_torques()[self.index])
+        p = self.physics
+        current = math.copysign(abs(motor) / p.torque_constant_nm_a, motor) + math.copysign(
+            p.idle_current_a, speed or 1.0) * (speed != 0.0)
+        self._heat(t_ns, current)
+        accel = float(sc.wheel_torques()[self.index]) / self.config.inertia_kg_m2
+        fault = abs(speed) >= 0.995 * self.config.max_speed_rad_s
+        return WheelTelemetry(speed_rad_s=speed, current_a=current, temperature_c=self.temperature_c,
+                              voltage_v=p.bus_voltage_v, vcc_v=p.vcc_v, accel_rad_s2=accel, fault=fault)
+
+    def _heat(self, t_ns: int, current_a: float) -> None:
+        p = self.physics
+        if self._t_thermal_ns is not None and t_ns > self._t_thermal_ns:
+            dt = (t_ns - self._t_thermal_ns) * 1e-9
+            target = p.ambient_c + p.thermal_resistance_k_w * p.winding_resistance_ohm * current_a**2
+            self.temperature_c += (target - self.temperature_c) * (1 - math.exp(-dt / p.thermal_time_constant_s))
+        self._t_thermal_ns = t_ns
+
+    def receive(self, data: bytes, t_ns: int, link: Link) -> list[bytes]:
+        if self.silent:
+            return []
+        before = self.device.stats
+        replies = self.device.receive(data, t_ns, self.telemetry(t_ns))
+        after = self.device.stats
+        command = self.device.command
+        if command is not self._command:
+            self._command = command
+            self.writes += 1
+            self._apply(command, link)
+        rejected = after.rejected_setpoint - self._rejected
+        if rejected:
+            self.writes += rejected
+            log.warning("[%s] %s: NACKed %d command(s) with a setpoint that is NaN, infinite, beyond the "
+                        "profile limits or in a mode this wheel does not drive", link.name, self.label, rejected)
+        self._rejected = after.rejected_setpoint
+        _report_counters(link, f"{self.label} input dropped", before, after,
+                         {"frames_ok", "replies", "rejected_setpoint", "foreign_address", "nacks", "garbage_bytes"})
+        return replies
+
+    def _apply(self, command, link: Link) -> None:
+        cfg = self.config
+        limit = {"torque": cfg.max_torque_nm, "speed": cfg.max_speed_rad_s,
+                 "momentum": cfg.max_speed_rad_s * cfg.inertia_kg_m2}.get(command.mode)
+        if limit is not None and abs(command.setpoint) > limit:
+            self.clipped += 1
+            unit = {"torque": "N m", "speed": "rad/s", "momentum": "N m s"}[command.mode]
+            log.warning("[%s] %s: %s setpoint %.6g %s beyond the wheel's %.6g %s; the wheel clips it",
+                        link.name, self.label, command.mode, command.setpoint, unit, limit, unit)
+        self.spacecraft.set_wheel_mode(self.index, command.mode, command.setpoint)
+
+
+class WheelEndpoint:
+    """One link shared by one or more wheels (NSP multi-drop: the address selects the wheel)."""
+
+    def __init__(self, name: str, link: Link, wheels: list[EmulatedWheel],
+                 write: Callable[[bytes], int] | None = None) -> None:
+        addresses = [w.device.address for w in wheels]
+        if len(set(addresses)) != len(addresses):
+            raise ValueError(f"wheels on link {name!r} must have distinct NSP addresses, got {addresses}")
+        self.name = name
+        self.link = link
+        self.wheels = wheels
+        self._write = write or link.write
+        self._garbage = 0
+
+    def service(self, t_ns: int, prepare: Callable[[], None] | None = None) -> bool:
+        """Feed what arrived to every wheel, write their replies; ``prepare`` runs first if bytes came."""
+        data = self.link.read(_READ_CHUNK, timeout=0)
+        if not data:
+            return False
+        if prepare is not None:
+            prepare()
+        for wheel in self.wheels:
+            for reply in wheel.receive(data, t_ns, self.link):
+                self._write(reply)
+        garbage = self.wheels[0].device.stats.garbage_bytes
+        if garbage > self._garbage:
+            log.warning("[%s] %d byte(s) of garbage outside NSP frames ignored", self.link.name,
+                        garbage - self._garbage)
+            self._garbage = garbage
+        return True
+
+    def writes(self) -> list[int]:
+        return [w.writes for w in self.wheels]

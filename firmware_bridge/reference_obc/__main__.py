@@ -1,0 +1,5 @@
+import sys
+
+from .obc import main
+
+sys.exit(main())

@@ -1,0 +1,176 @@
+"""The reference flight computer: a separate process, a worked example for your own.
+
+    python -m firmware_bridge.reference_obc --tracker /dev/pts/7 --wheels /dev/pts/8 \\
+        --config '{"inertia_kg_m2": [[12, 0, 0], [0, 10, 0], [0, 0, 8]], ...}'
+
+Start-up: INIT + PING every wheel, boot the tracker, set its mounting (so its solution is
+``body_from_icrf``), subscribe to the Solution (or poll it with ``"poll": true``), then command
+every wheel to zero torque: in lockstep that write completes the emulator's first step.
+
+Each cycle, on a Solution frame: read every wheel's speed, propagate and correct the attitude
+filter, run the controller (slew to ``target_xyzw``, or detumble then hold where it stopped),
+and send a WRITE FILE torque to every wheel; the write to the last wheel is the cycle's last
+transmission, the emulator's lockstep "done" signal (see ``firmware_bridge.closed_loop``).
+One line per second goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from .attitude_filter import AttitudeFilter, matrix_from_xyzw, xyzw_from_matrix
+from .controller import AttitudeController, ControllerGains
+from .drivers import NspBus, NspWheel, SagittaClient, WheelError, open_port
+
+__all__ = ["DEFAULT_CONFIG", "main", "run"]
+
+DEFAULT_CONFIG: dict = {
+    "inertia_kg_m2": [[12.0, 0.3, -0.2], [0.3, 10.0, 0.15], [-0.2, 0.15, 8.0]],
+    "wheel_axes_body": None,
+    "wheel_addresses": [0x20, 0x21, 0x22, 0x23],
+    "wheel_profile": "rw4-12",
+    "wheel_inertia_kg_m2": 1.2e-3,
+    "wheel_max_torque_nm": 0.02,
+    "body_from_sensor_xyzw": [1.0, 0.0, 0.0, 0.0],
+    "target_xyzw": None,
+    "mode": "hold",
+    "poll": False,
+    "gains": {},
+    "filter": {},
+    "solution_timeout_s": 10.0,
+    "tracker_baud": 115200,
+    "wheel_baud": 115200,
+    "detumble_rate_rad_s": math.radians(0.02),
+}
+
+
+def _pyramid_axes(n: int) -> list[list[float]]:
+    el = math.atan(1 / math.sqrt(2))
+    return [[math.cos(el) * math.cos(math.radians(45 + 90 * k)), math.cos(el) * math.sin(math.radians(45 + 90 * k)),
+             math.sin(el)] for k in range(n)]
+
+
+def _say(msg: str) -> None:
+    print(f"obc: {msg}", file=sys.stderr, flush=True)
+
+
+class FlightComputer:
+    def __init__(self, tracker: SagittaClient, wheels: list[NspWheel], cfg: dict) -> None:
+        self.tracker = tracker
+        self.wheels = wheels
+        self.cfg = cfg
+        axes = cfg["wheel_axes_body"] or _pyramid_axes(len(wheels))
+        self.ctl = AttitudeController(cfg["inertia_kg_m2"], axes, cfg["wheel_inertia_kg_m2"],
+                                      cfg["wheel_max_torque_nm"], ControllerGains(**cfg["gains"]))
+        self.filter = AttitudeFilter(cfg["inertia_kg_m2"], **cfg["filter"])
+        self.target = None if cfg["target_xyzw"] is None else matrix_from_xyzw(cfg["target_xyzw"])
+        self.mode = cfg["mode"]
+        self.torque = np.zeros(3)
+        self.cycles = 0
+        self._last_print = 0.0
+
+    def start(self) -> None:
+        for w in self.wheels:
+            w.init()
+            _say(f"wheel 0x{w.address:02X}: {w.ping()}")
+        if not self.tracker.boot():
+            _say("tracker boot: no OK reply (already running?)")
+        if not self.tracker.set_mounting(self.cfg["body_from_sensor_xyzw"]):
+            _say("tracker refused the mounting parameter")
+        if not self.cfg["poll"] and not self.tracker.subscribe(24):
+            _say("tracker refused the subscription")
+        for w in self.wheels:
+            w.command("torque", 0.0)
+        _say("ready")
+
+    def cycle(self, solution, unix_us: int, speeds: list[float]) -> None:
+        t_s = unix_us * 1e-6
+        h = self.ctl.wheel_momentum_body(speeds)
+        self.filter.propagate(t_s, self.torque, h)
+        if solution.valid:
+            self.filter.update(t_s, matrix_from_xyzw(solution.quaternion_xyzw))
+        if self.filter.body_from_icrf is None or not self.filter.locked:
+            u = np.zeros(len(self.wheels))  # nothing to control on: hold the wheels
+        else:
+            target = self.target
+            if self.mode == "detumble":
+                if np.linalg.norm(self.filter.rate) < self.cfg["detumble_rate_rad_s"] and self.filter.measurements > 20:
+                    self.mode = "hold"
+                    self.target = self.filter.body_from_icrf.copy()
+                    _say(f"detumbled; holding {np.round(xyzw_from_matrix(self.target), 5).tolist()}")
+                target = None if self.mode == "detumble" else self.target
+            elif target is None:
+                self.target = target = self.filter.body_from_icrf.copy()
+            tau = self.ctl.body_torque(self.filter.body_from_icrf, self.filter.rate, speeds, target)
+            u = self.ctl.wheel_torques(tau, speeds)
+        self.torque = -self.ctl.axes @ u
+        for w, value in zip(self.wheels, u, strict=True):
+            w.command("torque", float(value))
+        self.cycles += 1
+        now = time.monotonic()
+        if now - self._last_print >= 1.0:
+            self._last_print = now
+            rate = np.degrees(np.linalg.norm(self.filter.rate))
+            _say(f"cycle {self.cycles} t={t_s:.1f} valid={int(solution.valid)} mode={self.mode} "
+                 f"rate={rate:.4f} deg/s |h|={self.ctl.stored_momentum(speeds):.4f} N m s")
+
+    def run(self, max_cycles: int | None = None) -> int:
+        timeout = self.cfg["solution_timeout_s"]
+        while max_cycles is None or self.cycles < max_cycles:
+            got = self.tracker.request_solution(timeout) if self.cfg["poll"] else self.tracker.next_solution(timeout)
+            if got is None:
+                _say(f"no solution from the tracker for {timeout} s; stopping")
+                return 0
+            solution, unix_us, _ = got
+            speeds = [w.speed() for w in self.wheels]
+            self.cycle(solution, unix_us, speeds)
+        return 0
+
+
+def run(tracker_url: str, wheel_urls: list[str], cfg: dict) -> int:
+    tport = open_port(tracker_url, cfg["tracker_baud"])
+    ports = {url: open_port(url, cfg["wheel_baud"]) for url in dict.fromkeys(wheel_urls)}
+    buses = {url: NspBus(p) for url, p in ports.items()}
+    addresses = cfg["wheel_addresses"]
+    if len(wheel_urls) == 1:
+        wheel_urls = wheel_urls * len(addresses)
+    if len(wheel_urls) != len(addresses):
+        raise SystemExit(f"obc: {len(wheel_urls)} wheel ports for {len(addresses)} wheel addresses")
+    wheels = [NspWheel(buses[u], a, cfg["wheel_profile"]) for u, a in zip(wheel_urls, addresses, strict=True)]
+    fc = FlightComputer(SagittaClient(tport), wheels, cfg)
+    try:
+        fc.start()
+        return fc.run()
+    except WheelError as exc:
+        _say(str(exc))
+        return 1
+    finally:
+        tport.close()
+        for p in ports.values():
+            p.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m firmware_bridge.reference_obc",
+                                description="Reference flight computer: star tracker + NSP reaction wheels.")
+    p.add_argument("--tracker", required=True, help="tracker port (device path or pyserial URL)")
+    p.add_argument("--wheels", action="append", default=[], help="wheel port; once (multi-drop) or per wheel")
+    p.add_argument("--config", default="{}", help="JSON object overriding DEFAULT_CONFIG (or @file.json)")
+    args = p.parse_args(argv)
+    text = args.config
+    if text.startswith("@"):
+        with open(text[1:], encoding="utf-8") as fobj:
+            text = fobj.read()
+    cfg = {**DEFAULT_CONFIG, **json.loads(text)}
+    if not args.wheels:
+        p.error("at least one --wheels port is needed")
+    try:
+        return run(args.tracker, args.wheels, cfg)
+    except KeyboardInterrupt:
+        return 130
