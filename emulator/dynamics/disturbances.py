@@ -76,13 +76,20 @@ _ATMOSPHERE = (
 )
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~10x more for one pair)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def gravity_gradient_torque_body(
     position_body_m: np.ndarray, inertia_body: np.ndarray, mu: float = EARTH_MU_M3_S2
 ) -> np.ndarray:
     """Gravity-gradient torque (N m, body) for the Earth-to-spacecraft vector in body axes."""
     r = np.asarray(position_body_m, dtype=float)
     rn = float(np.linalg.norm(r))
-    return 3.0 * mu / rn**5 * np.cross(r, inertia_body @ r)
+    return 3.0 * mu / rn**5 * _cross(r, inertia_body @ r)
 
 
 def earth_dipole_moment_ecef_am2() -> np.ndarray:
@@ -104,7 +111,7 @@ def dipole_field_icrf_t(position_icrf_m: np.ndarray, unix_time_s: float) -> np.n
 
 
 def magnetic_torque_body(dipole_body_am2: np.ndarray, field_body_t: np.ndarray) -> np.ndarray:
-    return np.cross(np.asarray(dipole_body_am2, dtype=float), np.asarray(field_body_t, dtype=float))
+    return _cross(np.asarray(dipole_body_am2, dtype=float), np.asarray(field_body_t, dtype=float))
 
 
 def srp_torque_body(
@@ -116,7 +123,7 @@ def srp_torque_body(
     dist = float(np.linalg.norm(d))
     pressure = SOLAR_PRESSURE_1AU_N_M2 * (149_597_870_700.0 / dist) ** 2
     force = -pressure * area_m2 * (1.0 + reflectivity) * sunlit_fraction * d / dist
-    return np.cross(np.asarray(cp_body_m, dtype=float), force)
+    return _cross(np.asarray(cp_body_m, dtype=float), force)
 
 
 def atmosphere_density_kg_m3(altitude_m: float) -> float:
@@ -142,7 +149,7 @@ def aero_torque_body(
 ) -> np.ndarray:
     """Aerodynamic torque (N m, body) from drag in an atmosphere co-rotating with the Earth."""
     r = np.asarray(position_icrf_m, dtype=float)
-    v_rel = np.asarray(velocity_icrf_m_s, dtype=float) - np.cross([0.0, 0.0, EARTH_ROTATION_RAD_S], r)
+    v_rel = np.asarray(velocity_icrf_m_s, dtype=float) - _cross(np.array([0.0, 0.0, EARTH_ROTATION_RAD_S]), r)
     rho = atmosphere_density_kg_m3(float(np.linalg.norm(r)) - _EARTH_EQUATORIAL_RADIUS_M)
     force_icrf = -0.5 * rho * drag_coefficient * area_m2 * float(np.linalg.norm(v_rel)) * v_rel
-    return np.cross(np.asarray(cp_body_m, dtype=float), body_from_icrf_matrix @ force_icrf)
+    return _cross(np.asarray(cp_body_m, dtype=float), body_from_icrf_matrix @ force_icrf)
