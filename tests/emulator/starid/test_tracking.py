@@ -1,0 +1,77 @@
+"""``tracking``: keeps lock through a 1 deg/s slew at 10 Hz, falls back, rejects bad priors."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import catalog
+from emulator.camera import Camera
+from emulator.starid import make_identifier, make_scene
+
+
+@pytest.fixture(scope="session")
+def stars():
+    return catalog.load(mag_limit=6.0, epoch=2026.0)
+
+
+@pytest.fixture(scope="session")
+def camera():
+    return Camera.preset("paper")
+
+
+@pytest.fixture(scope="session")
+def fast(stars, camera, tmp_path_factory):
+    from emulator.starid import make_identifier
+    return make_identifier("fast", stars, camera, cache=tmp_path_factory.mktemp("cache"))
+
+
+def boresight_error_arcsec(solution, scene):
+    c = np.clip(solution.boresight_icrf() @ scene.boresight_icrf(), -1.0, 1.0)
+    return float(np.degrees(np.arccos(c)) * 3600.0)
+
+
+def test_slew_keeps_lock(stars, camera, tmp_path):
+    tr = make_identifier("tracking", stars, camera, fast_options={"cache": tmp_path})
+    rng = np.random.default_rng(20)
+    w = np.deg2rad([0.6, 0.8, 0.0])  # 1 deg/s
+    att = Rotation.random(random_state=rng)
+    scene = make_scene(stars, camera, rng, noise_px=0.5, sensor_from_icrf=att)
+    assert tr.identify(scene.xy, scene.brightness) is not None
+    tr.n_fallbacks = 0
+    for _ in range(100):
+        att = Rotation.from_rotvec(-w * 0.1) * att
+        scene = make_scene(stars, camera, rng, noise_px=0.5, n_false=1, sensor_from_icrf=att)
+        sol = tr.identify(scene.xy, scene.brightness, rate_sensor_rad_s=w, dt_s=0.1)
+        if scene.n_true < 4:
+            continue
+        assert sol is not None and boresight_error_arcsec(sol, scene) < 60.0
+        assert np.sum(scene.ids[sol.matches[:, 0]] != sol.matches[:, 1]) <= 1
+    assert tr.n_fallbacks <= 2
+
+
+def test_slew_without_rate_uses_estimate(stars, camera, tmp_path):
+    tr = make_identifier("tracking", stars, camera, fast_options={"cache": tmp_path})
+    rng = np.random.default_rng(21)
+    w = np.deg2rad([0.0, 1.0, 0.0])
+    att = Rotation.random(random_state=rng)
+    for _ in range(40):
+        att = Rotation.from_rotvec(-w * 0.1) * att
+        scene = make_scene(stars, camera, rng, noise_px=0.3, sensor_from_icrf=att)
+        sol = tr.identify(scene.xy, scene.brightness, dt_s=0.1)
+        if scene.n_true >= 4:
+            assert sol is not None and boresight_error_arcsec(sol, scene) < 60.0
+
+
+def test_wrong_prior_never_gives_wrong_attitude(stars, camera, tmp_path):
+    tr = make_identifier("tracking", stars, camera, fast_options={"cache": tmp_path})
+    rng = np.random.default_rng(22)
+    for _ in range(10):
+        scene = make_scene(stars, camera, rng, noise_px=0.5, n_false=2)
+        prior = Rotation.from_rotvec([0.0, 0.0, 0.02]) * scene.sensor_from_icrf  # 1 deg roll off
+        sol = tr.identify(scene.xy, scene.brightness, prior=prior)
+        if sol is not None:
+            assert boresight_error_arcsec(sol, scene) < 60.0
+    no_fb = make_identifier("tracking", stars, camera, fallback=False)
+    scene = make_scene(stars, camera, rng, noise_px=0.5)
+    assert no_fb.identify(scene.xy, prior=Rotation.random(random_state=rng)) is None
+    assert no_fb.identify(np.full((8, 2), np.nan), prior=scene.sensor_from_icrf) is None
