@@ -110,7 +110,7 @@ def detect(
     min_sigma_px: float = 0.35,
     streak_min_px: float = 8.0,
     saturation_adu: float | None = None,
-    iterations: int = 12,
+    iterations: int = 20,
 ) -> Detections:
     """Stars in ``image`` (2-D, uint8/uint16/int/float), brightest first.
 
@@ -155,13 +155,13 @@ def detect(
     ltype = cv2.CV_16U if n_on < 65000 else cv2.CV_32S
     _, labels, stats, cents = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8, ltype=ltype)
     keep = stats[1:, cv2.CC_STAT_AREA] >= min_pixels
+    label_ids = np.flatnonzero(keep) + 1
     stats, cents = stats[1:][keep], cents[1:][keep]
     if len(stats) == 0:
         return empty
     if saturation_adu is None:
-        vmax = float(img.max())
-        saturation_adu = vmax if np.count_nonzero(img == img.max()) >= 2 else np.inf
-    cand = _Candidates(img, bg_full, bg_med, noise, stats, cents, b, streak_min_px, labels)
+        saturation_adu = _auto_saturation(img)
+    cand = _Candidates(img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels)
     cand.reject_sharp(max_peak_fraction)
     cand.limit(4 * max_stars + 20)
     points = _fit_points(cand, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations, min_sigma_px)
@@ -175,6 +175,18 @@ def detect(
     order = np.argsort(-flux, kind="stable")[:max_stars]
     return Detections(xy[order], flux[order], snr[order], sig[order], streak[order].astype(bool),
                       sat[order].astype(bool), bg_med, noise, cand.n_rejected + int(n_bad))
+
+
+def _auto_saturation(img: np.ndarray) -> float:
+    """The image maximum if it looks like a clipping level (an ADC full scale shared by >= 2 pixels)."""
+    vmax = img.max()
+    if img.dtype.kind not in "ui" or np.count_nonzero(img == vmax) < 2:
+        return np.inf
+    full_scales = [(1 << bits) - 1 for bits in (8, 10, 12, 14, 16)]
+    top = np.iinfo(img.dtype).max
+    if int(vmax) in full_scales or int(vmax) >= 0.99 * top:
+        return float(vmax)
+    return np.inf
 
 
 def _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain,
@@ -200,7 +212,7 @@ def _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma
 class _Candidates:
     """Connected components mapped back to full resolution."""
 
-    def __init__(self, img, bg_full, bg_med, noise, stats, cents, b, streak_min_px, labels) -> None:
+    def __init__(self, img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels) -> None:
         self.img, self.bg_full, self.bg_med, self.noise = img, bg_full, bg_med, noise
         self.labels, self.b = labels, b
         h, w = img.shape
@@ -209,8 +221,17 @@ class _Candidates:
         x1 = np.minimum(x0 + stats[:, cv2.CC_STAT_WIDTH] * b, w)
         y1 = np.minimum(y0 + stats[:, cv2.CC_STAT_HEIGHT] * b, h)
         self.box = np.stack([x0, y0, x1, y1], axis=1)
-        length = np.hypot(x1 - x0, y1 - y0)
-        self.is_streak = length > streak_min_px * np.sqrt(2)
+        self.label_ids = label_ids
+        self.is_streak = np.zeros(len(stats), bool)
+        big = np.flatnonzero(np.maximum(x1 - x0, y1 - y0) > streak_min_px)
+        for i in big:  # elongated components (second moments of their pixels) are streaks
+            xs, ys = stats[i, cv2.CC_STAT_LEFT], stats[i, cv2.CC_STAT_TOP]
+            sub = labels[ys:ys + stats[i, cv2.CC_STAT_HEIGHT], xs:xs + stats[i, cv2.CC_STAT_WIDTH]]
+            yy, xx = np.nonzero(sub == label_ids[i])
+            if len(xx) < 3:
+                continue
+            lam = np.linalg.eigvalsh(np.cov(np.stack([xx, yy]).astype(float)) + 1.0 / 12.0 * np.eye(2))
+            self.is_streak[i] = (np.sqrt(12.0 * lam[1]) * b > streak_min_px) and lam[1] > 3.0 * lam[0]
         # full-resolution peak: the brightest pixel within b + 1 px of the component's centroid
         r = b + 1
         n = 2 * r + 1
@@ -229,7 +250,7 @@ class _Candidates:
         return self.bg_full[y, x].astype(float)
 
     def _keep(self, keep: np.ndarray) -> None:
-        for name in ("box", "is_streak", "peak", "peak_val"):
+        for name in ("box", "is_streak", "peak", "peak_val", "label_ids"):
             setattr(self, name, getattr(self, name)[keep])
 
     def reject_sharp(self, max_peak_fraction: float) -> None:
@@ -358,7 +379,9 @@ def _gauss_newton(win, p, sat, noise, gain, fit_sigma, iterations):
         pa[:, 4] = np.clip(pa[:, 4], 0.2, 8.0)
         p[active] = pa
         idx = np.flatnonzero(active)
-        done = np.all(np.abs(step[:, :2]) < 1e-4, axis=1)
+        done = np.all(np.abs(step[:, :2]) < 1e-4, axis=1) & (np.abs(step[:, 2]) < 1e-4 * pa[:, 2])
+        if fit_sigma:
+            done &= np.abs(step[:, 4]) < 1e-4
         active[idx[done]] = False
         if not active.any():
             break
@@ -376,8 +399,7 @@ def _streak_centroids(cand, gain):
         x0, y0, x1, y1 = cand.box[i]
         pad = 3
         xa, ya, xb, yb = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
-        lab_val = cand.labels[min(cand.peak[i, 1] // b, cand.labels.shape[0] - 1),
-                              min(cand.peak[i, 0] // b, cand.labels.shape[1] - 1)]
+        lab_val = cand.label_ids[i]
         lab = (cand.labels[ya // b:(yb + b - 1) // b, xa // b:(xb + b - 1) // b] == lab_val).astype(np.uint8)
         lab = cv2.dilate(lab, np.ones((3, 3), np.uint8), iterations=2)
         lab = np.kron(lab, np.ones((b, b), np.uint8))[: yb - ya, : xb - xa] if b > 1 else lab[: yb - ya, : xb - xa]
