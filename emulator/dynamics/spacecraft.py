@@ -265,6 +265,10 @@ class Spacecraft:
         """Rotor speeds relative to the bus (rad/s)."""
         return self.data.qvel[self._wheel_dof].copy()
 
+    def wheel_momenta(self) -> np.ndarray:
+        """Rotor momenta J * speed relative to the bus (N m s), what a wheel reports as momentum."""
+        return np.array([w.inertia_kg_m2 for w in self.config.wheels]) * self.wheel_speeds()
+
     def wheel_motor_torques(self) -> np.ndarray:
         """Motor torques applied over the last step (after limits), N m."""
         return self._motor.copy()

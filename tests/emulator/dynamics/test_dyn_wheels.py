@@ -36,6 +36,7 @@ def test_momentum_mode_is_speed_h_over_j():
     sc.set_wheel_mode(3, WheelMode.MOMENTUM, 0.03)
     sc.step_to(20 * 10**9)
     assert sc.wheel_speeds()[3] == pytest.approx(0.03 / 1.2e-3, abs=1e-3)
+    assert sc.wheel_momenta()[3] == pytest.approx(0.03, abs=2e-6)
 
 
 def test_speed_limit_stops_acceleration():
