@@ -125,7 +125,8 @@ class Dispersion:
                                 f"got {self.distribution!r}")
         if self.apply not in APPLY:
             raise CampaignError(f"dispersion {self.parameter!r}: apply must be one of {APPLY}, got {self.apply!r}")
-        if self.distribution == "normal" and not (math.isfinite(self.std) and self.std >= 0 and math.isfinite(self.mean)):
+        finite_normal = math.isfinite(self.std) and self.std >= 0 and math.isfinite(self.mean)
+        if self.distribution == "normal" and not finite_normal:
             raise CampaignError(f"dispersion {self.parameter!r}: normal needs finite mean and std >= 0, "
                                 f"got mean={self.mean!r}, std={self.std!r}")
         if self.distribution == "uniform" and not (math.isfinite(self.low) and math.isfinite(self.high)

@@ -32,8 +32,10 @@ from scipy.spatial.transform import Rotation
 
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, nanoseconds
 
-__all__ = ["METRICS", "FrameRecord", "MetricSettings", "QuaternionFeedback", "RunResult", "RunSpec", "fly",
-           "run_one", "summarize"]
+__all__ = ["DETUMBLE_RATE_DEG_S", "METRICS", "FrameRecord", "MetricSettings", "QuaternionFeedback", "RunResult",
+           "RunSpec", "controller_for", "fly", "run_one", "summarize"]
+
+DETUMBLE_RATE_DEG_S = 0.02  # the reference OBC's detumble threshold
 
 METRICS = (
     "acquisition_time_s",
@@ -141,8 +143,9 @@ class QuaternionFeedback:
         """``body_from_icrf`` and the body rate from a tracker output, via the nominal mounting."""
         return self.body_from_sensor * sensor_from_icrf, self.body_from_sensor.apply(np.asarray(rate_sensor_rad_s))
 
-    def body_torque(self, body_from_icrf: Rotation, rate_body_rad_s, target: Rotation) -> np.ndarray:
-        e = (body_from_icrf * target.inv()).as_rotvec()
+    def body_torque(self, body_from_icrf: Rotation, rate_body_rad_s, target: Rotation | None) -> np.ndarray:
+        """Body torque (N m); ``target=None`` damps the rate (detumble)."""
+        e = np.zeros(3) if target is None else (body_from_icrf * target.inv()).as_rotvec()
         w_cmd = self.omega_n / (2.0 * self.zeta) * e
         norm = float(np.linalg.norm(w_cmd))
         if norm > self.max_rate:
@@ -186,15 +189,18 @@ def _target_of(params: dict) -> Rotation | None:
 def fly(sim, controller: QuaternionFeedback | None) -> list[FrameRecord]:
     """Run a :class:`emulator.loop.Simulation` to its end; closed loop if a controller is given.
 
-    Timeline events handled in process: ``attitude_command`` (``target_xyzw``: the new
-    ``body_from_icrf`` target) and ``tracker_reboot``; link events need links and are ignored.
-    A ``flight_computer.target_xyzw`` is the initial target; without one the controller holds
-    the first valid attitude it measures.
+    The scenario's ``flight_computer.controller`` picks the target as the reference OBC does:
+    ``slew`` (with ``target_xyzw``, a ``body_from_icrf`` quaternion) slews there; ``hold`` holds
+    the first attitude measured; ``detumble`` damps the rate until it is below
+    ``DETUMBLE_RATE_DEG_S`` and then holds where it stopped. Timeline events handled in process:
+    ``attitude_command`` (``target_xyzw``: a new target) and ``tracker_reboot``; events that act
+    on links or bytes have no meaning without links and are ignored.
     """
     scenario = sim.scenario
+    fc = scenario.flight_computer
     target = None
-    if scenario.flight_computer.target_xyzw is not None:
-        target = Rotation.from_quat(scenario.flight_computer.target_xyzw)
+    if fc.controller == "slew" and fc.target_xyzw is not None:
+        target = Rotation.from_quat(fc.target_xyzw)
     events = list(scenario.timeline)
     latency_ns = nanoseconds(scenario.tracker.latency_s)
     n_wheels = len(sim.spacecraft.config.wheels)
@@ -214,7 +220,8 @@ def fly(sim, controller: QuaternionFeedback | None) -> list[FrameRecord]:
             command = np.zeros(n_wheels)
             if out.valid:
                 body_est, rate_est = controller.estimate(out.sensor_from_icrf, out.rate_rad_s)
-                if target is None:
+                if target is None and (fc.controller != "detumble"
+                                       or math.degrees(np.linalg.norm(rate_est)) < DETUMBLE_RATE_DEG_S):
                     target = body_est
                 command = controller.wheel_torques(controller.body_torque(body_est, rate_est, target))
             t_apply = truth.t_ns + latency_ns
@@ -250,7 +257,7 @@ def summarize(records: list[FrameRecord], settings: MetricSettings, closed_loop:
     err = np.array([r.error_arcsec for r in records])
     pointing = np.array([r.pointing_error_arcsec for r in records])
     modes = [r.mode for r in records]
-    losses = sum(1 for a, b in zip(modes, modes[1:]) if a == "TRACKING" and b != "TRACKING")
+    losses = sum(1 for a, b in zip(modes[:-1], modes[1:], strict=True) if a == "TRACKING" and b != "TRACKING")
     good_err = err[valid & np.isfinite(err)]
     if closed_loop:
         ok = np.isfinite(pointing) & (pointing <= settings.settle_deg * 3600.0)
