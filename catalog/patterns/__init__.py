@@ -16,6 +16,7 @@ from catalog.patterns.pairs import (
     build_pair_database,
     load_pair_database,
 )
+from catalog.patterns.triangle import TrianglePairs, build_triangle_pairs
 
 __all__ = [
     "PAIR_DB_VERSION",
@@ -25,8 +26,10 @@ __all__ = [
     "load_pair_database",
     "NeighbourTable",
     "RadialDatabase",
+    "TrianglePairs",
     "build_angular_database",
     "build_neighbour_table",
+    "build_triangle_pairs",
     "build_radial_database",
     "catalog_digest",
     "tangent_basis",

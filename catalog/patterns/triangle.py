@@ -17,11 +17,11 @@ from scipy.spatial import cKDTree
 from catalog.patterns.lpt import _cached
 from catalog.star_table import StarCatalog
 
-__all__ = ["PairDatabase", "build_pair_database"]
+__all__ = ["TrianglePairs", "build_triangle_pairs"]
 
 
 @dataclass(frozen=True, eq=False)
-class PairDatabase:
+class TrianglePairs:
     """Pairs (``first[i]`` < ``second[i]``, catalogue rows) sorted by ``separation_rad``."""
 
     separation_rad: np.ndarray
@@ -39,7 +39,7 @@ class PairDatabase:
         return np.concatenate([a, b]), np.concatenate([b, a])
 
 
-def build_pair_database(catalog: StarCatalog, max_separation_deg: float, cache=None) -> PairDatabase:
+def build_triangle_pairs(catalog: StarCatalog, max_separation_deg: float, cache=None) -> TrianglePairs:
     """All pairs of ``catalog`` closer than ``max_separation_deg``, sorted by separation."""
     if not (np.isfinite(max_separation_deg) and 0.0 < max_separation_deg < 90.0):
         raise ValueError(f"max_separation_deg must be in (0, 90) deg, got {max_separation_deg}")
@@ -59,5 +59,5 @@ def build_pair_database(catalog: StarCatalog, max_separation_deg: float, cache=N
         return {"separation_rad": sep[keep][order], "first": pairs[keep, 0][order].astype(np.int32),
                 "second": pairs[keep, 1][order].astype(np.int32)}
 
-    arrays = _cached("star-pairs", catalog, {"max_separation_deg": float(max_separation_deg)}, build, cache)
-    return PairDatabase(arrays["separation_rad"], arrays["first"], arrays["second"], limit)
+    arrays = _cached("triangle-pairs", catalog, {"max_separation_deg": float(max_separation_deg)}, build, cache)
+    return TrianglePairs(arrays["separation_rad"], arrays["first"], arrays["second"], limit)

@@ -3,7 +3,7 @@
 1. Take the ``n_brightest`` [8] brightest observed stars; try up to ``max_triplets`` [56] of
    their triplets in order of brightness (the triplet of the three brightest first).
 2. For each side, every catalogue pair whose separation is within ``tolerance`` of the observed
-   one (``catalog.patterns.triangle.PairDatabase``). ``tolerance_px`` [None] is derived from the
+   one (``catalog.patterns.triangle.TrianglePairs``). ``tolerance_px`` [None] is derived from the
    noise: ``3 * sqrt(2) * noise_px`` px plus ``0.5`` px, i.e. 3 sigma of the difference of two
    noisy centroids, floored for quantisation.
 3. Join the three pair lists into catalogue triangles (a, b, c) with a-b, a-c, b-c matching
@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from catalog import StarCatalog
-from catalog.patterns.triangle import PairDatabase, build_pair_database
+from catalog.patterns.triangle import TrianglePairs, build_triangle_pairs
 from emulator.attitude import solve_wahba
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
@@ -70,7 +70,7 @@ class TriangleIdentifier:
         self.n_brightest, self.require_unique = int(n_brightest), bool(require_unique)
         self.min_confirm, self.max_triplets = int(min_confirm), int(max_triplets)
         self.min_matches = 3
-        self.pairs: PairDatabase = build_pair_database(
+        self.pairs: TrianglePairs = build_triangle_pairs(
             catalog, 2 * np.degrees(camera.half_diagonal_rad), cache=cache)
         self.unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
         self.verifier = make_verifier(catalog, camera, verify, verify_options)
