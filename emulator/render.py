@@ -288,7 +288,7 @@ class Renderer:
             if limb:
                 ang = ang - view.radius_rad
             scale = bodies.sunlit_fraction if view is bodies.sun else 1.0
-            coarse += scale * level * (s.glare_reference_rad / np.maximum(ang, np.deg2rad(0.5))) ** 3
+            coarse += scale * level * (s.glare_reference_rad / np.maximum(ang, np.deg2rad(10.0))) ** 3
         light = cv2.resize(coarse.reshape(17, 17).astype(np.float32), (cam.width, cam.height),
                            interpolation=cv2.INTER_LINEAR)
         for view, mag in ((bodies.earth, s.earth_disc_mag_arcsec2), (bodies.moon, s.moon_disc_mag_arcsec2)):

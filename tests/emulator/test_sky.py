@@ -8,8 +8,14 @@ from scipy.spatial.transform import Rotation
 
 from emulator.camera import Camera
 from emulator.sky import (
-    SPEED_OF_LIGHT_M_S, BodyEnvironment, Exclusion, Sky, aberrate, bright_body_check,
-    earth_velocity_icrf_m_s, occluded,
+    SPEED_OF_LIGHT_M_S,
+    BodyEnvironment,
+    Exclusion,
+    Sky,
+    aberrate,
+    bright_body_check,
+    earth_velocity_icrf_m_s,
+    occluded,
 )
 
 
@@ -56,9 +62,10 @@ def test_aberration_in_stars_in_view_shifts_pixels(sky):
 
 
 def test_earth_velocity_against_jpl_de421():
-    from skyfield.api import load_file
-    import skyfield_data
     from pathlib import Path
+
+    import skyfield_data
+    from skyfield.api import load_file
 
     eph = load_file(str(Path(skyfield_data.__file__).parent / "data" / "de421.bsp"))
     from skyfield.api import load as sf_load

@@ -1,0 +1,223 @@
+"""Renderer: each physical effect is checked against its own analytic expectation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from emulator.camera import Camera
+from emulator.detect import detect
+from emulator.render import Renderer, SensorModel, pixel_psf
+from emulator.sky import BodyEnvironment, Exclusion, StarsInView, bright_body_check
+
+QUIET = dict(read_noise_e=0.0, dark_current_e_s=0.0, dsnu_e=0.0, prnu=0.0, hot_pixel_fraction=0.0,
+             dead_pixel_fraction=0.0, cosmic_ray_rate_per_cm2_s=0.0, sky_background_mag_arcsec2=None)
+
+
+def _stars(cam: Camera, xy, mag) -> StarsInView:
+    xy = np.atleast_2d(np.asarray(xy, float))
+    return StarsInView(np.arange(len(xy)), cam.unproject(xy), np.asarray(mag, float), xy)
+
+
+def _renderer(cam=None, seed=1, **kw) -> Renderer:
+    cam = cam or Camera.preset("paper")
+    return Renderer(cam, SensorModel.preset("paper", **kw), seed=seed)
+
+
+def test_pixel_psf_is_normalised_and_centred():
+    win = pixel_psf(np.array([10.3]), np.array([9.8]), 1.2, 1.2, 0, 0, 21, 21)
+    assert win.sum() == pytest.approx(1.0, abs=1e-6)
+    yy, xx = np.mgrid[0:21, 0:21]
+    assert (win * xx).sum() == pytest.approx(10.3, abs=1e-6)
+    assert (win * yy).sum() == pytest.approx(9.8, abs=1e-6)
+
+
+def test_photometry_matches_the_zero_point_formula():
+    s = SensorModel.preset("paper")
+    area = np.pi * (s.aperture_diameter_m / 2) ** 2
+    assert s.electrons_per_s(0.0) == pytest.approx(s.zero_point * area * s.qe * s.transmission)
+    assert s.electrons_per_s(5.0) / s.electrons_per_s(0.0) == pytest.approx(0.01)
+
+
+def test_photo_electrons_scale_with_exposure(rng):
+    r = _renderer(**QUIET, gain_e_per_adu=1.0, adc_bits=16, full_well_e=1e6)
+    cam = r.camera
+    st = _stars(cam, [[300.2, 400.7]], [5.0])
+    sums = []
+    for t in (0.05, 0.2):
+        img = r.render(st, rng=rng, exposure_s=t).image.astype(float)
+        sums.append(img[390:412, 290:312].sum() - 22 * 22 * (r.sensor.bias_adu + 0.0))
+    expected = r.sensor.electrons_per_s(5.0) * np.array([0.05, 0.2])
+    np.testing.assert_allclose(sums, expected, rtol=0.03)
+    assert sums[1] / sums[0] == pytest.approx(4.0, rel=0.03)
+
+
+def test_doubled_read_noise_doubles_background_sigma(rng):
+    sig = []
+    for read in (8.0, 16.0):
+        r = _renderer(**{**QUIET, "read_noise_e": read}, gain_e_per_adu=1.0)
+        img = r.render(_stars(r.camera, [[500, 500]], [20.0]), rng=rng).image.astype(float)
+        sig.append(img[:200].std())
+    assert sig[0] == pytest.approx(8.0, rel=0.02)
+    assert sig[1] / sig[0] == pytest.approx(2.0, rel=0.02)
+
+
+def test_dark_current_adds_mean_and_shot_noise(rng):
+    r = _renderer(**{**QUIET, "dark_current_e_s": 2000.0}, gain_e_per_adu=1.0, adc_bits=16)
+    img = r.render(_stars(r.camera, [[500, 500]], [20.0]), rng=rng, exposure_s=0.5).image.astype(float)
+    assert img[:200].mean() - r.sensor.bias_adu == pytest.approx(1000.0, rel=0.01)
+    assert img[:200].var() == pytest.approx(1000.0 + 1 / 12, rel=0.03)
+
+
+def test_noise_is_fresh_every_frame_and_deterministic():
+    r = _renderer(**{**QUIET, "read_noise_e": 10.0})
+    st = _stars(r.camera, [[500, 500]], [4.0])
+    a = r.render(st, rng=np.random.default_rng(3)).image.astype(float)
+    b = r.render(st, rng=np.random.default_rng(3)).image.astype(float)
+    c = r.render(st, rng=np.random.default_rng(4)).image.astype(float)
+    assert np.array_equal(a, b)
+    assert abs(np.corrcoef(a[:300].ravel(), c[:300].ravel())[0, 1]) < 0.01
+    # and the Gaussian field has Gaussian tails (5 sigma rate ~ 5.7e-7, not truncated)
+    z = (a[:400] - a[:400].mean()) / a[:400].std()
+    assert 0.0015 < np.mean(np.abs(z) > 3) < 0.0035
+
+
+def test_prnu_multiplies_the_signal(rng):
+    flat = dict(QUIET, sky_background_mag_arcsec2=15.0)
+    r0 = _renderer(**flat, gain_e_per_adu=1.0, adc_bits=16, full_well_e=1e6)
+    r1 = _renderer(**{**flat, "prnu": 0.05}, gain_e_per_adu=1.0, adc_bits=16, full_well_e=1e6)
+    st = _stars(r0.camera, [[500, 500]], [25.0])
+    i0 = r0.render(st, rng=rng).image[:300].astype(float)
+    i1 = r1.render(st, rng=rng).image[:300].astype(float)
+    mean = i0.mean() - r0.sensor.bias_adu
+    assert i0.var() == pytest.approx(mean, rel=0.05)  # shot noise only
+    assert i1.var() == pytest.approx(mean + (0.05 * mean) ** 2, rel=0.05)
+
+
+def test_hot_and_dead_pixels_are_fixed_by_the_seed(rng):
+    kw = dict(QUIET, hot_pixel_fraction=1e-4, dead_pixel_fraction=1e-4, sky_background_mag_arcsec2=15.0)
+    r = _renderer(**kw, gain_e_per_adu=1.0, adc_bits=16, full_well_e=1e6)
+    img = r.render(_stars(r.camera, [[500, 500]], [25.0]), rng=rng).image.ravel().astype(float)
+    base = np.median(img)
+    assert np.all(img[r.hot_pixels] > base + 0.5 * r.sensor.hot_pixel_dark_e_s * r.sensor.exposure_s)
+    assert np.all(img[r.dead_pixels] <= r.sensor.bias_adu + 1)
+    again = _renderer(**kw, gain_e_per_adu=1.0, adc_bits=16, full_well_e=1e6)
+    assert np.array_equal(again.hot_pixels, r.hot_pixels)
+
+
+def test_full_well_clips_without_blooming(rng):
+    r = _renderer(**QUIET, gain_e_per_adu=1.0, adc_bits=16, full_well_e=20_000.0)
+    img = r.render(_stars(r.camera, [[500.0, 500.0]], [-1.0]), rng=rng).image.astype(float)
+    sat = r.sensor.bias_adu + 20_000.0
+    assert img.max() == np.floor(sat + 0.5)
+    assert np.count_nonzero(img == img.max()) >= 9  # flat top
+    assert img[500, 520] < r.sensor.bias_adu + 5  # charge does not spill along the column
+
+
+def test_adc_quantises_and_clips(rng):
+    r = _renderer(**QUIET, gain_e_per_adu=1.0, adc_bits=10, full_well_e=1e6)
+    img = r.render(_stars(r.camera, [[500.0, 500.0]], [0.0]), rng=rng).image
+    assert img.dtype == np.uint16 and img.max() == 1023
+
+
+def test_smear_streak_length_and_mid_exposure_centroid(rng):
+    """1 deg/s on the paper sensor over 0.1 s: an 8.5 px streak whose centroid is the mid-exposure truth."""
+    r = _renderer(**{**QUIET, "read_noise_e": 10.0}, gain_e_per_adu=1.0, adc_bits=16, full_well_e=1e6)
+    cam = r.camera
+    rate = np.array([0.0, np.deg2rad(1.0), 0.0])  # about sensor y: stars move along x
+    errs = []
+    for x0 in (300.3, 600.7, 420.5):
+        res = r.render(_stars(cam, [[x0, 480.2]], [2.0]), rng=rng, rate_sensor_rad_s=rate, exposure_s=0.1)
+        d = detect(res.image, gain_e_per_adu=1.0)
+        assert d.streak[0]
+        errs.append(np.hypot(*(d.xy[0] - res.truth.xy[0])))
+        row = res.image[480].astype(float) - r.sensor.bias_adu
+        lit = np.flatnonzero(row > 0.3 * row.max())
+        assert np.ptp(lit) + 1 == pytest.approx(cam.focal_length_px * np.deg2rad(0.1), abs=1.5)
+    assert max(errs) < 0.05
+
+
+def test_rolling_shutter_shifts_stars_by_row_time(rng):
+    line_s = 20e-6
+    r = _renderer(**QUIET, rolling_shutter_line_s=line_s)
+    cam = r.camera
+    rate = np.array([0.0, np.deg2rad(2.0), 0.0])
+    st = _stars(cam, [[500.0, 100.0], [500.0, 900.0]], [5.0, 5.0])
+    res = r.render(st, rng=rng, rate_sensor_rad_s=rate)
+    # the star at row y is imaged (y - cy) * line_s after mid-frame and has moved -rate * t * f in x
+    dt = (np.array([100.0, 900.0]) - cam.cy) * line_s
+    np.testing.assert_allclose(res.truth.xy[:, 0] - 500.0, -np.deg2rad(2.0) * dt * cam.focal_length_px, rtol=0.02)
+
+
+def test_cosmic_rays_arrive_at_the_configured_rate():
+    r = _renderer(**{**QUIET, "cosmic_ray_rate_per_cm2_s": 500.0})
+    area = 1024 * 1024 * (5.5e-4) ** 2
+    st = _stars(r.camera, [[500, 500]], [20.0])
+    n = [len(r.render(st, rng=np.random.default_rng(i)).cosmic_ray_xy) for i in range(20)]
+    assert np.mean(n) == pytest.approx(500.0 * area * 0.1, rel=0.15)
+
+
+def _env_at(angle_deg, **kw):
+    a = np.deg2rad(angle_deg)
+    return BodyEnvironment(np.array([np.sin(a), 0, np.cos(a)]), np.array([0, -1.0, 0]), np.array([0, 0, -1.0]),
+                           4.65e-3, 4.5e-3, 1.2, **kw)
+
+
+def test_sun_in_exclusion_washes_out_and_near_sun_glare_has_a_gradient(rng):
+    from scipy.spatial.transform import Rotation
+
+    r = _renderer(**QUIET)
+    cam, st = r.camera, _stars(r.camera, [[500, 500]], [20.0])
+    excl = Exclusion(sun_rad=np.deg2rad(40))
+    blind = bright_body_check(Rotation.identity(), cam, _env_at(20), excl)
+    out = r.render(st, rng=rng, bodies=blind)
+    assert out.washed_out and np.median(out.image) >= 0.95 * r.sensor.adc_max
+    near = bright_body_check(Rotation.identity(), cam, _env_at(50), excl)
+    img = r.render(st, rng=rng, bodies=near).image.astype(float)
+    left, right = img[:, :100].mean(), img[:, -100:].mean()
+    assert right > left + 1.0  # brighter on the side toward the Sun (+x)
+
+
+def test_moon_disc_in_view_is_bright(rng):
+    from scipy.spatial.transform import Rotation
+
+    r = _renderer(**QUIET)
+    cam = r.camera
+    moon = cam.unproject([[700.0, 300.0]])[0]
+    env = BodyEnvironment(np.array([-1.0, 0, 0]), moon, np.array([0, 0, -1.0]), 4.65e-3, np.deg2rad(1.0), 0.5)
+    st = bright_body_check(Rotation.identity(), cam, env, Exclusion(moon_limb_rad=0.0))
+    img = r.render(_stars(cam, [[100, 100]], [20.0]), rng=rng, bodies=st).image.astype(float)
+    radius_px = cam.focal_length_px * np.deg2rad(1.0)
+    assert img[300, 700] > img[300, int(700 + 2 * radius_px)] + 100
+    assert img[300, int(700 + 0.8 * radius_px)] > img[300, int(700 + 1.2 * radius_px)] + 100
+
+
+@pytest.mark.parametrize("kw, word", [
+    (dict(exposure_s=0.0), "exposure_s"), (dict(exposure_s=-1.0), "exposure_s"),
+    (dict(psf_sigma_px=0.2), "psf_sigma_px"), (dict(qe=1.5), "qe"), (dict(adc_bits=20), "adc_bits"),
+])
+def test_bad_sensor_raises(kw, word):
+    with pytest.raises(ValueError, match=word):
+        SensorModel.preset("paper", **kw)
+
+
+def test_bad_render_input_raises(rng):
+    r = _renderer()
+    st = _stars(r.camera, [[500, 500]], [5.0])
+    with pytest.raises(ValueError, match=r"exposure_s must be in \(0"):
+        r.render(st, rng=rng, exposure_s=0.0)
+    with pytest.raises(ValueError, match="rng"):
+        r.render(st, rng=3)
+    with pytest.raises(ValueError, match="rate_sensor_rad_s"):
+        r.render(st, rng=rng, rate_sensor_rad_s=np.array([np.nan, 0, 0]))
+
+
+@pytest.mark.parametrize("name", ["paper", "sagitta", "st16rt2"])
+def test_presets_render_detectable_stars(name, rng):
+    cam = Camera.preset(name)
+    r = Renderer(cam, SensorModel.preset(name), seed=2)
+    xy = [[200.3, 300.6], [600.1, 500.9], [400.8, 150.2]]
+    res = r.render(_stars(cam, xy, [4.0, 4.5, 5.0]), rng=rng)
+    d = detect(res.image, gain_e_per_adu=r.sensor.gain_e_per_adu)
+    for p in xy:
+        assert np.min(np.hypot(*(d.xy - p).T)) < 0.3
