@@ -1,0 +1,296 @@
+"""A session: a scenario's simulation, its links, its flight computer, one paced run.
+
+:func:`run_session` is what ``stemu run`` / ``stemu demo`` call. It opens every link of the
+scenario (printing each before the first frame), builds the device endpoints (the tracker on
+the ``tracker`` link; reaction wheels on ``wheels`` — all of them multi-drop on one port — or
+on ``wheel0``, ``wheel1``, ... one port each), starts the reference flight computer as a
+separate process if the scenario asks for it, runs :class:`~firmware_bridge.closed_loop.ClosedLoop`
+with the chosen pacer and returns a :class:`SessionSummary`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime
+
+import numpy as np
+
+from emulator.frames import xyzw_from_rotation
+
+from .closed_loop import ClosedLoop, LoopSummary
+from .endpoints import EmulatedWheel, TrackerEndpoint, WheelEndpoint
+from .errors import BridgeError, UrlError
+from .link import Link
+from .pacing import LockstepPacer, RealTimePacer
+from .registry import open_link
+from .spy_link import ByteListener, SpyLink
+
+__all__ = ["SessionSummary", "cli_demo", "cli_devices", "cli_run", "run_session"]
+
+log = logging.getLogger("firmware_bridge")
+
+PACINGS = ("realtime", "lockstep")
+WHEEL_ADDRESS_STEP = 1
+
+
+@dataclass
+class SessionSummary:
+    scenario: str
+    pacing: str
+    links: dict[str, str] = field(default_factory=dict)
+    loop: LoopSummary = field(default_factory=LoopSummary)
+    obc_returncode: int | None = None
+    final_pointing_error_arcsec: float | None = None
+
+    @property
+    def frames(self) -> int:
+        return self.loop.frames
+
+    @property
+    def valid(self) -> int:
+        return self.loop.valid
+
+    def lines(self) -> list[str]:
+        out = [f"scenario {self.scenario} ({self.pacing})"] + self.loop.lines()
+        if self.final_pointing_error_arcsec is not None:
+            out.append(f"final pointing error (truth vs target): {self.final_pointing_error_arcsec:.1f} arcsec")
+        if self.obc_returncode is not None:
+            out.append(f"reference flight computer exit code {self.obc_returncode}")
+        return out
+
+
+def _unix_us(epoch_utc: str) -> int:
+    dt = datetime.fromisoformat(epoch_utc.replace("Z", "+00:00"))
+    return int(round(dt.timestamp() * 1e6))
+
+
+def _tracker_device(scenario):
+    if scenario.tracker.device == "sagitta":
+        from protocol.sagitta_device import SagittaDevice
+
+        return SagittaDevice(epoch_unix_us=_unix_us(scenario.epoch_utc))
+    from protocol.st16_device import ST16Device
+
+    return ST16Device()
+
+
+def _wheel_links(links: dict[str, Link], n_wheels: int) -> list[tuple[str, list[int]]]:
+    """(link name, wheel indices) pairs: ``wheels`` carries all, ``wheelK`` carries wheel K."""
+    out: list[tuple[str, list[int]]] = []
+    if "wheels" in links:
+        out.append(("wheels", list(range(n_wheels))))
+    for k in range(n_wheels):
+        if f"wheel{k}" in links:
+            out.append((f"wheel{k}", [k]))
+    covered = sorted(i for _, idx in out for i in idx)
+    if out and covered != list(range(n_wheels)):
+        raise UrlError(f"wheel links must cover each of the {n_wheels} wheels exactly once "
+                       "(one 'wheels' link, or 'wheel0'..'wheelN'), got " + ", ".join(n for n, _ in out))
+    return out
+
+
+def far_end_url(link: Link) -> str:
+    """What a flight-computer process opens to reach ``link`` (pty slave, socket:// URL)."""
+    inner = getattr(link, "inner", link)
+    if inner.scheme == "pty":
+        return inner.device_path
+    if inner.scheme == "tcp":
+        return f"socket://127.0.0.1:{inner.port}"
+    raise BridgeError(f"the reference flight computer runs in its own process and cannot reach a "
+                      f"{inner.scheme}:// link; use pty:// or tcp://", link=link.name)
+
+
+def obc_config(sim, addresses: list[int], profile: str, scenario) -> dict:
+    sc = sim.spacecraft
+    wheels = sc.config.wheels
+    fc = scenario.flight_computer
+    mode = {"hold": "hold", "slew": "slew", "detumble": "detumble"}.get(fc.controller, "hold")
+    return {
+        "inertia_kg_m2": np.asarray(sc.inertia_body()).tolist(),
+        "wheel_axes_body": [list(w.axis_body) for w in wheels],
+        "wheel_addresses": addresses,
+        "wheel_profile": profile,
+        "wheel_inertia_kg_m2": wheels[0].inertia_kg_m2 if wheels else 1e-3,
+        "wheel_max_torque_nm": wheels[0].max_torque_nm if wheels else 0.0,
+        "body_from_sensor_xyzw": xyzw_from_rotation(sc.body_from_sensor(scenario.tracker.sensor)).tolist(),
+        "target_xyzw": list(fc.target_xyzw) if fc.target_xyzw is not None else None,
+        "mode": "slew" if mode == "slew" and fc.target_xyzw is not None else mode,
+    }
+
+
+def _spawn_obc(tracker_url: str, wheel_urls: list[str], config: dict, stderr) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "firmware_bridge.reference_obc", "--tracker", tracker_url]
+    for url in wheel_urls:
+        cmd += ["--wheels", url]
+    cmd += ["--config", json.dumps(config)]
+    env = dict(os.environ)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return subprocess.Popen(cmd, stderr=stderr, stdout=subprocess.DEVNULL, env=env)
+
+
+def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lockstep", *,
+                duration_s: float | None = None, obc: str | None = None, wheel_profile: str = "rw4-12",
+                listeners: list[ByteListener] | None = None,
+                on_frame: Callable[[object, int], None] | None = None,
+                reply_timeout_s: float | None = None, obc_stderr=None, obc_overrides: dict | None = None,
+                print_links: Callable[[str], None] | None = print) -> SessionSummary:
+    """Run ``scenario`` against its flight computer; ``links`` overrides the scenario's URLs."""
+    from emulator.loop import Simulation
+
+    if pacing not in PACINGS:
+        raise ValueError(f"pacing must be one of {PACINGS}, got {pacing!r}")
+    if duration_s is not None:
+        scenario = dataclasses.replace(scenario, duration_s=duration_s)
+    urls = {**scenario.links, **(links or {})}
+    kind = obc or scenario.flight_computer.kind
+    sim = Simulation(scenario)
+    opened: dict[str, Link] = {}
+    proc: subprocess.Popen | None = None
+    summary = SessionSummary(scenario.name, pacing)
+    try:
+        for name, url in urls.items():
+            link = open_link(url, name=name)
+            opened[name] = SpyLink(link, listeners, sim_time_ns=lambda: sim.spacecraft.t_ns) if listeners else link
+        tracker = None
+        if "tracker" in opened:
+            tracker = TrackerEndpoint("tracker", opened["tracker"], _tracker_device(scenario))
+        from protocol.wheel import profile as wheel_profile_of
+        from protocol.wheel_device import WheelDevice
+
+        prof = wheel_profile_of(wheel_profile)
+        n_wheels = len(sim.spacecraft.config.wheels)
+        endpoints, addresses, wheel_urls = [], [], []
+        for name, indices in _wheel_links(opened, n_wheels):
+            wheels = []
+            for k in indices:
+                address = prof.default_address + k * WHEEL_ADDRESS_STEP
+                wheels.append(EmulatedWheel(WheelDevice(wheel_profile, address), sim.spacecraft, k))
+                addresses.append(address)
+            endpoints.append(WheelEndpoint(name, opened[name], wheels))
+        for name, link in opened.items():
+            summary.links[name] = link.description
+            if print_links is not None:
+                device = scenario.tracker.device if name == "tracker" else wheel_profile
+                print_links(f"{name:8s} {device:8s} {link.url} -> {link.description}")
+        if kind == "reference":
+            if tracker is None or not endpoints:
+                raise BridgeError("the reference flight computer needs a 'tracker' link and wheel links")
+            if scenario.tracker.device != "sagitta":
+                raise BridgeError("the reference flight computer speaks Sagitta; set tracker.device = 'sagitta'")
+            addresses_sorted = sorted(addresses)
+            for ep in endpoints:
+                wheel_urls += [far_end_url(ep.link)] * (len(ep.wheels) if len(endpoints) > 1 else 1)
+            cfg = obc_config(sim, addresses_sorted, wheel_profile, scenario)
+            cfg.update(obc_overrides or {})
+            proc = _spawn_obc(far_end_url(tracker.link), wheel_urls, cfg, obc_stderr)
+        timeout = reply_timeout_s or scenario.flight_computer.reply_timeout_s
+        pacer = LockstepPacer(timeout) if pacing == "lockstep" else RealTimePacer()
+        reply = None if kind != "none" else "none"
+        loop = ClosedLoop(sim, tracker, endpoints, pacer, reply=reply, on_frame=on_frame)
+        summary.loop = loop.run()
+        target = scenario.flight_computer.target_xyzw
+        if target is not None:
+            from scipy.spatial.transform import Rotation
+
+            err = sim.spacecraft.attitude() * Rotation.from_quat(target).inv()
+            summary.final_pointing_error_arcsec = float(err.magnitude() * 180 / math.pi * 3600)
+    finally:
+        if proc is not None:
+            proc.terminate()
+            try:
+                summary.obc_returncode = proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                summary.obc_returncode = proc.wait()
+        for link in opened.values():
+            link.close()
+    return summary
+
+
+def _setup_logging() -> None:
+    if not log.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("stemu: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+
+
+def _parse_links(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, url = item.partition("=")
+        if not sep or not name or not url:
+            raise UrlError(f"--link must be NAME=URL (e.g. tracker=pty:///tmp/stemu/sagitta), got {item!r}")
+        out[name] = url
+    return out
+
+
+def _load(name_or_path: str):
+    from pathlib import Path
+
+    from emulator.scenario import load_scenario
+
+    path = Path(name_or_path)
+    if not path.exists():
+        shipped = Path(__file__).resolve().parent.parent / "scenarios" / f"{name_or_path}.toml"
+        if shipped.exists():
+            path = shipped
+    return load_scenario(path)
+
+
+def cli_run(args) -> int:
+    _setup_logging()
+    scenario = _load(args.scenario)
+    pacing = args.pacing or ("lockstep" if (args.obc or scenario.flight_computer.kind) == "reference"
+                             else "realtime")
+    summary = run_session(scenario, _parse_links(args.link), pacing, duration_s=args.duration, obc=args.obc)
+    for line in summary.lines():
+        print(line)
+    return 1 if summary.loop.timed_out else 0
+
+
+def cli_demo(args) -> int:
+    _setup_logging()
+    from emulator.scenario import scenario_from_dict
+
+    try:
+        scenario = _load("slew")
+    except Exception:  # noqa: BLE001 - fall back to the built-in demo if no shipped file
+        scenario = scenario_from_dict(DEMO_SCENARIO, source="<built-in demo>")
+    summary = run_session(scenario, None, "lockstep", duration_s=getattr(args, "duration", None))
+    for line in summary.lines():
+        print(line)
+    return 1 if summary.loop.timed_out else 0
+
+
+def cli_devices(args) -> int:
+    from pathlib import Path
+
+    base = Path("/tmp/stemu")
+    if not base.is_dir():
+        print("no stable device links (/tmp/stemu does not exist)")
+        return 0
+    for entry in sorted(base.iterdir()):
+        target = os.readlink(entry) if entry.is_symlink() else "(not a symlink)"
+        alive = os.path.exists(entry)
+        print(f"{entry} -> {target}{'' if alive else ' (stale)'}")
+    return 0
+
+
+DEMO_SCENARIO = {
+    "name": "demo-slew",
+    "seed": 7,
+    "duration_s": 60.0,
+    "links": {"tracker": "pty://", "wheels": "pty://"},
+    "flight_computer": {"kind": "reference", "controller": "slew",
+                        "target_xyzw": [0.0, 0.0, math.sin(math.radians(15)), math.cos(math.radians(15))]},
+}
