@@ -7,7 +7,8 @@
    thresholded at ``threshold_sigma`` times the binned noise, labelled with OpenCV's
    ``connectedComponentsWithStats``.
 3. Rejection: single-pixel events (hot pixels, short cosmic-ray hits) whose peak holds more
-   than ``max_peak_fraction`` of the 3x3 flux, and fits narrower than ``min_sigma_px``.
+   than ``max_peak_fraction`` of the 3x3 flux, fits narrower than ``min_sigma_px`` and
+   extended blobs (clouds, glow) wider than ``max_sigma_px``.
 4. Centroids: point sources by a weighted least-squares fit (Gauss–Newton, batched over all stars)
    of a pixel-integrated Gaussian plus a flat background, weights ``1 / (noise^2 + signal /
    gain)`` — the maximum-likelihood estimate for shot plus read noise, which reaches the
@@ -108,6 +109,7 @@ def detect(
     gain_e_per_adu: float = 1.0,
     max_peak_fraction: float = 0.6,
     min_sigma_px: float = 0.35,
+    max_sigma_px: float = 3.0,
     streak_min_px: float = 8.0,
     saturation_adu: float | None = None,
     iterations: int = 20,
@@ -123,6 +125,7 @@ def detect(
         gain_e_per_adu: for the shot-noise weights and SNR (1.0 if unknown).
         max_peak_fraction: reject candidates whose peak pixel holds more of the 3x3 flux.
         min_sigma_px: reject fits narrower than this (cosmic rays, hot pixel pairs).
+        max_sigma_px: reject fits wider than this (clouds, glow, blends); raise it for defocused optics.
         streak_min_px: components longer than this (full-resolution px) are streaks.
         saturation_adu: pixels at or above are left out of fits; ``None``: the image maximum if
             at least two pixels share it.
@@ -130,6 +133,8 @@ def detect(
     img = _check_image(image)
     _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
                    max_peak_fraction, min_sigma_px, streak_min_px)
+    if not (np.isfinite(max_sigma_px) and min_sigma_px < max_sigma_px <= 20.0):
+        raise ValueError(f"max_sigma_px must be in (min_sigma_px, 20], got {max_sigma_px}")
     h, w = img.shape
     bg_tiles, bg_med, noise = estimate_background(img)
     flat = float(bg_tiles.max() - bg_tiles.min()) < 0.25 * noise
@@ -164,7 +169,8 @@ def detect(
     cand = _Candidates(img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels)
     cand.reject_sharp(max_peak_fraction)
     cand.limit(4 * max_stars + 20)
-    points = _fit_points(cand, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations, min_sigma_px)
+    points = _fit_points(cand, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations,
+                         min_sigma_px, max_sigma_px)
     streaks = _streak_centroids(cand, gain_e_per_adu)
     rows = [r for r in (points, streaks) if r is not None]
     if not rows:
@@ -296,7 +302,7 @@ def _moments_sigma(win: np.ndarray, bg: np.ndarray) -> np.ndarray:
     return np.sqrt(np.clip(0.5 * (vx + vy) - 1.0 / 12.0, 0.09, None)), mx, my
 
 
-def _fit_points(cand, psf_sigma, gain, sat_adu, iterations, min_sigma_px):
+def _fit_points(cand, psf_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
     idx = np.flatnonzero(~cand.is_streak)
     if idx.size == 0:
         return None
@@ -316,7 +322,7 @@ def _fit_points(cand, psf_sigma, gain, sat_adu, iterations, min_sigma_px):
     xy = np.column_stack([x0 + p[:, 0], y0 + p[:, 1]])
     flux, sig = p[:, 2], p[:, 4]
     n = win.shape[1]
-    ok = (np.isfinite(xy).all(axis=1) & (flux > 0) & (sig >= min_sigma_px)
+    ok = (np.isfinite(xy).all(axis=1) & (flux > 0) & (sig >= min_sigma_px) & (sig <= max_sigma_px)
           & (p[:, 0] > -0.5) & (p[:, 0] < n - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < n - 0.5))
     n_eff = 4.0 * np.pi * sig ** 2
     snr = flux / np.sqrt(np.clip(flux, 0, None) / gain + n_eff * cand.noise ** 2)
