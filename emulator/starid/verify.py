@@ -90,6 +90,8 @@ class Verifier:
         n_fixed: stars a hypothesis is fitted to (not counted as evidence).
         evidence_floor_px: smallest radius used for the chance-match probability.
         centroid_sigma_px: noise per axis for the covariance; None estimates it from residuals.
+        max_boresight_sigma_arcsec: reject a match whose covariance puts the boresight's
+            1-sigma cross-axis error above this (few, clustered stars: right stars, weak attitude).
     """
 
     def __init__(
@@ -104,6 +106,7 @@ class Verifier:
         n_fixed: int = 2,
         evidence_floor_px: float = 0.5,
         centroid_sigma_px: float | None = None,
+        max_boresight_sigma_arcsec: float = 20.0,
     ) -> None:
         for name, value, lo, hi in (
             ("match_radius_px", match_radius_px, 1e-3, 1e3),
@@ -128,6 +131,7 @@ class Verifier:
         self.n_fixed = int(n_fixed)
         self.evidence_floor_rad = evidence_floor_px / f
         self.centroid_sigma_rad = None if centroid_sigma_px is None else centroid_sigma_px / f
+        self.max_boresight_var = (np.deg2rad(max_boresight_sigma_arcsec / 3600.0)) ** 2
         self.fov_solid_angle_sr = camera.width * camera.height / f**2
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
         self._cos_half_diag = np.cos(camera.half_diagonal_rad)
@@ -222,6 +226,8 @@ class Verifier:
             cov = np.linalg.inv(info)
         except np.linalg.LinAlgError:
             cov = np.full((3, 3), np.inf)
+        if accept and not cov[0, 0] + cov[1, 1] <= self.max_boresight_var:
+            return None
         return Verification(rotation_from_matrix(matrix), matrix, obs, rows, res, cov, prob, m)
 
 
