@@ -151,6 +151,8 @@ class ClosedLoop:
         except LockstepTimeoutError as exc:
             summary.timed_out = str(exc)
             log.error("%s", exc)
+        finally:
+            self.pacer.stop()
         summary.pacing = self.pacer.summary()
         summary.link_stats = {link.name: vars(link.stats).copy() for link in self._links}
         summary.wheel_clipped = sum(w.clipped for ep in self.wheel_endpoints for w in ep.wheels)

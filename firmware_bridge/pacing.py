@@ -19,6 +19,8 @@ reply, so the run is deterministic whatever the machine load: see
 from __future__ import annotations
 
 import abc
+import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,6 +30,8 @@ import numpy as np
 from .errors import LockstepTimeoutError
 
 __all__ = ["BytePacer", "LockstepPacer", "Pacer", "PacingSummary", "RealTimePacer"]
+
+log = logging.getLogger("firmware_bridge")
 
 Service = Callable[[float], None]
 
@@ -81,6 +85,9 @@ class Pacer(abc.ABC):
         self._wall0 = time.perf_counter_ns()
         self._sim0 = self._sim_last = t_start_ns
 
+    def stop(self) -> None:  # noqa: B027 - optional hook, a no-op unless a pacer overrides it
+        """End of the run (restores anything ``start`` changed)."""
+
     @abc.abstractmethod
     def wait_until(self, t_ns: int, service: Service) -> None:
         """Return when the event at ``t_ns`` is due, calling ``service`` while waiting."""
@@ -112,12 +119,38 @@ class RealTimePacer(Pacer):
 
     mode = "realtime"
 
-    def __init__(self, spin_s: float = 0.0004, overrun_threshold_s: float = 0.0) -> None:
+    def __init__(self, spin_s: float = 0.0004, overrun_threshold_s: float = 0.0,
+                 priority: int | None = None) -> None:
         super().__init__()
         if not 0 <= spin_s <= 0.01:
             raise ValueError(f"spin_s must be in [0, 0.01] s, got {spin_s}")
+        if priority is not None and not 1 <= priority <= 99:
+            raise ValueError(f"priority must be None or a SCHED_FIFO priority 1..99, got {priority}")
         self.spin_ns = int(spin_s * 1e9)
         self.overrun_threshold_ns = int(overrun_threshold_s * 1e9)
+        self.priority = priority
+        self.priority_granted = False
+        self._saved_policy: tuple[int, os.sched_param] | None = None
+
+    def start(self, t_start_ns: int = 0) -> None:
+        """Fix the origin; with ``priority``, ask the OS for SCHED_FIFO (a shared, loaded machine
+        otherwise preempts the emitter for milliseconds). Refused -> one log line, normal policy."""
+        if self.priority is not None and hasattr(os, "sched_setscheduler"):
+            try:
+                saved = (os.sched_getscheduler(0), os.sched_getparam(0))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+                self._saved_policy = saved
+                self.priority_granted = True
+            except (PermissionError, OSError) as exc:
+                log.warning("real-time priority %d refused (%s); pacing with the normal scheduler",
+                            self.priority, exc)
+        super().start(t_start_ns)
+
+    def stop(self) -> None:
+        if self._saved_policy is not None:
+            policy, param = self._saved_policy
+            os.sched_setscheduler(0, policy, param)
+            self._saved_policy = None
 
     def deadline_ns(self, t_ns: int) -> int:
         """``perf_counter_ns`` value at which scenario time ``t_ns`` happens."""
