@@ -107,9 +107,10 @@ class WheelDevice:
 
     # ---- command handling ----
 
-    def _nack(self, cmd: NspMessage) -> NspMessage:
+    def _nack(self, cmd: NspMessage, *, echo: bool = True) -> NspMessage:
+        """NACK; application commands echo their data (rxnReflect vector), INIT does not."""
         self._counts["nacks"] += 1
-        return reply_to(cmd, self.address, cmd.data, ack=False)
+        return reply_to(cmd, self.address, cmd.data if echo else b"", ack=False)
 
     def _handle(self, cmd: NspMessage, telemetry: WheelTelemetry) -> NspMessage | None:
         code = cmd.code
@@ -117,7 +118,7 @@ class WheelDevice:
             return reply_to(cmd, self.address, self.profile.identity)
         if code == NspCode.INIT:
             if cmd.data != struct.pack("<I", self.profile.init_start_address):
-                return self._nack(cmd)
+                return self._nack(cmd, echo=False)
             self._initialised = True
             return reply_to(cmd, self.address)
         if code not in (NspCode.READ_FILE, NspCode.WRITE_FILE, NspCode.TELEMETRY):
