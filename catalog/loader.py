@@ -68,7 +68,7 @@ def load(
     header = {"kind": "navigation-catalog", "source_hash": digest, "parameters": params}
     cache_file = None
     if cache is not False:
-        name = "nav-{}-{}.npz".format(digest[:12], xxhash.xxh64(repr(sorted(params.items())).encode()).hexdigest()[:12])
+        name = f"nav-{digest[:12]}-{xxhash.xxh64(repr(sorted(params.items())).encode()).hexdigest()[:12]}.npz"
         cache_file = cache_dir(cache) / name
         arrays = load_npz(cache_file, header)
         if arrays is not None:
