@@ -131,7 +131,8 @@ SCHEMAS: dict[str, tuple[str, bytes]] = {
             TrackerOutput, {"quaternion_xyzw": "sensor_from_icrf, scalar last, w >= 0",
                             "sigma_arcsec": "1-sigma attitude uncertainty about sensor x, y, z, arcsec",
                             "centroids": "(x_px, y_px, magnitude), brightest first",
-                            "matched": "(catalog_id, x_px, y_px, err_x_px, err_y_px)"}))),
+                            "matched": "(catalog_id, x_px, y_px, err_x_px, err_y_px)"}) | {
+            "t_out_ns": {"type": "integer", "description": "simulation time the output went out on the link, ns"}})),
     IMAGE_TOPIC: ("foxglove.CompressedImage", _object_schema(
         "foxglove.CompressedImage", "The rendered frame, PNG (16-bit grey when the detector is)", {
             **_T, "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
@@ -159,10 +160,12 @@ class Recorder:
         images: also record each frame's image as PNG (when the frame carries one).
         flush_interval_s: close the current chunk and flush the file at least this often (wall).
         chunk_size: a chunk is closed when it holds this many bytes, whatever the time.
+        metadata: extra ``stemu.recording`` metadata (e.g. ``pacing``, ``obc``), strings.
     """
 
     def __init__(self, path: str | Path, scenario: Scenario, *, images: bool = False,
-                 flush_interval_s: float = 0.5, chunk_size: int = 512 * 1024) -> None:
+                 flush_interval_s: float = 0.5, chunk_size: int = 512 * 1024,
+                 metadata: dict[str, str] | None = None) -> None:
         from mcap.writer import CompressionType, Writer
 
         if not 0 < flush_interval_s <= 3600:
@@ -186,9 +189,9 @@ class Recorder:
         self._closed = False
         self.wall_ns_in_recorder = 0
         """Wall time spent inside the recorder's listener calls (for the overhead benchmark)."""
-        self._start(scenario)
+        self._start(scenario, metadata or {})
 
-    def _start(self, scenario: Scenario) -> None:
+    def _start(self, scenario: Scenario, extra: dict[str, str]) -> None:
         w = self._writer
         w.start(profile=PROFILE, library="stemu emulator.recording")
         now = time.time_ns()
@@ -199,20 +202,27 @@ class Recorder:
             "format_version": FORMAT_VERSION, "scenario": scenario.name, "seed": str(scenario.seed),
             "epoch_utc": scenario.epoch_utc, "device": scenario.tracker.device, "source": scenario.source,
             "links": json.dumps(scenario.links), "images": str(bool(self.images)).lower(),
-            "created_unix_ns": str(now),
+            "created_unix_ns": str(now), **{str(k): str(v) for k, v in extra.items()},
         })
         w.flush()
         self._last_flush = time.monotonic_ns()
 
     # -- listener entry points -----------------------------------------------------------------
-    def on_frame(self, result: FrameResult, wall_ns: int | None = None) -> None:
-        """Record one frame's truth, tracker output and (if enabled and present) image."""
+    def on_frame(self, result: FrameResult, t_out_ns: int | None = None, *, wall_ns: int | None = None) -> None:
+        """Record one frame's truth, tracker output and (if enabled and present) image.
+
+        ``t_out_ns`` is when the tracker's output went out (mid-exposure + exposure/2 + latency),
+        the second argument of ``ClosedLoop``'s ``on_frame`` callback; it is stored with the output.
+        """
         start = time.perf_counter_ns()
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
         t_ns = result.truth.t_ns
         with self._lock:
             self._put(TRUTH_TOPIC, t_ns, wall_ns, _as_dict(result.truth))
-            self._put(OUTPUT_TOPIC, t_ns, wall_ns, _as_dict(result.output))
+            output = _as_dict(result.output)
+            if t_out_ns is not None:
+                output["t_out_ns"] = int(t_out_ns)
+            self._put(OUTPUT_TOPIC, t_ns, wall_ns, output)
             if self.images and result.image is not None:
                 self._put(IMAGE_TOPIC, t_ns, wall_ns, self._image_message(result.image, t_ns))
             self._maybe_flush()
