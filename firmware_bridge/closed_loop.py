@@ -178,7 +178,7 @@ class ClosedLoop:
             assert isinstance(pacer, LockstepPacer)
             timeout = pacer.timeout_s
             if summary.frames == 0:
-                pacer.timeout_s = max(timeout, self.first_reply_timeout_s)
+                pacer.timeout_s = self.first_reply_timeout_s
             try:
                 what = {"wheels": "WRITE FILE to every wheel", "tracker": "tracker command",
                         "none": "reply"}[self.reply]

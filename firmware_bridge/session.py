@@ -195,7 +195,10 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         timeout = reply_timeout_s or scenario.flight_computer.reply_timeout_s
         pacer = LockstepPacer(timeout) if pacing == "lockstep" else RealTimePacer()
         reply = None if kind != "none" else "none"
-        loop = ClosedLoop(sim, tracker, endpoints, pacer, reply=reply, on_frame=on_frame)
+        # The first step also waits for the flight computer to start (unless told otherwise).
+        first = reply_timeout_s if reply_timeout_s is not None else max(30.0, timeout)
+        loop = ClosedLoop(sim, tracker, endpoints, pacer, reply=reply, on_frame=on_frame,
+                          first_reply_timeout_s=first)
         summary.loop = loop.run()
         target = scenario.flight_computer.target_xyzw
         if target is not None:
