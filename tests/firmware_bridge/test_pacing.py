@@ -1,0 +1,86 @@
+"""Pacers: absolute deadlines, overrun counting, lockstep timeout, byte pacing; public names."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+import firmware_bridge
+from firmware_bridge import BytePacer, LockstepPacer, LockstepTimeoutError, RealTimePacer
+
+
+def test_realtime_events_are_never_early_and_scheduled_from_one_start():
+    pacer = RealTimePacer()
+    pacer.start(5_000_000_000)
+    calls = []
+    for k in range(1, 6):
+        t_ns = 5_000_000_000 + k * 10_000_000
+        pacer.wait_until(t_ns, calls.append)
+        assert time.perf_counter_ns() >= pacer.deadline_ns(t_ns)
+    # Deadlines are absolute: the 5th is exactly 50 ms after the start, whatever happened between.
+    assert pacer.deadline_ns(5_050_000_000) - pacer.deadline_ns(5_000_000_000) == 50_000_000
+    assert all(0 < c <= 0.02 for c in calls)  # the waiting time went to the service callback
+    assert pacer.summary().events == 5
+
+
+def test_realtime_counts_an_overrun_when_the_deadline_already_passed():
+    pacer = RealTimePacer()
+    pacer.start(0)
+    pacer.wait_until(-1_000_000, lambda _s: None)
+    assert pacer.overruns == 1
+    assert pacer.summary().overruns == 1
+
+
+def test_lockstep_timeout_is_a_clear_error_not_a_hang():
+    pacer = LockstepPacer(timeout_s=0.05)
+    pacer.start(0)
+    with pytest.raises(LockstepTimeoutError, match=r"lockstep frame 7: .*no WRITE FILE.*0.05 s") as info:
+        pacer.wait_for_reply(lambda: False, lambda _s: None, 7, "WRITE FILE")
+    assert info.value.frame == 7 and pacer.reply_timeouts == 1
+
+
+def test_lockstep_returns_when_the_reply_arrives():
+    pacer = LockstepPacer(timeout_s=5)
+    pacer.start(0)
+    state = {"n": 0}
+
+    def service(_s):
+        state["n"] += 1
+
+    assert pacer.wait_for_reply(lambda: state["n"] >= 3, service, 1, "reply")
+    assert state["n"] == 3
+
+
+@pytest.mark.parametrize("kwargs, match", [({"spin_s": 1.0}, "spin_s"), ({"priority": 500}, "priority")])
+def test_pacer_arguments_are_checked(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        RealTimePacer(**kwargs)
+    with pytest.raises(ValueError, match="timeout_s"):
+        LockstepPacer(timeout_s=0)
+
+
+def test_byte_pacer_releases_bytes_in_order_at_the_baud_rate():
+    out = bytearray()
+    pacer = BytePacer(lambda b: out.extend(b) or len(b), baud=50)  # 200 ms per byte
+    assert pacer.byte_ns == 200_000_000
+    pacer.send(b"abc")
+    pacer.pump()
+    assert bytes(out) == b"a"  # only the first byte is due at once
+    fast = BytePacer(lambda b: out.extend(b) or len(b), baud=10_000_000)
+    fast.send(b"defgh")
+    while fast.pending:
+        fast.pump()
+    assert bytes(out) == b"adefgh"
+    with pytest.raises(ValueError, match="baud"):
+        BytePacer(lambda b: 0, baud=10)
+
+
+def test_public_names_are_listed():
+    exported = set(firmware_bridge.__all__)
+    public = {n for n in dir(firmware_bridge) if not n.startswith("_")} - {
+        "annotations", "errors", "link", "memory_link", "pacing", "registry", "spy_link", "pty_link",
+        "serial_link", "tcp_link", "endpoints", "closed_loop", "session", "reference_obc", "replay"}
+    assert public <= exported
+    for name in exported:
+        assert hasattr(firmware_bridge, name)
