@@ -14,9 +14,11 @@
    gain)`` — the maximum-likelihood estimate for shot plus read noise, which reaches the
    Cramér–Rao bound and has no pixel-phase bias on Gaussian PSFs (``bench/sensor.py``).
    Intensity-weighted centres were measured too and are biased toward the pixel centre
-   (~0.02-0.05 px at sigma 0.7 px) and far noisier at low SNR. Streaks (components longer than
+   (~0.02-0.05 px at sigma 0.7 px) and far noisier at low SNR. Streaks (intensity-weighted length above
    ``streak_min_px``) take the intensity-weighted centre of the background-subtracted pixels
-   of the dilated component, i.e. the star's mean position over the exposure.
+   of the dilated component, i.e. the star's mean position over the exposure; a streak must be
+   narrow (second-moment width <= 1.75 px), wider elongated blobs go to the point fit, which
+   rejects them if wider than ``max_sigma_px``.
 5. Flux (ADU above background) and SNR ``flux / sqrt(flux / gain + n_eff noise^2)``, brightest first.
 """
 
@@ -110,7 +112,7 @@ def detect(
     max_peak_fraction: float = 0.6,
     min_sigma_px: float = 0.35,
     max_sigma_px: float = 3.0,
-    streak_min_px: float = 8.0,
+    streak_min_px: float = 4.0,
     saturation_adu: float | None = None,
     iterations: int = 20,
 ) -> Detections:
@@ -126,7 +128,8 @@ def detect(
         max_peak_fraction: reject candidates whose peak pixel holds more of the 3x3 flux.
         min_sigma_px: reject fits narrower than this (cosmic rays, hot pixel pairs).
         max_sigma_px: reject fits wider than this (clouds, glow, blends); raise it for defocused optics.
-        streak_min_px: components longer than this (full-resolution px) are streaks.
+        streak_min_px: components whose intensity-weighted length (sqrt(12 x the difference of the
+            second-moment eigenvalues)) exceeds this (full-resolution px) are streaks.
         saturation_adu: pixels at or above are left out of fits; ``None``: the image maximum if
             at least two pixels share it.
     """
@@ -166,7 +169,7 @@ def detect(
         return empty
     if saturation_adu is None:
         saturation_adu = _auto_saturation(img)
-    cand = _Candidates(img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels)
+    cand = _Candidates(img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels, max_sigma_px)
     cand.reject_sharp(max_peak_fraction)
     cand.limit(4 * max_stars + 20)
     points = _fit_points(cand, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations,
@@ -218,7 +221,8 @@ def _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma
 class _Candidates:
     """Connected components mapped back to full resolution."""
 
-    def __init__(self, img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels) -> None:
+    def __init__(self, img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels,
+                 max_sigma_px) -> None:
         self.img, self.bg_full, self.bg_med, self.noise = img, bg_full, bg_med, noise
         self.labels, self.b = labels, b
         h, w = img.shape
@@ -229,15 +233,24 @@ class _Candidates:
         self.box = np.stack([x0, y0, x1, y1], axis=1)
         self.label_ids = label_ids
         self.is_streak = np.zeros(len(stats), bool)
-        big = np.flatnonzero(np.maximum(x1 - x0, y1 - y0) > streak_min_px)
-        for i in big:  # elongated components (second moments of their pixels) are streaks
-            xs, ys = stats[i, cv2.CC_STAT_LEFT], stats[i, cv2.CC_STAT_TOP]
-            sub = labels[ys:ys + stats[i, cv2.CC_STAT_HEIGHT], xs:xs + stats[i, cv2.CC_STAT_WIDTH]]
-            yy, xx = np.nonzero(sub == label_ids[i])
-            if len(xx) < 3:
+        extended = np.zeros(len(stats), bool)
+        big = np.flatnonzero(np.maximum(x1 - x0, y1 - y0) > max(streak_min_px, 6))
+        for i in big:  # streak length from the intensity-weighted second moments of the component
+            ya, yb, xa, xb = max(y0[i] - 3, 0), min(y1[i] + 3, h), max(x0[i] - 3, 0), min(x1[i] + 3, w)
+            sub = img[ya:yb, xa:xb].astype(float)
+            sub = np.clip(sub - (bg_med if bg_full is None else bg_full[ya:yb, xa:xb]), 0, None)
+            tot = sub.sum()
+            if tot <= 0:
                 continue
-            lam = np.linalg.eigvalsh(np.cov(np.stack([xx, yy]).astype(float)) + 1.0 / 12.0 * np.eye(2))
-            self.is_streak[i] = (np.sqrt(12.0 * lam[1]) * b > streak_min_px) and lam[1] > 3.0 * lam[0]
+            yy, xx = np.mgrid[0:sub.shape[0], 0:sub.shape[1]]
+            mx, my = (sub * xx).sum() / tot, (sub * yy).sum() / tot
+            cxx = (sub * (xx - mx) ** 2).sum() / tot
+            cyy = (sub * (yy - my) ** 2).sum() / tot
+            cxy = (sub * (xx - mx) * (yy - my)).sum() / tot
+            lam = np.linalg.eigvalsh(np.array([[cxx, cxy], [cxy, cyy]]))
+            width = np.sqrt(max(lam[0], 0.0))
+            self.is_streak[i] = np.sqrt(12.0 * max(lam[1] - lam[0], 0.0)) > streak_min_px and width <= 1.75
+            extended[i] = width > max_sigma_px  # glow, not a trail
         # full-resolution peak: the brightest pixel within b + 1 px of the component's centroid
         r = b + 1
         n = 2 * r + 1
@@ -248,7 +261,8 @@ class _Candidates:
         k = np.argmax(win.reshape(len(cx), -1), axis=1)
         self.peak = np.stack([cx + k % n, cy + k // n], axis=1)
         self.peak_val = win.reshape(len(cx), -1)[np.arange(len(cx)), k].astype(float)
-        self.n_rejected = 0
+        self.n_rejected = int(np.count_nonzero(extended))
+        self._keep(~extended)
 
     def bg_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         if self.bg_full is None:
