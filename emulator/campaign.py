@@ -508,6 +508,14 @@ class CampaignResult:
         """One row per run: run, seeds, status, the metrics and the drawn parameters."""
         return [r.row() for r in self.results]
 
+    def digest(self) -> str:
+        """SHA-256 of the exact per-run rows (``repr`` of every value; ``nan`` equals ``nan``):
+        equal digests mean bit-identical metrics, whichever executor ran the campaign."""
+        import hashlib
+
+        text = "\n".join(repr(sorted(row.items())) for row in self.metrics_table())
+        return hashlib.sha256(text.encode()).hexdigest()
+
 
 class _Progress:
     """A one-line progress bar on a stream (stderr by default)."""

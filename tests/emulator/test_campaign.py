@@ -295,7 +295,9 @@ def test_ten_run_campaign_is_identical_locally_and_on_a_dask_local_cluster():
     dask = run_campaign(camp, executor="dask", dask_address="local", workers=2, progress=False)
     assert not local.failed, [r.traceback for r in local.failed]
     rows_local, rows_dask = local.metrics_table(), dask.metrics_table()
-    assert rows_local == rows_dask
+    assert [repr(r) for r in rows_local] == [repr(r) for r in rows_dask]  # bit for bit, nan == nan
+    assert local.digest() == dask.digest()
+    assert dask.executor == "dask:local" and dask.workers == 2
     # the campaign did something: runs differ from one another and the tracker locked
     assert len({r["error_p95_arcsec"] for r in rows_local}) == 10
     assert all(r["time_valid_pct"] > 0 for r in rows_local)
