@@ -112,7 +112,7 @@ def detect(
     max_peak_fraction: float = 0.6,
     min_sigma_px: float = 0.35,
     max_sigma_px: float = 3.0,
-    streak_min_px: float = 4.0,
+    streak_min_px: float = 6.0,
     saturation_adu: float | None = None,
     iterations: int = 20,
 ) -> Detections:
