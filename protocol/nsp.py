@@ -74,9 +74,10 @@ class NspMessage:
     b: bool = False
 
     def __post_init__(self) -> None:
-        _check_byte("dst", self.dst)
-        _check_byte("src", self.src)
-        _check_byte("code", self.code, CODE_MASK)
+        if not (0 <= self.dst <= 255 and 0 <= self.src <= 255 and 0 <= self.code <= CODE_MASK):
+            _check_byte("dst", self.dst)
+            _check_byte("src", self.src)
+            _check_byte("code", self.code, CODE_MASK)
 
     @property
     def mcf(self) -> int:

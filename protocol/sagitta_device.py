@@ -172,6 +172,7 @@ class SagittaDevice:
         self._report: TrackerReport | None = None
         self._history = mapping.SolutionHistory()
         self._payload_cache: dict[int, bytes] = {}
+        self._last_temperature: tuple[float, bytes] | None = None
         self._config: SagittaConfig | None = None
         self._counts = dict.fromkeys(
             ("frames_ok", "bad_checksum", "short_frame", "foreign_address", "unknown_command",
@@ -371,13 +372,19 @@ class SagittaDevice:
             return cached
         report = self._report
         if tlm_id == 27:
-            payload = mapping.temperature(self._temperature_c).pack()
+            payload = self._temperature_payload()
         elif report is None:
             payload = TELEMETRY[tlm_id]().pack()
         else:
             payload = self._report_payload(tlm_id, report)
         self._payload_cache[tlm_id] = payload
         return payload
+
+    def _temperature_payload(self) -> bytes:
+        t = self._temperature_c
+        if self._last_temperature is None or self._last_temperature[0] != t:
+            self._last_temperature = (t, mapping.temperature(t).pack())
+        return self._last_temperature[1]
 
     def _report_payload(self, tlm_id: int, report: TrackerReport) -> bytes:
         cfg = self.config

@@ -25,9 +25,11 @@ def wxyz_to_xyzw(q: tuple[float, ...]) -> tuple[float, float, float, float]:
 
 @dataclass(frozen=True)
 class Telemetry(Record):
-    """Base of telemetry payload records; ``TLM_ID`` is the wire id."""
+    """Base of telemetry payload records; ``TLM_ID`` is the wire id. Floats are kept as given
+    (no binary32 normalisation): ``decode_telemetry(id, t.pack())`` holds the rounded values."""
 
     TLM_ID: ClassVar[int] = -1
+    NORMALISE: ClassVar[bool] = False
 
 
 @dataclass(frozen=True)

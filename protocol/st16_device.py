@@ -21,7 +21,6 @@ from .st16 import (
     BLOCKS,
     RESULT_SIZE,
     ST16_ADDRESS,
-    ResultBlock,
     ReturnCode,
     ST16Result,
     TelemetryBits,
@@ -37,8 +36,12 @@ EDAC_READY_ADDRESS = 0x4C
 EDAC_READY_VALUE = 2616
 """``stt_test`` polls READ EDAC 0x4C until the u32 reads 2616; set once a result exists [I]."""
 
-_SMALL_BITS = (TelemetryBits.SEQUENCE | TelemetryBits.RETURN_CODE | TelemetryBits.QUATERNION
-               | TelemetryBits.RATE | TelemetryBits.EPOCH)
+# (bit, offset, size) as plain ints: the small fields that COMBINATION coalesces into one frame
+_SMALL = tuple((int(bit), *BLOCKS[bit]) for bit in (
+    TelemetryBits.SEQUENCE, TelemetryBits.RETURN_CODE, TelemetryBits.QUATERNION, TelemetryBits.RATE,
+    TelemetryBits.EPOCH))
+_HARDWARE = (int(TelemetryBits.HARDWARE), *BLOCKS[TelemetryBits.HARDWARE])
+_STATISTICS = (int(TelemetryBits.STATISTICS), *BLOCKS[TelemetryBits.STATISTICS])
 
 
 def return_code(report: TrackerReport) -> int:
@@ -212,22 +215,22 @@ class ST16Device:
             return struct.unpack("<HH", data)
         return None
 
-    def _chunks(self, cmd: NspMessage, memory: bytearray, address: int, count: int,
-                final_last: bool = True) -> list[NspMessage]:
-        out = []
-        for start in range(address, address + count, self.max_chunk):
-            n = min(self.max_chunk, address + count - start)
-            block = ResultBlock(start, bytes(memory[start:start + n]))
-            out.append(self._ack(cmd, block.pack(), final=False))
-        if final_last and out:
-            out[-1] = self._ack(cmd, out[-1].data, final=True)
-        return out
+    def _blocks(self, memory: bytearray, address: int, count: int) -> list[bytes]:
+        """Reply data (u16 address + bytes) of ``count`` bytes from ``address``, in chunks."""
+        step = self.max_chunk
+        return [struct.pack("<H", start) + bytes(memory[start:min(start + step, address + count)])
+                for start in range(address, address + count, step)]
+
+    def _frames(self, cmd: NspMessage, blocks: list[bytes]) -> list[NspMessage]:
+        """One reply per block; Poll/Final set on the last one only."""
+        last = len(blocks) - 1
+        return [self._ack(cmd, data, final=i == last) for i, data in enumerate(blocks)]
 
     def _read_memory(self, cmd: NspMessage, memory: bytearray) -> list[NspMessage]:
         ac = self._address_count(cmd.data)
         if ac is None or ac[1] == 0 or ac[0] + ac[1] > len(memory):
             return [self._nack(cmd)]
-        return self._chunks(cmd, memory, *ac)
+        return self._frames(cmd, self._blocks(memory, *ac))
 
     def _read_edac(self, cmd: NspMessage, t_ns: int) -> list[NspMessage]:
         return self._read_memory(cmd, self.edac)
@@ -255,25 +258,22 @@ class ST16Device:
             return [self._nack(cmd, bytes((self._sequence & 0xFF,)) + b"NO RESULT")]
         self.go_code = cmd.data[0]
         bits = int.from_bytes(cmd.data[1:4], "little")
-        frames: list[NspMessage] = []
+        blocks: list[bytes] = []
         for start, end in self._small_runs(bits):
-            frames += self._chunks(cmd, self.memory, start, end - start, final_last=False)
-        for bit in (TelemetryBits.HARDWARE, TelemetryBits.STATISTICS):
-            if bits & bit and (bit != TelemetryBits.STATISTICS or self.serve_statistics):
-                offset, size = BLOCKS[bit]
-                frames += self._chunks(cmd, self.memory, offset, size, final_last=False)
-        if not frames:
+            blocks += self._blocks(self.memory, start, end - start)
+        for bit, offset, size in (_HARDWARE, _STATISTICS):
+            if bits & bit and (bit != _STATISTICS[0] or self.serve_statistics):
+                blocks += self._blocks(self.memory, offset, size)
+        if not blocks:
             return [self._ack(cmd)]
-        frames[-1] = self._ack(cmd, frames[-1].data, final=True)
-        return frames
+        return self._frames(cmd, blocks)
 
     @staticmethod
     def _small_runs(bits: int) -> list[tuple[int, int]]:
         """Contiguous address runs covering the requested small fields (bits 0x01-0x10)."""
         runs: list[tuple[int, int]] = []
-        for bit in (1, 2, 4, 8, 16):
-            if bits & bit & _SMALL_BITS:
-                offset, size = BLOCKS[bit]
+        for bit, offset, size in _SMALL:
+            if bits & bit:
                 if runs and runs[-1][1] == offset:
                     runs[-1] = (runs[-1][0], offset + size)
                 else:

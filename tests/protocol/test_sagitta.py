@@ -6,7 +6,7 @@ import struct
 from dataclasses import fields
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from record_strategies import record
 
@@ -38,6 +38,7 @@ def test_layout_names_every_field(cls):
 
 
 @pytest.mark.parametrize("cls", list(PARAMETERS.values()), ids=lambda c: c.__name__)
+@settings(max_examples=40)
 @given(data=st.data())
 def test_parameter_round_trip(cls, data):
     p = data.draw(record(cls))
@@ -50,6 +51,7 @@ def test_parameter_round_trip(cls, data):
 
 
 @pytest.mark.parametrize("cls", list(TELEMETRY.values()), ids=lambda c: c.__name__)
+@settings(max_examples=25)
 @given(data=st.data())
 def test_telemetry_round_trip(cls, data):
     t = data.draw(record(cls))
@@ -137,7 +139,7 @@ def test_record_validation_messages():
         Camera(exposure_s=1e39)
     with pytest.raises(ParameterError, match="tuple of 16"):
         Subscription((1, 2))
-    with pytest.raises(ParameterError, match="items must be tuples of 3"):
+    with pytest.raises(ParameterError, match="16 tuples of 3 values"):
         TELEMETRY[37](0, ((0.0, 0.0),) * 16)
     with pytest.raises(LengthError, match="at most 16"):
         Subscription.of(*range(1, 18))

@@ -56,7 +56,7 @@ def test_bootloader_serves_only_time_version_power():
     assert d.on_frame(FrameReport(), 0) == []
     assert one(d, sagitta.encode_request_telemetry(24)).status == Status.ERROR
     assert one(d, sagitta.encode_request_telemetry(2)).value.program == 1
-    assert one(d, sagitta.encode_request_telemetry(11)).value == NOMINAL_POWER
+    assert one(d, sagitta.encode_request_telemetry(11)).payload == NOMINAL_POWER.pack()
     d.receive(sagitta.encode_boot(), 0)
     assert one(d, sagitta.encode_request_telemetry(2)).value.program == 2
     assert one(d, sagitta.encode_action(7)).status == Status.OK  # Reboot -> bootloader
@@ -282,3 +282,35 @@ def test_constructor_validation():
     with pytest.raises(ValueError, match="epoch_unix_us"):
         SagittaDevice(epoch_unix_us=-1)
     assert SagittaDevice(address=0x22, booted=True).receive(sagitta.encode_request_telemetry(2, address=0x22), 0)
+
+
+def test_body_quaternion_is_canonical_with_scalar_non_negative():
+    from protocol.sagitta_mapping import body_quaternion_wxyz
+
+    mount = (0.6, 0.0, 0.0, 0.8)
+    q = (0.9, 0.0, 0.0, math.sqrt(1 - 0.81))
+    w, x, y, z = body_quaternion_wxyz(mount, q)
+    assert w >= 0
+    truth = (Rotation.from_quat(mount) * Rotation.from_quat(q)).as_quat(canonical=True)
+    assert (x, y, z, w) == pytest.approx(tuple(truth), abs=1e-12)
+
+
+def test_telemetry_before_the_first_camera_frame_is_the_power_on_content():
+    d = booted()
+    sol = _solution(d)
+    assert sol.status == Status.OK and sol.value == TELEMETRY[24]() and sol.counter == 0
+    assert not sol.value.valid
+    assert sol.value.tracking_quaternion_xyzw == sol.value.lisa_quaternion_xyzw == (0.0, 0.0, 0.0, 1.0)
+    assert one(d, sagitta.encode_request_telemetry(27)).value == Temperature(20.0, 20.0, 20.0)
+
+
+def test_tracking_and_lisa_quaternions_remember_the_last_of_each():
+    d = booted()
+    q_lisa = tuple(Rotation.from_rotvec([0.1, 0.0, 0.0]).as_quat())
+    q_track = tuple(Rotation.from_rotvec([0.0, 0.2, 0.0]).as_quat())
+    d.on_frame(FrameReport(strategy="lisa", quaternion_xyzw=q_lisa), 0)
+    d.on_frame(FrameReport(strategy="tracking", quaternion_xyzw=q_track), 0)
+    sol = _solution(d).value
+    assert sol.quaternion_xyzw == pytest.approx(q_track, abs=1e-7)
+    assert sol.tracking_quaternion_xyzw == pytest.approx(q_track, abs=1e-7)
+    assert sol.lisa_quaternion_xyzw == pytest.approx(q_lisa, abs=1e-7)
