@@ -44,8 +44,8 @@ from .wheel_device import WheelDevice, WheelStats
 __all__ = [
     "AddressError",
     "ChecksumError",
-    "FramingError",
     "FrameReport",
+    "FramingError",
     "LengthError",
     "NspMessage",
     "ParameterError",

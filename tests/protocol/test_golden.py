@@ -6,14 +6,13 @@ import math
 import struct
 
 import pytest
+from protocol_vectors import hx, load
 
 from protocol import nsp, sagitta, slip, st16, wheel
 from protocol.checks import crc16_mcrf4xx, crc16_mcrf4xx_reference, xxh32
 from protocol.nsp import NspMessage
 from protocol.sagitta_params import Mounting, Subscription
 from protocol.sagitta_tlm import SagittaSolution, Temperature
-
-from protocol_vectors import hx, load
 
 SAG = load("sagitta_vectors.json")
 ST16 = load("st16_vectors.json")

@@ -19,7 +19,14 @@ from protocol.report import FrameReport, TrackerReport
 from protocol.sagitta import ReplyType, Status
 from protocol.sagitta_device import DEFAULT_EPOCH_UNIX_US, NOMINAL_POWER, SagittaDevice
 from protocol.sagitta_params import (
-    PARAMETERS, Algo, Camera, Distortion, LogLevel, Mounting, Subscription, Validation,
+    PARAMETERS,
+    Algo,
+    Camera,
+    Distortion,
+    LogLevel,
+    Mounting,
+    Subscription,
+    Validation,
 )
 from protocol.sagitta_tlm import TELEMETRY, Histogram, Temperature
 
@@ -75,7 +82,8 @@ def _valid_param_strategy(cls):
         return st.builds(Validation, max_difference_deg=st.floats(0, 10, width=32),
                          min_tracker_confidence=st.floats(0, 1, width=32))
     if cls is Algo:
-        return st.builds(Algo, l2t_min_confidence=st.floats(0, 1, width=32), t2l_min_confidence=st.floats(0, 1, width=32))
+        unit = st.floats(0, 1, width=32)
+        return st.builds(Algo, l2t_min_confidence=unit, t2l_min_confidence=unit)
     if cls is Subscription:
         return st.builds(lambda ids: Subscription.of(*ids), st.lists(st.sampled_from(sorted(TELEMETRY)), max_size=16))
     if cls is Distortion:
