@@ -87,6 +87,28 @@ def evaluate(ident, scenes, cam) -> dict[str, np.ndarray]:
     return {"error_arcsec": err, "main_ok": main_ok, "time_s": times}
 
 
+def match_stage_times(ident, scenes, cam) -> np.ndarray | None:
+    """Time of the database search alone (the part the seed paper times): improved-lpt's
+    feature + non-zero window + L1 ranking, lpt's angular string + every-row-every-shift score
+    + best cell. None for other identifiers."""
+    out = []
+    for s in scenes:
+        v = cam.unproject(s.xy)
+        main = main_star_row(s.xy, cam)
+        t0 = time.perf_counter()
+        if ident.name == "improved-lpt":
+            radii = ident.radii(main, s.xy, v)
+            feat = ident.feature(radii, ident.db.n_bins)
+            ident.candidates(feat, ident.db.n_bins)
+        elif ident.name == "lpt":
+            sectors, codes, _ = ident.pattern(main, v)
+            np.argmax(ident.scores(sectors, codes))
+        else:
+            return None
+        out.append(time.perf_counter() - t0)
+    return np.array(out)
+
+
 def summarise(res: dict[str, np.ndarray], scenes) -> dict:
     err, t = res["error_arcsec"], res["time_s"]
     solved = np.isfinite(err)
@@ -161,8 +183,16 @@ def run(n: int, names: list[str], cedar: bool, seed: int = 2021) -> dict:
             else:
                 rows["cedar-solve"], pooled["cedar-solve"] = got
                 print(f"[{table}] cedar-solve: {time.time() - t0:.0f} s", flush=True)
+        match = {}
+        plain = [s for c in cells if c["condition"] == "none" for s in c["scenes"]]
+        for name in ("improved-lpt", "lpt"):
+            if name in idents:
+                t = 1e3 * match_stage_times(idents[name], plain, cam)
+                match[name] = {"median_ms": float(np.median(t)), "mean_ms": float(np.mean(t)),
+                               "p99_ms": float(np.percentile(t, 99))}
         keys = [{"condition": c["condition"], "noise_px": c["noise_px"]} for c in cells]
-        report["tables"][table] = {"cells": keys, "results": rows, "time_all_frames": pooled}
+        report["tables"][table] = {"cells": keys, "results": rows, "time_all_frames": pooled,
+                                   "match_stage": match}
     return report
 
 
@@ -208,8 +238,16 @@ def markdown(report: dict) -> str:
         ratio_lines = []
         if "improved-lpt" in results and "lpt" in results:
             a, b = pooled["improved-lpt"], pooled["lpt"]
-            ratio_lines.append(f"improved-lpt / lpt time: median {100 * a['median_ms'] / b['median_ms']:.1f} %, "
+            ratio_lines.append("improved-lpt / lpt whole-frame time: "
+                               f"median {100 * a['median_ms'] / b['median_ms']:.1f} %, "
                                f"mean {100 * a['mean_ms'] / b['mean_ms']:.1f} % (paper: 6.2 / 73.8 ms = 8.4 %).")
+            ms = data.get("match_stage", {})
+            if "improved-lpt" in ms and "lpt" in ms:
+                a, b = ms["improved-lpt"], ms["lpt"]
+                ratio_lines.append(
+                    f"Database search alone (no-perturbation frames): improved-lpt {a['median_ms']:.3f} ms "
+                    f"median / {a['mean_ms']:.3f} mean, lpt {b['median_ms']:.3f} / {b['mean_ms']:.3f} ms: "
+                    f"{100 * a['mean_ms'] / b['mean_ms']:.1f} % of the classical time (mean; paper 8.4 %).")
         if "cedar-solve" in results:
             c = pooled["cedar-solve"]
             for name in results:

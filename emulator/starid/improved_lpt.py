@@ -125,7 +125,7 @@ class ImprovedLPTIdentifier:
         """Polar radius (rad) of every observed star about the main star."""
         if self.distance == "pixel":
             return np.hypot(*(pts - pts[main]).T) / self.camera.focal_length_px
-        return np.arctan2(np.linalg.norm(np.cross(v, v[main]), axis=1), v @ v[main])
+        return 2.0 * np.arcsin(np.minimum(np.linalg.norm(v - v[main], axis=1) / 2.0, 1.0))
 
     def feature(self, radii: np.ndarray, k: int) -> np.ndarray:
         """Counts of the radii (main star excluded) in the first ``k`` bins."""

@@ -105,7 +105,7 @@ class LPTIdentifier:
         """Observed angular string: (occupied sectors, their codes, the observed row in each)."""
         db = self.db
         c = v[main]
-        rho = np.arctan2(np.linalg.norm(np.cross(v, c), axis=1), v @ c)
+        rho = 2.0 * np.arcsin(np.minimum(np.linalg.norm(v - c, axis=1) / 2.0, 1.0))
         code = db.log_bins(rho)
         e1, e2 = tangent_basis(c)
         theta = np.arctan2(v @ e2[0], v @ e1[0])
