@@ -137,3 +137,24 @@ def test_bad_options(nav_catalog, paper_camera, cache):
                      (dict(bogus=1), "bogus")):
         with pytest.raises(ValueError, match=word):
             make_identifier("improved-lpt", nav_catalog, paper_camera, cache=cache, **kw)
+
+
+def test_edge_radius_is_the_distance_to_the_nearest_edge(paper_camera):
+    from emulator.starid.polar import edge_radius_rad
+
+    f = paper_camera.focal_length_px
+    centre = np.array([511.5, 511.5])
+    r = edge_radius_rad(centre, paper_camera.unproject(centre)[0], paper_camera)
+    assert r == pytest.approx(np.deg2rad(6.0) - 1 / f, abs=1e-9)      # half of the 12 deg FOV
+    off = np.array([100.0, 600.0])
+    r = edge_radius_rad(off, paper_camera.unproject(off)[0], paper_camera)
+    v = paper_camera.unproject(np.array([[off[0], off[1]], [-0.5, off[1]]]))
+    assert r == pytest.approx(np.arccos(v[0] @ v[1]) - 1 / f, abs=1e-9)
+
+
+def test_pixel_distance_option(nav_catalog, paper_camera, cache):
+    ident = make_identifier("improved-lpt", nav_catalog, paper_camera, cache=cache, distance="pixel")
+    rng = np.random.default_rng(9)
+    s = make_scene(nav_catalog, paper_camera, rng, noise_px=0.1, boresight_on_star=True)
+    sol = ident.identify(s.xy)
+    assert sol is not None and err_arcsec(sol, s) < 60
