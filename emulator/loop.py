@@ -104,7 +104,10 @@ class Simulation:
         self.renderer = Renderer(self.camera, self.sensor_model, seed=scenario.seed)
         self.tracker = Tracker(
             self.nav_catalog, self.camera,
-            TrackerSettings(identifier=tcfg.identifier, boot_time_s=tcfg.boot_time_s),
+            TrackerSettings(
+                identifier=tcfg.identifier, boot_time_s=tcfg.boot_time_s,
+                detect_options={"gain_e_per_adu": self.sensor_model.gain_e_per_adu},
+            ),
         )
         self.interval_ns = nanoseconds(tcfg.interval_s)
         self.exposure_s = tcfg.exposure_s

@@ -86,6 +86,8 @@ class TrackerSettings:
         lost_after: consecutive failed frames in TRACKING before falling back to lost-in-space.
         max_rate_deg_s: above this estimated rate the output is flagged ``rate_too_high``.
         max_stars: brightest detections passed to the identifier.
+        rate_window: locked frames in the least-squares rate estimate (a straight-line fit of
+            the attitude against time; 2 is the plain finite difference).
         detect_options: keyword arguments of ``emulator.detect.detect``.
     """
 
@@ -97,6 +99,7 @@ class TrackerSettings:
     lost_after: int = 3
     max_rate_deg_s: float = 3.0
     max_stars: int = 30
+    rate_window: int = 5
     identifier_options: dict = field(default_factory=dict)
     detect_options: dict = field(default_factory=dict)
 
@@ -111,6 +114,7 @@ class _State:
     rate: np.ndarray = field(default_factory=lambda: np.zeros(3))
     misses: int = 0
     stable: int = 0
+    history: list = field(default_factory=list)  # (t_ns, Rotation) of the last locked frames
 
 
 class Tracker:
@@ -202,11 +206,10 @@ class Tracker:
     def _accept(self, solution, strategy, t_ns, xy, flux, n_det, centroids) -> TrackerOutput:
         st, cfg = self._state, self.settings
         rot = solution.sensor_from_icrf
-        if st.last_rotation is not None and st.mode == "TRACKING" and t_ns > st.last_t_ns:
-            dt = (t_ns - st.last_t_ns) / NS_PER_S
-            st.rate = -(rot * st.last_rotation.inv()).as_rotvec() / dt
-        else:
-            st.rate = np.zeros(3)
+        if st.mode != "TRACKING" or st.last_rotation is None:
+            st.history = []
+        st.history = [*st.history[-(cfg.rate_window - 1):], (t_ns, rot)]
+        st.rate = _rate_from_history(st.history)
         st.last_rotation, st.last_t_ns = rot, t_ns
         st.mode, st.misses = "TRACKING", 0
         st.stable += 1
@@ -274,3 +277,21 @@ class Tracker:
     def _magnitudes(self, flux: np.ndarray) -> np.ndarray:
         zp = self._zero_point if self._zero_point is not None else 20.0
         return zp - 2.5 * np.log10(np.maximum(flux, 1e-9))
+
+
+def _rate_from_history(history: list) -> np.ndarray:
+    """Sensor-frame inertial rate from attitudes over a short window: a least-squares slope.
+
+    With ``sensor_from_icrf(t) ~= exp(-[w] (t - t0)) sensor_from_icrf(t0)``, the rotation vector
+    of ``R(t) R(t_last)^-1`` is linear in ``t`` with slope ``-w``.
+    """
+    if len(history) < 2:
+        return np.zeros(3)
+    t_last, r_last = history[-1]
+    t = np.array([(ti - t_last) / NS_PER_S for ti, _ in history])
+    v = np.array([(ri * r_last.inv()).as_rotvec() for _, ri in history])
+    tc = t - t.mean()
+    denom = float(tc @ tc)
+    if denom <= 0:
+        return np.zeros(3)
+    return -(tc @ (v - v.mean(axis=0))) / denom
