@@ -73,9 +73,8 @@ class Simulation:
     """The emulator's world for one scenario, advanced one tracker frame at a time."""
 
     def __init__(self, scenario: Scenario, *, keep_images: bool = False) -> None:
-        from emulator.render import Renderer, SensorModel
-
         from emulator.dynamics import OrbitConfig, Spacecraft
+        from emulator.render import Renderer, SensorModel
         from emulator.sky import Sky
 
         self.scenario = scenario
