@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-__all__ = ["MODES", "REASONS", "STRATEGIES", "FrameReport", "TrackerReport"]
+__all__ = ["MODES", "REASONS", "STRATEGIES", "FrameReport", "TrackerReport", "as_bool", "as_float", "as_int",
+           "as_items", "as_str"]
 
 MODES = ("BOOT", "STANDBY", "LOST_IN_SPACE", "TRACKING", "FAULT")
 REASONS = ("ok", "too_few_stars", "no_match", "low_confidence", "sun_in_fov", "earth_in_fov",
@@ -67,3 +68,42 @@ class FrameReport:
     sigma_arcsec: tuple[float, float, float] = (5.0, 5.0, 40.0)
     temperature_c: float = 20.0
     strategy: str = "tracking"
+
+
+# ---- coercions: device models must survive a malformed report (never raise on bad input) ----
+
+def as_int(value: object, default: int = 0) -> int:
+    """``int(value)``, or ``default`` for None, NaN, inf, strings and other non-numbers."""
+    try:
+        return int(value)  # type: ignore[call-overload]
+    except (TypeError, ValueError, OverflowError):
+        return default
+
+
+def as_float(value: object, default: float = float("nan")) -> float:
+    """``float(value)``, or ``default`` (NaN) for non-numbers."""
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return default
+
+
+def as_str(value: object) -> str:
+    """``value`` if it is a string, else "" (so comparisons with mode names never raise)."""
+    return value if isinstance(value, str) else ""
+
+
+def as_bool(value: object) -> bool:
+    """``bool(value)``, False for objects without a truth value (e.g. numpy arrays)."""
+    try:
+        return bool(value)
+    except (TypeError, ValueError):
+        return False
+
+
+def as_items(value: object, limit: int) -> tuple[object, ...]:
+    """The first ``limit`` items of a sequence, or () for a non-sequence."""
+    try:
+        return tuple(value)[:limit]  # type: ignore[call-overload]
+    except TypeError:
+        return ()

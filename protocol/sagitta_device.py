@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from . import sagitta_mapping as mapping
 from .errors import ChecksumError, LengthError
-from .report import TrackerReport
+from .report import TrackerReport, as_float, as_int, as_str
 from .sagitta import (
     ADDRESS,
     ActionId,
@@ -253,10 +253,7 @@ class SagittaDevice:
         """Take the tracker's output for one camera frame; return the async telemetry frames."""
         self._report = report
         self._payload_cache.clear()
-        try:
-            self._temperature_c = float(report.temperature_c)
-        except (TypeError, ValueError):
-            self._temperature_c = math.nan
+        self._temperature_c = as_float(report.temperature_c)
         # the Solution history advances once per camera frame, also when nobody is subscribed
         self._tracker_payload(24)
         if not self._booted:
@@ -344,7 +341,7 @@ class SagittaDevice:
     # ---- telemetry content ----
 
     def _counter(self) -> int:
-        return int(self._report.frame) & 0xFFFFFFFF if self._report is not None else 0
+        return as_int(self._report.frame) & 0xFFFFFFFF if self._report is not None else 0
 
     def _telemetry(self, tlm_id: int, t_ns: int, *, asynchronous: bool) -> bytes:
         status: int = Status.OK
@@ -360,8 +357,8 @@ class SagittaDevice:
         else:
             payload = self._tracker_payload(tlm_id)
             if self._report is not None:
-                stamp_ns = int(self._report.t_ns)
-                if self._report.mode == "FAULT":
+                stamp_ns = as_int(self._report.t_ns)
+                if as_str(self._report.mode) == "FAULT":
                     status = Status.ERROR
         return TelemetryReply(tlm_id, status, self._counter(), self.unix_time_us(stamp_ns), payload,
                               asynchronous, self.address).encode()

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .report import TrackerReport
+from .report import TrackerReport, as_bool, as_float, as_int, as_items, as_str
 from .sagitta_params import AUTONOMOUS_ALGO_MODE
 from .sagitta_tlm import (
     AutoBlob,
@@ -31,19 +31,13 @@ _IDENTITY_WXYZ = (1.0, 0.0, 0.0, 0.0)
 
 
 def _clamp(value: object, hi: int) -> int:
-    try:
-        v = int(value)  # type: ignore[call-overload]
-    except (TypeError, ValueError, OverflowError):
-        return 0
+    v = as_int(value)
     return 0 if v < 0 else hi if v > hi else v
 
 
 def _f32(value: object) -> float:
-    """A float that packs as binary32 (non-finite and huge values pass as inf/nan)."""
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        return math.nan
+    """A float that packs as binary32 (non-numbers become NaN, huge values inf)."""
+    v = as_float(value)
     return v if abs(v) <= 3.4028234663852886e38 or not math.isfinite(v) else math.copysign(math.inf, v)
 
 
@@ -111,9 +105,9 @@ def solution(report: TrackerReport, mount_xyzw: tuple[float, ...], algo_mode: in
              history: SolutionHistory) -> SagittaSolution:
     """Solution (ID 24) for ``report``; updates ``history``."""
     q = body_quaternion_wxyz(mount_xyzw, report.quaternion_xyzw)
-    valid = bool(report.valid) and q is not None
+    valid = as_bool(report.valid) and q is not None
     attitude = q if q is not None else _IDENTITY_WXYZ
-    strategy = "tracking" if report.strategy == "tracking" else "lisa"
+    strategy = "tracking" if as_str(report.strategy) == "tracking" else "lisa"
     n_detected = _clamp(report.n_detected, 255)
     n_identified = _clamp(report.n_identified, 255)
     if q is not None and strategy == "tracking":
@@ -149,7 +143,7 @@ def magnitude_code(magnitude: object) -> int:
 
 def _centroid_list(report: TrackerReport) -> list[tuple[float, float, float]]:
     out = []
-    for c in tuple(report.centroids)[:16]:
+    for c in as_items(report.centroids, 16):
         try:
             x, y, mag = c
         except (TypeError, ValueError):
@@ -174,13 +168,14 @@ def blobs(report: TrackerReport) -> Blobs:
     cents = _centroid_list(report)
     items = [(_pixel(x), _pixel(y)) for x, y, _ in cents[:8]]
     items += [(0, 0)] * (8 - len(items))
-    return Blobs(_clamp(report.n_detected, 0xFFFF), _clamp(len(report.centroids), 0xFFFF), 0, tuple(items))
+    n_used = len(as_items(report.centroids, 0xFFFF))
+    return Blobs(_clamp(report.n_detected, 0xFFFF), n_used, 0, tuple(items))
 
 
 def matched_centroids(report: TrackerReport) -> MatchedCentroids:
     """MatchedCentroids (ID 40): count = n_identified, the first 16 matches."""
     items = []
-    for m in tuple(report.matched)[:16]:
+    for m in as_items(report.matched, 16):
         try:
             cid, x, y, ex, ey = m
         except (TypeError, ValueError):

@@ -7,14 +7,13 @@ spec is silent are marked [I] and listed in docs/protocol-mapping.md.
 
 from __future__ import annotations
 
-import math
 import struct
 from dataclasses import dataclass
 
 from . import nsp
 from .errors import ChecksumError, LengthError
 from .nsp import NspCode, NspMessage, reply_to
-from .report import TrackerReport
+from .report import TrackerReport, as_bool, as_float, as_int, as_str
 from .slip import SlipDecoder
 from .st16 import (
     APP_START_ADDRESS,
@@ -47,13 +46,13 @@ _STATISTICS = (int(TelemetryBits.STATISTICS), *BLOCKS[TelemetryBits.STATISTICS])
 def return_code(report: TrackerReport) -> int:
     """ST-16 return-code bits for one tracker frame (both image bits from the one frame) [I]."""
     rc = 0
-    if report.n_detected >= 3:
+    if as_int(report.n_detected) >= 3:
         rc |= ReturnCode.IMG1_QUALITY | ReturnCode.IMG2_QUALITY
-    if report.n_identified >= 3:
+    if as_int(report.n_identified) >= 3:
         rc |= ReturnCode.IMG1_SUCCESS | ReturnCode.IMG2_SUCCESS
-    if report.mode in ("LOST_IN_SPACE", "TRACKING"):
+    if as_str(report.mode) in ("LOST_IN_SPACE", "TRACKING"):
         rc |= ReturnCode.FULL_PROCESSING
-    if report.valid:
+    if as_bool(report.valid):
         rc |= ReturnCode.CONSISTENT_SOLUTION
     return int(rc)
 
@@ -138,14 +137,11 @@ class ST16Device:
         q = _finite_tuple(report.quaternion_xyzw, 4, (0.0, 0.0, 0.0, 1.0))
         if q[3] < 0:
             q = tuple(-c for c in q)
-        try:
-            temp = float(report.temperature_c)
-        except (TypeError, ValueError):
-            temp = math.nan
+        temp = as_float(report.temperature_c)
         ST16Result(
             sequence=self._sequence, return_code=return_code(report), quaternion_xyzw=q,  # type: ignore[arg-type]
             rate_rad_s=_finite_tuple(report.rate_rad_s, 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-            epoch=int(report.t_ns) / 1e9, detector_temp_raw=detector_temp_raw(temp),
+            epoch=as_int(report.t_ns) / 1e9, detector_temp_raw=detector_temp_raw(temp),
             processor_temp_raw=processor_temp_raw(temp)).write_into(self.memory)
         self._has_result = True
         struct.pack_into("<I", self.edac, EDAC_READY_ADDRESS, EDAC_READY_VALUE)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from protocol import nsp, sagitta, slip, st16, wheel
@@ -183,3 +183,30 @@ def test_sagitta_reader_mixed_reply_stream():
     assert [m.encode() for m in msgs] == intact
     s = reader.stats
     assert s.bad_checksum + s.bad_escape + s.bad_length == n_bad
+
+
+WEIRD = st.one_of(st.none(), st.text(max_size=3), st.floats(), st.integers(-(2**70), 2**70), st.booleans(),
+                  st.tuples(), st.lists(st.floats(), max_size=6).map(tuple),
+                  st.lists(st.lists(st.floats(), max_size=5).map(tuple), max_size=18).map(tuple),
+                  st.just(np.zeros(3)))
+FIELDS = [f for f in FrameReport.__dataclass_fields__]
+
+
+@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from(FIELDS), WEIRD, max_size=8))
+def test_malformed_reports_never_raise(overrides):
+    report = FrameReport(**overrides)
+    sag = SagittaDevice(booted=True)
+    sag.receive(sagitta.encode_set_parameter(Subscription.of(24, 27, 36, 37, 40, 49)), 0)
+    frames = sag.on_frame(report, 0)
+    assert len(frames) == 6
+    for tid in (1, 2, 11, 24, 27, 28, 36, 37, 39, 40, 49):
+        (reply,) = sag.receive(sagitta.encode_request_telemetry(tid), 0)
+        msg = sagitta.decode(slip.decode(reply))
+        assert msg.tlm_id == tid
+        if tid == 24 and msg.value.valid:
+            q = msg.value.attitude_wxyz
+            assert abs(sum(c * c for c in q) - 1) < 1e-5  # valid is never sent with a bad quaternion
+    dev = ST16Device(start_in_application=True)
+    dev.on_frame(report, 0)
+    assert len(dev.receive(st16.encode_combination(0x0B, 0x3F), 0)) == 2

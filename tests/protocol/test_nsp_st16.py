@@ -239,3 +239,36 @@ def test_encoder_and_decoder_validation():
         with pytest.raises(ValueError):
             ST16Device(**kw)
     assert TelemetryBits.HARDWARE in st16.BLOCKS
+
+
+f64 = st.floats(allow_nan=False)
+
+
+@given(st.builds(st16.ST16Result, st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1), st.tuples(f64, f64, f64, f64),
+                 st.tuples(f64, f64, f64), f64, st.integers(-(2**15), 2**15 - 1), st.integers(0, 2**16 - 1),
+                 st.integers(0, 2**32 - 1), st.integers(0, 255), st.integers(0, 255),
+                 st.tuples(*[st.integers(0, 2**16 - 1)] * 16)))
+def test_result_structure_round_trip(result):
+    memory = bytearray(st16.RESULT_SIZE)
+    result.write_into(memory)
+    assert st16.ST16Result.from_memory(bytes(memory)) == result
+    blocks = [st16.ResultBlock(0, bytes(memory[:0x48])), st16.ResultBlock(0x48, bytes(memory[0x48:0x80]))]
+    assert st16.result_from_blocks(blocks) == result
+
+
+@given(st.sampled_from(["ping", "init", "go", "time", "edac", "result", "combination"]), st.integers(0, 255),
+       st.integers(0, 0xFFFF), st.integers(1, 256), st.integers(0, 0xFFFFFF))
+def test_st16_commands_round_trip(kind, go, address, count, bits):
+    wire = {"ping": lambda: st16.encode_ping(), "init": lambda: st16.encode_init(address << 8),
+            "go": lambda: st16.encode_go(go), "time": lambda: st16.encode_time(),
+            "edac": lambda: st16.encode_read_edac(address, count),
+            "result": lambda: st16.encode_read_result(address, count),
+            "combination": lambda: st16.encode_combination(go, bits)}[kind]()
+    msg = nsp.decode(slip.decode(wire))
+    assert (msg.dst, msg.src, msg.poll, msg.ack) == (0x0E, 0x11, True, False)
+    if kind == "combination":
+        assert msg.data == bytes((go,)) + bits.to_bytes(3, "little")
+    elif kind == "edac":
+        assert struct.unpack("<HB", msg.data) == (address, count & 0xFF)
+    elif kind == "result":
+        assert struct.unpack("<HH", msg.data) == (address, count)

@@ -189,3 +189,27 @@ def test_client_helpers_validate():
         wheel.decode_read_reply(NspMessage(0x11, 0x20, 7, b"\x01\x02"))
     with pytest.raises(ValueError, match="address"):
         WheelDevice(address=300)
+
+
+def _as_command(p, wire: bytes) -> NspMessage:
+    return nsp.decode_i2c_command(slip.unescape(wire[:-1]), p.default_address) if p.i2c else nsp.decode(
+        slip.decode(wire))
+
+
+@given(st.sampled_from(list(PROFILES)), st.data())
+def test_wheel_commands_round_trip(name, data):
+    p = PROFILES[name]
+    mode = data.draw(st.sampled_from(sorted(set(p.modes.values()))))
+    value = data.draw(st.floats(width=32, allow_nan=False))
+    wire = wheel.encode_write_mode(mode, value, name)
+    msg = _as_command(p, wire)
+    assert msg.code == NspCode.WRITE_FILE and msg.poll == (not p.i2c)
+    _, code, got = struct.unpack("<BBf", msg.data)
+    assert p.modes[code] == mode and got == value
+    file = data.draw(st.sampled_from(sorted(p.files)))
+    wire = wheel.encode_read(file, name)
+    msg = _as_command(p, wire)
+    assert msg.data == bytes((file,)) and msg.poll
+    reply = NspMessage(0x11, p.default_address, NspCode.READ_FILE, struct.pack("<Bf", file, value), ack=True)
+    raw = nsp.encode_i2c_reply(reply) if p.i2c else reply.encode()
+    assert wheel.decode_read_reply(wheel.decode_reply(raw, name)) == (file, value)
