@@ -189,15 +189,25 @@ def _parse_path(parameter: str) -> tuple[list[str], list[int]]:
     return keys, indices
 
 
-def _base_defaults(keys: list[str]):
-    """Scenario defaults that are ``None`` in the file but have a physical value in the model."""
+def _base_defaults(data: dict, keys: list[str]):
+    """Scenario defaults that are ``None`` in the file but have a physical value in the model
+    (the default inertia and mounting; the camera preset's PSF width and read noise)."""
     from emulator.dynamics.config import DEFAULT_INERTIA, default_sensors
 
     table = {
-        ("spacecraft", "inertia_kg_m2"): [list(r) for r in DEFAULT_INERTIA],
-        ("spacecraft", "tracker_body_from_sensor_xyzw"): list(default_sensors()[0].body_from_sensor_xyzw),
+        ("spacecraft", "inertia_kg_m2"): lambda: [list(r) for r in DEFAULT_INERTIA],
+        ("spacecraft", "tracker_body_from_sensor_xyzw"): lambda: list(default_sensors()[0].body_from_sensor_xyzw),
     }
-    return copy.deepcopy(table.get(tuple(keys)))
+    if tuple(keys) in (("tracker", "psf_sigma_px"), ("tracker", "read_noise_e")):
+        from emulator.render import SensorModel
+
+        camera = data.get("tracker", {}).get("camera", "paper")
+        try:
+            return getattr(SensorModel.preset(camera), keys[1])
+        except ValueError:
+            return None
+    make = table.get(tuple(keys))
+    return None if make is None else make()
 
 
 def _get_base(data: dict, keys: list[str], parameter: str):
@@ -207,7 +217,7 @@ def _get_base(data: dict, keys: list[str], parameter: str):
         if node is None:
             break
     if node is None:
-        node = _base_defaults(keys)
+        node = _base_defaults(data, keys)
     if node is None:
         # the dataclass default of the validated base scenario (e.g. tracker.mag_limit)
         obj: object = scenario_from_dict(data)
@@ -435,12 +445,18 @@ def campaign_from_dict(data: dict, source: str = "<dict>", base_dir: str | Path 
 
 # ------------------------------------------------------------------------------ validation
 def _check_spec(spec: RunSpec) -> str | None:
-    """The reason the drawn scenario of a run is invalid, or None."""
+    """The reason the drawn scenario of a run is invalid, or None (cheap checks: no MuJoCo, no
+    catalogue; the same construction ``emulator.loop.Simulation`` does)."""
     from emulator.loop import spacecraft_config
+    from emulator.render import SensorModel
 
     try:
         scenario = scenario_from_dict(spec.scenario, source=f"run {spec.run}")
         spacecraft_config(scenario)
+        t = scenario.tracker
+        overrides = {k: v for k, v in (("psf_sigma_px", t.psf_sigma_px), ("read_noise_e", t.read_noise_e),
+                                       ("exposure_s", t.exposure_s)) if v is not None}
+        SensorModel.preset(t.camera, **overrides)  # the sensor model's own range checks
     except (ValueError, TypeError) as exc:
         return str(exc)
     return None

@@ -15,6 +15,10 @@ pointing error and changed transients. Law (body frame, per tracker frame, zero-
     w_cmd  = clip_norm(omega_n / (2 zeta) * e, max_rate)  # rate-limited slew
     tau    = 2 zeta omega_n J_nominal (w_cmd - w_est)     # = J (omega_n^2 e - 2 zeta omega_n w) unsaturated
     wheels = -pinv(A) tau                                 # A: wheel spin axes (3 x n); bus gets -A tau_w
+    wheels *= min(1, max_i(|wheels_i| / limit_i)^-1)      # whole-vector scaling at the torque limit
+
+Defaults: omega_n = 0.4 rad/s, zeta = 0.9, max_rate = 1 deg/s (the reference OBC's rate limit).
+Without an integrator, Coulomb friction of wheels near zero speed leaves a small steady error.
 
 The command computed from frame k is applied at ``t_k + latency_s`` (the tracker's output
 latency) and held until the next one. An invalid frame commands zero torque (coast).
@@ -128,10 +132,11 @@ def _flatten(name: str, value) -> dict:
 class QuaternionFeedback:
     """The in-process flight computer: rate-limited PD on the attitude error (module docstring)."""
 
-    def __init__(self, inertia_kg_m2, wheel_axes_body, body_from_sensor: Rotation, *, omega_n_rad_s: float = 0.2,
-                 zeta: float = 0.9, max_rate_deg_s: float = 0.5) -> None:
+    def __init__(self, inertia_kg_m2, wheel_axes_body, body_from_sensor: Rotation, *, omega_n_rad_s: float = 0.4,
+                 zeta: float = 0.9, max_rate_deg_s: float = 1.0, max_wheel_torque_nm=None) -> None:
         if not (omega_n_rad_s > 0 and zeta > 0 and max_rate_deg_s > 0):
             raise ValueError("omega_n_rad_s, zeta and max_rate_deg_s must all be > 0")
+        self.max_wheel_torque = None if max_wheel_torque_nm is None else np.asarray(max_wheel_torque_nm, dtype=float)
         self.inertia = np.asarray(inertia_kg_m2, dtype=float)
         self.axes = np.asarray(wheel_axes_body, dtype=float).T  # 3 x n
         self.allocation = -np.linalg.pinv(self.axes)  # n x 3: body torque -> wheel motor torques
@@ -153,7 +158,14 @@ class QuaternionFeedback:
         return 2.0 * self.zeta * self.omega_n * self.inertia @ (w_cmd - np.asarray(rate_body_rad_s, dtype=float))
 
     def wheel_torques(self, body_torque_nm) -> np.ndarray:
-        return self.allocation @ np.asarray(body_torque_nm, dtype=float)
+        """Minimum-norm wheel motor torques; scaled down as a whole (keeping the body torque's
+        direction, so the slew stays on the eigen-axis) when a wheel would exceed its limit."""
+        u = self.allocation @ np.asarray(body_torque_nm, dtype=float)
+        if self.max_wheel_torque is not None:
+            worst = float(np.max(np.abs(u) / self.max_wheel_torque))
+            if worst > 1.0:
+                u = u / worst
+        return u
 
 
 def controller_for(nominal_scenario) -> QuaternionFeedback:
@@ -165,7 +177,8 @@ def controller_for(nominal_scenario) -> QuaternionFeedback:
     rotor = sum(w.transverse_inertia_kg_m2 * (np.eye(3) - np.outer(w.axis_body, w.axis_body))
                 + w.inertia_kg_m2 * np.outer(w.axis_body, w.axis_body) for w in cfg.wheels)
     return QuaternionFeedback(np.asarray(cfg.inertia_kg_m2) + rotor, [w.axis_body for w in cfg.wheels],
-                              Rotation.from_quat(mount.body_from_sensor_xyzw))
+                              Rotation.from_quat(mount.body_from_sensor_xyzw),
+                              max_wheel_torque_nm=[w.max_torque_nm for w in cfg.wheels])
 
 
 # ----------------------------------------------------------------------------- frame loop

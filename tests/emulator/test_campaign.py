@@ -141,6 +141,16 @@ def test_bad_campaign_files_are_rejected_naming_the_key(change, needle):
         campaign_from_dict(data)
 
 
+def test_out_of_range_sensor_value_is_rejected_before_start():
+    disp = {"parameter": "tracker.psf_sigma_px", "distribution": "normal", "mean": 1.0, "std": 0.4, "apply": "scale"}
+    camp = _campaign(runs=200, dispersions=[disp])
+    # the base is the paper camera's PSF sigma (1.0 px); the sensor model accepts [0.3, 50] px
+    assert camp.run_spec(0).scenario["tracker"]["psf_sigma_px"] == pytest.approx(camp.run_spec(0).params[
+        "tracker.psf_sigma_px"])
+    with pytest.raises(CampaignError, match=r"'tracker.psf_sigma_px' drew .*psf_sigma_px must be in \[0.3, 50\]"):
+        draw_runs(camp)
+
+
 def test_invalid_dispersed_tracker_value_is_rejected_before_start():
     disp = {"parameter": "tracker.exposure_s", "distribution": "uniform", "low": 0.05, "high": 0.5}
     with pytest.raises(CampaignError, match=r"tracker.exposure_s.*drew"):
@@ -193,7 +203,8 @@ def test_controller_small_angle_response_matches_the_second_order_solution():
 
     cfg = SpacecraftConfig(wheels=pyramid_wheels(coulomb_nm=0.0, viscous_nm_s=0.0), gravity_gradient=False)
     sc = Spacecraft(cfg)
-    ctl = QuaternionFeedback(sc.inertia_body(), [w.axis_body for w in cfg.wheels], Rotation.identity())
+    ctl = QuaternionFeedback(sc.inertia_body(), [w.axis_body for w in cfg.wheels], Rotation.identity(),
+                             omega_n_rad_s=0.2, zeta=0.9)
     target = Rotation.from_rotvec(np.radians([0.3, -0.4, 0.2]))
     e0, zeta, wn = target.magnitude(), ctl.zeta, ctl.omega_n
     wd = wn * math.sqrt(1 - zeta**2)
@@ -215,7 +226,7 @@ def test_controller_rate_limits_a_large_slew():
     cfg = SpacecraftConfig(gravity_gradient=False)
     sc = Spacecraft(cfg)
     ctl = QuaternionFeedback(sc.inertia_body(), [w.axis_body for w in cfg.wheels], Rotation.identity(),
-                             max_rate_deg_s=0.5)
+                             max_rate_deg_s=0.5, max_wheel_torque_nm=[w.max_torque_nm for w in cfg.wheels])
     target = Rotation.from_rotvec(np.radians([0.0, 0.0, 30.0]))
     rates = []
     for k in range(200):
