@@ -262,6 +262,13 @@ def cli_run(args) -> int:
 
 
 def cli_demo(args) -> int:
+    """The README's main job: the shipped closed-loop scenario with the reference flight computer.
+
+    Besides the session summary it prints how well the flight computer's *decoded* attitudes
+    (read back from the bytes it received) agree with the MuJoCo truth of the same frames.
+    """
+    import tempfile
+
     _setup_logging()
     from emulator.scenario import scenario_from_dict
 
@@ -269,10 +276,41 @@ def cli_demo(args) -> int:
         scenario = _load("slew")
     except Exception:  # noqa: BLE001 - fall back to the built-in demo if no shipped file
         scenario = scenario_from_dict(DEMO_SCENARIO, source="<built-in demo>")
-    summary = run_session(scenario, None, "lockstep", duration_s=getattr(args, "duration", None))
-    for line in summary.lines():
-        print(line)
+    truth: dict[int, tuple] = {}
+
+    def on_frame(result, _t) -> None:
+        truth[result.truth.t_ns // 1000] = result.truth.body_from_icrf_xyzw
+
+    with tempfile.TemporaryDirectory(prefix="stemu-demo-") as tmp:
+        log = os.path.join(tmp, "attitudes.txt")
+        summary = run_session(scenario, None, "lockstep", duration_s=getattr(args, "duration", None),
+                              on_frame=on_frame, obc_overrides={"attitude_log": log})
+        for line in summary.lines():
+            print(line)
+        print(_decoded_vs_truth(log, truth, _unix_us(scenario.epoch_utc)))
     return 1 if summary.loop.timed_out else 0
+
+
+def _decoded_vs_truth(log_path: str, truth: dict[int, tuple], epoch_us: int) -> str:
+    """One line: the OBC's decoded attitudes against the truth of the frames they came from."""
+    from scipy.spatial.transform import Rotation
+
+    try:
+        with open(log_path) as fobj:
+            rows = [line.split() for line in fobj if line.strip()]
+    except OSError:
+        return "reference flight computer decoded no attitude (no log)"
+    errors = []
+    for unix_us, valid, *q in rows:
+        t_us = int(unix_us) - epoch_us
+        if valid == "1" and t_us in truth:
+            d = Rotation.from_quat([float(v) for v in q]) * Rotation.from_quat(truth[t_us]).inv()
+            errors.append(d.magnitude() * 180 / math.pi * 3600)
+    if not errors:
+        return f"reference flight computer decoded {len(rows)} solutions, none valid"
+    e = np.asarray(errors)
+    return (f"reference flight computer decoded {len(rows)} solutions ({len(e)} valid); attitude vs MuJoCo truth: "
+            f"median {np.median(e):.1f}, p99 {np.percentile(e, 99):.1f}, max {e.max():.1f} arcsec")
 
 
 def cli_devices(args) -> int:

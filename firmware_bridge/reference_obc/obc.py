@@ -47,6 +47,7 @@ DEFAULT_CONFIG: dict = {
     "tracker_baud": 115200,
     "wheel_baud": 115200,
     "detumble_rate_rad_s": math.radians(0.02),
+    "attitude_log": None,  # path: one line per decoded solution "unix_us valid qx qy qz qw"
 }
 
 
@@ -74,6 +75,7 @@ class FlightComputer:
         self.torque = np.zeros(3)
         self.cycles = 0
         self._last_print = 0.0
+        self._log = open(cfg["attitude_log"], "a", buffering=1) if cfg.get("attitude_log") else None  # noqa: SIM115
 
     def start(self) -> None:
         for w in self.wheels:
@@ -91,6 +93,9 @@ class FlightComputer:
 
     def cycle(self, solution, unix_us: int, speeds: list[float]) -> None:
         t_s = unix_us * 1e-6
+        if self._log is not None:
+            q = " ".join(f"{v:.9f}" for v in solution.quaternion_xyzw)
+            self._log.write(f"{unix_us} {int(solution.valid)} {q}\n")
         h = self.ctl.wheel_momentum_body(speeds)
         self.filter.propagate(t_s, self.torque, h)
         if solution.valid:
