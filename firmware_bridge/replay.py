@@ -385,6 +385,9 @@ class ReplayServer:
         self.idle_s = idle_s
         self.speed = speed
         self.links: dict[str, Link] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
         try:
             for name in names:
                 self.links[name] = open_link((links or {}).get(name, default_url), name=name)
@@ -393,9 +396,6 @@ class ReplayServer:
             raise
         self.received: dict[str, bytearray] = {name: bytearray() for name in self.links}
         self.sent_chunks = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None
 
     @property
     def device_paths(self) -> dict[str, str]:
