@@ -7,6 +7,7 @@ Behaviour where ``sagitta.md`` is silent is marked [I] and listed in docs/protoc
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from collections.abc import Callable
@@ -171,6 +172,7 @@ class SagittaDevice:
         """(LE u64, words-swapped u64) of the last SetTime payload (sagitta.md §11.2)."""
         self._report: TrackerReport | None = None
         self._history = mapping.SolutionHistory()
+        self._history_before_frame = mapping.SolutionHistory()
         self._payload_cache: dict[int, bytes] = {}
         self._last_temperature: tuple[float, bytes] | None = None
         self._config: SagittaConfig | None = None
@@ -253,6 +255,7 @@ class SagittaDevice:
         """Take the tracker's output for one camera frame; return the async telemetry frames."""
         self._report = report
         self._payload_cache.clear()
+        self._history_before_frame = dataclasses.replace(self._history)
         self._temperature_c = as_float(report.temperature_c)
         # the Solution history advances once per camera frame, also when nobody is subscribed
         self._tracker_payload(24)
@@ -386,6 +389,8 @@ class SagittaDevice:
     def _report_payload(self, tlm_id: int, report: TrackerReport) -> bytes:
         cfg = self.config
         if tlm_id == 24:
+            # recomputed after a parameter change: start again from the history before this frame
+            self._history = dataclasses.replace(self._history_before_frame)
             return mapping.solution(report, cfg.body_from_sensor_xyzw, cfg.algo_mode, self._history).pack()
         if tlm_id == 28:
             return mapping.histogram(report).pack()

@@ -322,3 +322,15 @@ def test_tracking_and_lisa_quaternions_remember_the_last_of_each():
     assert sol.quaternion_xyzw == pytest.approx(q_track, abs=1e-7)
     assert sol.tracking_quaternion_xyzw == pytest.approx(q_track, abs=1e-7)
     assert sol.lisa_quaternion_xyzw == pytest.approx(q_lisa, abs=1e-7)
+
+
+def test_a_parameter_change_between_frames_keeps_the_strategy_history():
+    d = booted()
+    d.on_frame(FrameReport(strategy="tracking"), 0)
+    d.on_frame(FrameReport(strategy="lisa"), 0)
+    assert _solution(d).value.strategy == 7  # tracking demoted to LISA
+    one(d, sagitta.encode_set_parameter(Mounting((0.0, 1.0, 0.0, 0.0))))  # forces a recomputation
+    sol = _solution(d).value
+    assert sol.strategy == 7 and sol.attitude_wxyz == (0.0, 1.0, 0.0, 0.0)
+    d.on_frame(FrameReport(strategy="lisa"), 0)
+    assert _solution(d).value.strategy == 4
