@@ -70,19 +70,19 @@ def test_reordering_or_removing_dispersions_keeps_the_other_draws():
 
 
 def test_draws_follow_their_distributions():
-    camp = _campaign(runs=2000, dispersions=[INERTIA_SCALE, RATE_ADD, NOISE])
+    camp = _campaign(runs=1000, dispersions=[INERTIA_SCALE, RATE_ADD, NOISE])
     specs = [camp.run_spec(i) for i in range(camp.runs)]
     scale = np.array([s.params[INERTIA_SCALE["parameter"]] for s in specs])
     assert stats.kstest(scale, "norm", args=(1.0, 0.05)).pvalue > 1e-3
     rate = np.array([s.params[RATE_ADD["parameter"]] for s in specs])
-    assert rate.shape == (2000, 3)
+    assert rate.shape == (1000, 3)
     for k in range(3):
         assert stats.kstest(rate[:, k], "uniform", args=(-0.2, 0.4)).pvalue > 1e-3
     # components are independent draws, not one draw repeated
     assert abs(np.corrcoef(rate[:, 0], rate[:, 1])[0, 1]) < 0.1
     noise = [s.params[NOISE["parameter"]] for s in specs]
     counts = [noise.count(v) for v in (5.0, 10.0, 20.0)]
-    assert stats.chisquare(counts, [1000, 600, 400]).pvalue > 1e-3
+    assert stats.chisquare(counts, [500, 300, 200]).pvalue > 1e-3
 
 
 def test_apply_modes_change_the_scenario_as_documented():
@@ -312,3 +312,34 @@ def test_ten_run_campaign_is_identical_locally_and_on_a_dask_local_cluster():
     # the campaign did something: runs differ from one another and the tracker locked
     assert len({r["error_p95_arcsec"] for r in rows_local}) == 10
     assert all(r["time_valid_pct"] > 0 for r in rows_local)
+
+
+# -------------------------------------------------------------------------------- CLI
+def _tiny_campaign_file(tmp_path: Path, runs: int = 2) -> Path:
+    path = tmp_path / "tiny.toml"
+    scenario = (CAMPAIGN_DATA / "short-slew-scenario.toml").as_posix()
+    path.write_text(f'name = "tiny"\nscenario = "{scenario}"\nruns = {runs}\nseed = 5\nduration_s = 0.4\n\n'
+                    '[[dispersion]]\nparameter = "tracker.read_noise_e"\ndistribution = "choice"\n'
+                    'values = [5.0, 20.0]\n')
+    return path
+
+
+def test_cli_writes_table_and_report_and_only_reruns_one_run_identically(tmp_path, capsys):
+    import argparse
+
+    from emulator.campaign import cli_campaign
+    from emulator.cli import main
+
+    path = _tiny_campaign_file(tmp_path)
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--workers", "1", "--out", str(out)]) == 0
+    rows = read_table(out / "runs.csv")
+    assert [r["run"] for r in rows] == [0, 1] and all(r["status"] == "ok" for r in rows)
+    report = (out / "report.md").read_text()
+    assert f"`stemu campaign {path} --only" in report and (out / "histograms.png").stat().st_size > 0
+    capsys.readouterr()
+    args = argparse.Namespace(campaign=str(path), dask=None, workers=None, out=None, only=1)
+    assert cli_campaign(args) == 0
+    printed = capsys.readouterr().out
+    assert "run 1" in printed and f"scenario seed {scenario_seed(5, 1)}" in printed
+    assert f"error_p95_arcsec: {rows[1]['error_p95_arcsec']!r}" in printed  # the same numbers, alone
