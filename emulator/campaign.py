@@ -312,6 +312,7 @@ class Campaign:
     metrics: MetricSettings = field(default_factory=MetricSettings)
     source: str = "<dict>"
     scenario_source: str = "<dict>"
+    description: str = ""
 
     def __post_init__(self) -> None:
         if isinstance(self.runs, bool) or not isinstance(self.runs, int) or not 1 <= self.runs <= 10_000_000:
@@ -440,6 +441,7 @@ def campaign_from_dict(data: dict, source: str = "<dict>", base_dir: str | Path 
         name=str(data.get("name", "campaign")), scenario=scen_dict, runs=data["runs"], seed=data["seed"],
         dispersions=tuple(dispersions), mode=mode, vary_scenario_seed=bool(data.get("vary_scenario_seed", True)),
         metrics=metric_settings, source=source, scenario_source=scen_source,
+        description=str(data.get("description", "")),
     )
 
 
@@ -559,12 +561,6 @@ class _Progress:
         self.stream.flush()
 
 
-def _worker_init() -> None:
-    # one run per core: keep BLAS/OpenMP single-threaded inside each worker
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-
-
 def _run_local(specs: Sequence[RunSpec], run_fn: Callable, workers: int, progress: _Progress) -> list[RunResult]:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -574,7 +570,7 @@ def _run_local(specs: Sequence[RunSpec], run_fn: Callable, workers: int, progres
             out.append(run_fn(spec))
             progress.update(out[-1])
         return out
-    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
+    with ProcessPoolExecutor(max_workers=workers) as pool:
         futures = {pool.submit(run_fn, spec): spec for spec in specs}
         out = []
         for fut in as_completed(futures):

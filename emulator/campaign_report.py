@@ -129,7 +129,7 @@ def write_outputs(result, out_dir: Path, campaign_path: str | Path | None = None
     paths.append(_histograms(result.results, out_dir / "histograms.png"))
     rerun = f"stemu campaign {campaign_path or camp.source} --only"
     lines = [
-        f"# Campaign {camp.name}", "",
+        f"# Campaign {camp.name}", "", *([camp.description, ""] if camp.description else []),
         f"- base scenario: `{camp.scenario_source}` ({camp.mode}), campaign seed {camp.seed}",
         f"- runs: {len(result.results)}, failed: {len(result.failed)}; executor {result.executor}, "
         f"{result.workers} workers, {result.wall_s:.1f} s wall",
