@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from . import nsp
 from .errors import ChecksumError, LengthError
 from .nsp import NspCode, NspMessage, reply_to
+from .report import as_bool, as_float, as_int
 from .slip import SlipDecoder
 from .wheel import WheelCommand, WheelProfile, WheelTelemetry
 from .wheel import profile as _profile
@@ -142,19 +143,20 @@ class WheelDevice:
         if name is None:
             self._counts["unknown_command"] += 1
             return self._nack(cmd)
-        value = self._quantity(name, file, tlm)
+        value = as_float(self._quantity(name, file, tlm))  # the physics side may hand over anything
         return reply_to(cmd, self.address, struct.pack("<Bf", file, _f32(value)))
 
     def _quantity(self, name: str, file: int, tlm: WheelTelemetry) -> float:
         lim = self.profile.limits
         if file in self._params:
             return self._params[file]
+        speed = as_float(tlm.speed_rad_s)
         table = {
             "command_value": self._wire_value, "vbus_v": tlm.voltage_v, "voltage_v": tlm.voltage_v,
-            "vcc_v": tlm.vcc_v, "speed_rad_s": tlm.speed_rad_s, "current_a": tlm.current_a,
-            "momentum_nms": tlm.speed_rad_s * lim.inertia_kg_m2, "hall_digital": float(tlm.hall_digital),
-            "inertia_kg_m2": lim.inertia_kg_m2, "seu_count": float(tlm.seu_count),
-            "fault": 1.0 if tlm.fault else 0.0, "accel_rad_s2": tlm.accel_rad_s2,
+            "vcc_v": tlm.vcc_v, "speed_rad_s": speed, "current_a": tlm.current_a,
+            "momentum_nms": speed * lim.inertia_kg_m2, "hall_digital": tlm.hall_digital,
+            "inertia_kg_m2": lim.inertia_kg_m2, "seu_count": tlm.seu_count,
+            "fault": 1.0 if as_bool(tlm.fault) else 0.0, "accel_rad_s2": tlm.accel_rad_s2,
         }
         if name in table:
             return table[name]
@@ -200,7 +202,7 @@ class WheelDevice:
     def _diagnostic(self, cmd: NspMessage, tlm: WheelTelemetry) -> NspMessage:
         if len(cmd.data) != 1 or cmd.data[0] not in self.profile.diagnostic_channels:
             return self._nack(cmd)
-        reason = max(-(1 << 31), min((1 << 31) - 1, int(tlm.reset_reason)))
+        reason = max(-(1 << 31), min((1 << 31) - 1, as_int(tlm.reset_reason)))
         return reply_to(cmd, self.address, struct.pack("<Bi", cmd.data[0], reason))
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import struct
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -213,3 +214,20 @@ def test_wheel_commands_round_trip(name, data):
     reply = NspMessage(0x11, p.default_address, NspCode.READ_FILE, struct.pack("<Bf", file, value), ack=True)
     raw = nsp.encode_i2c_reply(reply) if p.i2c else reply.encode()
     assert wheel.decode_read_reply(wheel.decode_reply(raw, name)) == (file, value)
+
+
+@pytest.mark.parametrize("name", list(PROFILES))
+def test_malformed_physics_telemetry_reads_as_nan_and_never_raises(name):
+    p = PROFILES[name]
+    d = WheelDevice(name, initialised=True)
+    junk = WheelTelemetry(speed_rad_s=None, current_a="x", temperature_c=1e300, voltage_v=None, vcc_v=(),
+                          accel_rad_s2=None, hall_digital=None, seu_count="3", fault=np.zeros(2),
+                          reset_reason=None)  # type: ignore[arg-type]
+    for file in sorted(p.files):
+        (r,) = d.receive(wheel.encode_read(file, name), 0, junk)
+        got, value = wheel.decode_read_reply(wheel.decode_reply(r, name))
+        assert got == file and (math.isnan(value) or value in (0.0, 3.0, math.inf, 900.0, 1000.0)
+                                or value == pytest.approx(p.limits.inertia_kg_m2))
+    if p.diagnostic_channels:
+        (r,) = d.receive(wheel.encode_diagnostic(0, name), 0, junk)
+        assert wheel.decode_read_reply(wheel.decode_reply(r, name)) == (0, 0.0)
