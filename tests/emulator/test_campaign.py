@@ -284,8 +284,16 @@ def test_an_exception_inside_the_simulation_becomes_a_failed_result():
 def test_table_round_trips_exactly_and_worst_runs_sort_nan_first(tmp_path):
     camp = _campaign(runs=6, dispersions=[RATE_ADD])
     result = run_campaign(camp, workers=1, progress=False, run_fn=_fast_metrics)
-    write_outputs(result, tmp_path)
+    paths = write_outputs(result, tmp_path)
     rows = read_table(tmp_path / "runs.csv")
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:  # Parquet is optional: without pyarrow only the CSV is written
+        assert not (tmp_path / "runs.parquet").exists()
+    else:
+        assert tmp_path / "runs.parquet" in paths
+        table = pq.read_table(tmp_path / "runs.parquet").to_pylist()
+        assert [repr(r) for r in table] == [repr(r) for r in result.metrics_table()]
     for row, r in zip(rows, result.results, strict=True):
         assert row["acquisition_time_s"] == r.metrics["acquisition_time_s"]  # repr round trip, bit exact
         assert row["spacecraft.initial_rate_deg_s[2]"] == r.params["spacecraft.initial_rate_deg_s"][2]
