@@ -25,7 +25,6 @@ from .sagitta import (
     SetParameterReply,
     Status,
     TelemetryReply,
-    encode_frame,
     split_frame,
 )
 from .sagitta_params import (
@@ -273,10 +272,10 @@ class SagittaDevice:
         kind, ident, payload = body[1], body[2], body[3:]
         handler = self._handlers.get(kind)  # type: ignore[call-overload]
         if handler is None:
+            # [I] an unknown command type is dropped: no reply type is defined for it, and
+            # 0x80 | type would collide with real reply types (0x04 -> 132 async telemetry)
             self._counts["unknown_command"] += 1
-            if kind >= 0x80:
-                return None  # a reply type: not a command, ignore [I]
-            return encode_frame(bytes((self.address, 0x80 | kind, ident, Status.NOT_IMPLEMENTED)))  # [I]
+            return None
         return handler(ident, payload, t_ns)
 
     def _set_parameter(self, pid: int, payload: bytes, t_ns: int) -> bytes:

@@ -145,8 +145,7 @@ def test_wrong_length_and_unknown_ids():
 
 def test_unknown_command_types_foreign_addresses_and_bad_hashes():
     d = booted()
-    reply = d.receive(sagitta.encode_frame(b"\x21\x05\x07"), 0)
-    assert reply == [sagitta.encode_frame(b"\x21\x85\x07\x01")]
+    assert d.receive(sagitta.encode_frame(b"\x21\x04\x07"), 0) == []  # unknown command type: dropped
     assert d.receive(sagitta.SetParameterReply(18).encode(), 0) == []  # a reply type is no command
     assert d.receive(sagitta.encode_request_telemetry(24, address=0x22), 0) == []
     good = sagitta.encode_request_telemetry(24)
@@ -154,7 +153,7 @@ def test_unknown_command_types_foreign_addresses_and_bad_hashes():
     assert d.receive(slip.encode(b"\x21\x02"), 0) == []
     s = d.stats
     assert (s.unknown_command, s.foreign_address, s.bad_checksum, s.short_frame) == (2, 1, 1, 1)
-    assert s.frames_ok == 3 and s.replies == 2
+    assert s.frames_ok == 3 and s.replies == 1
 
 
 def _solution(d, t_ns=0):
