@@ -20,7 +20,10 @@ from .slip import SlipDecoder
 from .wheel import WheelCommand, WheelProfile, WheelTelemetry
 from .wheel import profile as _profile
 
-__all__ = ["WheelDevice", "WheelStats"]
+__all__ = ["I2C_BUS_ADDRESSES", "WheelDevice", "WheelStats"]
+
+I2C_BUS_ADDRESSES = (0x11, 0x12, 0x13, 0x35)
+"""RW-0.003 bus addresses used by C2A (X, Y, Z, engineering model), ``port_config.h``."""
 
 
 @dataclass(frozen=True)
@@ -99,12 +102,27 @@ class WheelDevice:
             self._counts["short_frame"] += 1
             return None
         except ChecksumError:
-            self._counts["bad_crc"] += 1  # also: an I2C frame meant for another bus address
+            if self.profile.i2c and self._for_other_wheel(frame):
+                self._counts["foreign_address"] += 1
+            else:
+                self._counts["bad_crc"] += 1
             return None
         if cmd.dst != self.address:
             self._counts["foreign_address"] += 1
             return None
         return cmd
+
+    def _for_other_wheel(self, frame: bytes) -> bool:
+        """On the I2C profile the bus address is only inside the CRC: a frame whose CRC matches
+        another known RW-0.003 bus address is addressed to that wheel, not corrupted."""
+        for other in I2C_BUS_ADDRESSES:
+            if other != self.address:
+                try:
+                    nsp.decode_i2c_command(frame, other)
+                except ChecksumError:
+                    continue
+                return True
+        return False
 
     # ---- command handling ----
 

@@ -120,7 +120,9 @@ def test_rw0003_i2c_session_matches_the_vectors():
 
 def test_rw0003_other_bus_address_is_dropped():
     d = WheelDevice("rw0003-i2c", 0x12, initialised=True)
-    assert d.receive(I2C_CMD["read_speed_0x11"], 0, TLM) == [] and d.stats.bad_crc == 1
+    assert d.receive(I2C_CMD["read_speed_0x11"], 0, TLM) == [] and d.stats.foreign_address == 1
+    corrupt = I2C_CMD["read_speed_0x12"][:2] + b"\x16" + I2C_CMD["read_speed_0x12"][3:]
+    assert d.receive(corrupt, 0, TLM) == [] and d.stats.bad_crc == 1
     assert len(d.receive(I2C_CMD["read_speed_0x12"], 0, TLM)) == 1
     assert d.receive(b"\x11\xc0", 0, TLM) == [] and d.stats.short_frame == 1
     (n,) = d.receive(wheel.encode_diagnostic(3, address=0x12), 0, TLM)
