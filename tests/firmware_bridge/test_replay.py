@@ -26,12 +26,21 @@ ROOT = Path(__file__).resolve().parents[2]
 DURATION_S = 1.5
 
 
+def record_live(scenario, path):
+    """``record_session``, retried once if the OBC's start-up was lost (a pty first-connect
+    race outside this feature: lockstep then times out on frame 1 or 2)."""
+    summary = record_session(scenario, path, print_links=None, obc_stderr=subprocess.DEVNULL)
+    if summary.loop.timed_out and summary.frames <= 2:
+        summary = record_session(scenario, path, print_links=None, obc_stderr=subprocess.DEVNULL)
+    return summary
+
+
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     """(recording path, scenario) of a short live run with the reference flight computer."""
     scenario = dataclasses.replace(load_scenario(ROOT / "scenarios" / "hold.toml"), duration_s=DURATION_S)
     path = tmp_path_factory.mktemp("live") / "hold.mcap"
-    summary = record_session(scenario, path, print_links=None, obc_stderr=subprocess.DEVNULL)
+    summary = record_live(scenario, path)
     assert summary.loop.timed_out is None and summary.frames >= 14
     assert len(Recording(path).outputs()) == summary.frames
     return path, scenario
