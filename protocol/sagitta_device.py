@@ -7,7 +7,6 @@ Behaviour where ``sagitta.md`` is silent is marked [I] and listed in docs/protoc
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 from collections.abc import Callable
@@ -254,7 +253,7 @@ class SagittaDevice:
         """Take the tracker's output for one camera frame; return the async telemetry frames."""
         self._report = report
         self._payload_cache.clear()
-        self._history_before_frame = dataclasses.replace(self._history)
+        self._history_before_frame = self._history.copy()
         self._temperature_c = as_float(report.temperature_c)
         # the Solution history advances once per camera frame, also when nobody is subscribed
         self._tracker_payload(24)
@@ -389,7 +388,7 @@ class SagittaDevice:
         cfg = self.config
         if tlm_id == 24:
             # recomputed after a parameter change: start again from the history before this frame
-            self._history = dataclasses.replace(self._history_before_frame)
+            self._history = self._history_before_frame.copy()
             return mapping.solution(report, cfg.body_from_sensor_xyzw, cfg.algo_mode, self._history).pack()
         if tlm_id == 28:
             return mapping.histogram(report).pack()

@@ -100,6 +100,12 @@ class SolutionHistory:
     lisa_n_close: int = 0
     previous_strategy: str | None = None
 
+    def copy(self) -> SolutionHistory:
+        """A shallow copy (all fields are immutable values)."""
+        new = SolutionHistory.__new__(SolutionHistory)
+        new.__dict__.update(self.__dict__)
+        return new
+
 
 def solution(report: TrackerReport, mount_xyzw: tuple[float, ...], algo_mode: int,
              history: SolutionHistory) -> SagittaSolution:
