@@ -86,18 +86,32 @@ def estimate_background(image: np.ndarray, tile_px: int = 128) -> tuple[np.ndarr
     th, tw = sub.shape[0] // t, sub.shape[1] // t
     if th == 0 or tw == 0:
         th, tw, t = 1, 1, min(sub.shape)
-    tiles = sub[: th * t, : tw * t].reshape(th, t, tw, t).swapaxes(1, 2).reshape(th, tw, t * t)
-    bg = np.median(tiles, axis=2)
+    tiles = np.sort(sub[: th * t, : tw * t].reshape(th, t, tw, t).swapaxes(1, 2).reshape(th, tw, t * t), axis=2)
+    k = t * t // 2  # medians from sorted tiles (NumPy's vectorised sort beats its partition here)
+    bg = tiles[:, :, k] if t * t % 2 else 0.5 * (tiles[:, :, k - 1] + tiles[:, :, k])
     resid = tiles - bg[:, :, None]
-    noise = 1.4826 * float(np.median(np.abs(resid)))
+    dev = np.sort(np.abs(resid).ravel())
+    noise = 1.4826 * float(0.5 * (dev[(dev.size - 1) // 2] + dev[dev.size // 2]))
     if noise <= 0.0:  # quantised, very quiet images: fall back to the standard deviation of the core
         core = resid[np.abs(resid) < 3.0 * max(np.std(resid), 1e-3)]
         noise = float(np.std(core)) if core.size else 0.0
     return bg, float(np.median(bg)), max(noise, 0.3)
 
 
-def _background_map(bg_tiles: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    return cv2.resize(bg_tiles.astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+def _tile_coords(n_tiles: int, n_px: int, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bilinear stencil along one axis of a tile grid stretched over ``n_px`` pixels (as cv2.INTER_LINEAR)."""
+    t = np.clip((np.asarray(v, float) + 0.5) * (n_tiles / n_px) - 0.5, 0.0, n_tiles - 1.0)
+    i0 = np.minimum(t.astype(np.int64), max(n_tiles - 2, 0))
+    return i0, np.minimum(i0 + 1, n_tiles - 1), t - i0
+
+
+def _interp_tiles(bg_tiles: np.ndarray, shape: tuple[int, int], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The smooth background map (tiles stretched over ``shape``) at pixels (x, y), any equal shapes."""
+    ix0, ix1, fx = _tile_coords(bg_tiles.shape[1], shape[1], x)
+    iy0, iy1, fy = _tile_coords(bg_tiles.shape[0], shape[0], y)
+    top = bg_tiles[iy0, ix0] * (1 - fx) + bg_tiles[iy0, ix1] * fx
+    bottom = bg_tiles[iy1, ix0] * (1 - fx) + bg_tiles[iy1, ix1] * fx
+    return top * (1 - fy) + bottom * fy
 
 
 def detect(
@@ -132,10 +146,11 @@ def detect(
             second-moment eigenvalues)) exceeds this (full-resolution px) are streaks.
         saturation_adu: pixels at or above are left out of fits; ``None``: the image maximum if
             at least two pixels share it.
+        iterations: at most this many Gauss–Newton iterations per star (1 to 100).
     """
     img = _check_image(image)
     _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
-                   max_peak_fraction, min_sigma_px, streak_min_px)
+                   max_peak_fraction, min_sigma_px, streak_min_px, iterations)
     if not (np.isfinite(max_sigma_px) and min_sigma_px < max_sigma_px <= 20.0):
         raise ValueError(f"max_sigma_px must be in (min_sigma_px, 20], got {max_sigma_px}")
     h, w = img.shape
@@ -150,11 +165,11 @@ def detect(
     thr = threshold_sigma * noise / b
     if flat:
         mask = binned > bg_med + thr
-        bg_full = None
-    else:
-        bg_full = _background_map(bg_tiles, (h, w))
-        bg_binned = cv2.resize(bg_full[: hb * b, : wb * b], (wb, hb), interpolation=cv2.INTER_AREA)
-        mask = binned > bg_binned + thr
+        bg_tiles = None
+    else:  # the smooth map at the binned resolution only (the full-resolution one is never built)
+        level = cv2.resize(bg_tiles.astype(np.float32), (wb, hb), interpolation=cv2.INTER_LINEAR)
+        level += np.float32(thr)
+        mask = binned > level
     empty = Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
                        np.zeros(0, bool), bg_med, noise, 0)
     n_on = int(np.count_nonzero(mask))
@@ -169,11 +184,10 @@ def detect(
         return empty
     if saturation_adu is None:
         saturation_adu = _auto_saturation(img)
-    cand = _Candidates(img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels, max_sigma_px)
+    cand = _Candidates(img, bg_tiles, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels, max_sigma_px)
     cand.reject_sharp(max_peak_fraction)
-    cand.limit(4 * max_stars + 20)
-    points = _fit_points(cand, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations,
-                         min_sigma_px, max_sigma_px)
+    points = _fit_brightest(cand, max_stars, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations,
+                            min_sigma_px, max_sigma_px)
     streaks = _streak_centroids(cand, gain_e_per_adu)
     rows = [r for r in (points, streaks) if r is not None]
     if not rows:
@@ -188,18 +202,17 @@ def detect(
 
 def _auto_saturation(img: np.ndarray) -> float:
     """The image maximum if it looks like a clipping level (an ADC full scale shared by >= 2 pixels)."""
-    vmax = img.max()
-    if img.dtype.kind not in "ui" or np.count_nonzero(img == vmax) < 2:
+    if img.dtype.kind not in "ui":
         return np.inf
+    vmax = int(img.max())
     full_scales = [(1 << bits) - 1 for bits in (8, 10, 12, 14, 16)]
-    top = np.iinfo(img.dtype).max
-    if int(vmax) in full_scales or int(vmax) >= 0.99 * top:
-        return float(vmax)
-    return np.inf
+    if vmax not in full_scales and vmax < 0.99 * np.iinfo(img.dtype).max:
+        return np.inf
+    return float(vmax) if np.count_nonzero(img == vmax) >= 2 else np.inf
 
 
 def _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain,
-                   max_peak_fraction, min_sigma_px, streak_min_px) -> None:
+                   max_peak_fraction, min_sigma_px, streak_min_px, iterations) -> None:
     checks = [
         ("threshold_sigma", threshold_sigma, 1.0, 1000.0),
         ("min_pixels", min_pixels, 1, 10000),
@@ -208,6 +221,7 @@ def _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma
         ("max_peak_fraction", max_peak_fraction, 0.1, 1.0),
         ("min_sigma_px", min_sigma_px, 0.0, 10.0),
         ("streak_min_px", streak_min_px, 2.0, 10000.0),
+        ("iterations", iterations, 1, 100),
     ]
     if psf_sigma_px is not None:
         checks.append(("psf_sigma_px", psf_sigma_px, 0.3, 20.0))
@@ -221,9 +235,9 @@ def _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma
 class _Candidates:
     """Connected components mapped back to full resolution."""
 
-    def __init__(self, img, bg_full, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels,
+    def __init__(self, img, bg_tiles, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels,
                  max_sigma_px) -> None:
-        self.img, self.bg_full, self.bg_med, self.noise = img, bg_full, bg_med, noise
+        self.img, self.bg_tiles, self.bg_med, self.noise = img, bg_tiles, bg_med, noise
         self.labels, self.b = labels, b
         h, w = img.shape
         x0 = stats[:, cv2.CC_STAT_LEFT] * b
@@ -237,8 +251,7 @@ class _Candidates:
         big = np.flatnonzero(np.maximum(x1 - x0, y1 - y0) > max(streak_min_px, 6))
         for i in big:  # streak length from the intensity-weighted second moments of the component
             ya, yb, xa, xb = max(y0[i] - 3, 0), min(y1[i] + 3, h), max(x0[i] - 3, 0), min(x1[i] + 3, w)
-            sub = img[ya:yb, xa:xb].astype(float)
-            sub = np.clip(sub - (bg_med if bg_full is None else bg_full[ya:yb, xa:xb]), 0, None)
+            sub = np.clip(img[ya:yb, xa:xb] - self.bg_window(xa, ya, xb, yb), 0, None)
             tot = sub.sum()
             if tot <= 0:
                 continue
@@ -261,16 +274,24 @@ class _Candidates:
         k = np.argmax(win.reshape(len(cx), -1), axis=1)
         self.peak = np.stack([cx + k % n, cy + k // n], axis=1)
         self.peak_val = win.reshape(len(cx), -1)[np.arange(len(cx)), k].astype(float)
+        self.flux3 = self.peak_val.copy()
         self.n_rejected = int(np.count_nonzero(extended))
         self._keep(~extended)
 
     def bg_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        if self.bg_full is None:
-            return np.full(len(x), self.bg_med, dtype=float)
-        return self.bg_full[y, x].astype(float)
+        """Background (ADU) at full-resolution pixels (x, y)."""
+        if self.bg_tiles is None:
+            return np.full(np.shape(x), self.bg_med, dtype=float)
+        return _interp_tiles(self.bg_tiles, self.img.shape, x, y)
+
+    def bg_window(self, xa: int, ya: int, xb: int, yb: int) -> np.ndarray | float:
+        """Background over the full-resolution window [ya:yb, xa:xb] (a scalar on flat frames)."""
+        if self.bg_tiles is None:
+            return self.bg_med
+        return self.bg_at(np.arange(xa, xb)[None, :], np.arange(ya, yb)[:, None])
 
     def _keep(self, keep: np.ndarray) -> None:
-        for name in ("box", "is_streak", "peak", "peak_val", "label_ids"):
+        for name in ("box", "is_streak", "peak", "peak_val", "flux3", "label_ids"):
             setattr(self, name, getattr(self, name)[keep])
 
     def reject_sharp(self, max_peak_fraction: float) -> None:
@@ -279,18 +300,14 @@ class _Candidates:
         px = np.clip(self.peak[:, 0], 1, w - 2)
         py = np.clip(self.peak[:, 1], 1, h - 2)
         bg = self.bg_at(px, py)
-        s3 = np.zeros(len(px))
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                s3 += self.img[py + dy, px + dx].astype(float) - bg
+        off = np.arange(-1, 2)
+        s3 = self.img[py[:, None, None] + off[None, :, None], px[:, None, None] + off[None, None, :]]
+        s3 = s3.reshape(len(px), 9).sum(axis=1, dtype=float) - 9.0 * bg
         peak = self.peak_val - bg
         sharp = (peak > max_peak_fraction * np.maximum(s3, 1e-9)) & ~self.is_streak
+        self.flux3 = s3
         self.n_rejected += int(np.count_nonzero(sharp))
         self._keep(~sharp)
-
-    def limit(self, n: int) -> None:
-        if len(self.peak_val) > n:
-            self._keep(np.argsort(-self.peak_val, kind="stable")[:n])
 
 
 def _windows(cand: _Candidates, idx: np.ndarray, r: int):
@@ -316,23 +333,74 @@ def _moments_sigma(win: np.ndarray, bg: np.ndarray) -> np.ndarray:
     return np.sqrt(np.clip(0.5 * (vx + vy) - 1.0 / 12.0, 0.09, None)), mx, my
 
 
-def _fit_points(cand, psf_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
+def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
+    """Fit point candidates in batches, brightest 3x3 flux first, until ``max_stars`` are accepted.
+
+    Only the brightest ``max_stars`` are returned, so fainter candidates are fitted only when
+    rejections leave the first batch short; the batch keeps a margin (a quarter, >= 10) for the
+    difference between the 3x3 flux order and the fitted flux order.
+    """
     idx = np.flatnonzero(~cand.is_streak)
     if idx.size == 0:
         return None
+    idx = idx[np.argsort(-cand.flux3[idx], kind="stable")]
     bg0 = cand.bg_at(cand.peak[idx, 0], cand.peak[idx, 1])
-    if psf_sigma is None:
-        w5, _, _ = _windows(cand, idx, 3)
-        s_est = float(np.median(_moments_sigma(w5, bg0)[0]))
-    else:
-        s_est = psf_sigma
+    s_est = _psf_sigma_estimate(cand, idx[: max_stars + 20], bg0[: max_stars + 20], sat_adu) \
+        if psf_sigma is None else psf_sigma
+    batch = max_stars + max(10, max_stars // 4)
+    rows, n_ok, start = [], 0, 0
+    while start < idx.size and n_ok < max_stars:
+        sl = slice(start, start + batch)
+        row = _fit_points(cand, idx[sl], bg0[sl], s_est, psf_sigma is not None, gain, sat_adu, iterations,
+                          min_sigma_px, max_sigma_px)
+        rows.append(row)
+        n_ok += len(row[0])
+        start += batch
+    return tuple(np.concatenate([r[i] for r in rows]) for i in range(6)) + (sum(r[6] for r in rows),)
+
+
+def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
+    """The PSF sigma from the brightest unsaturated candidates: three-pixel Gaussian (log-parabola)
+    curvature through the peak along each axis, corrected for the pixel width (var + 1/12)."""
+    img = cand.img
+    h, w = img.shape
+    px = np.clip(cand.peak[idx, 0], 1, w - 2)
+    py = np.clip(cand.peak[idx, 1], 1, h - 2)
+    c = img[py, px].astype(float) - bg
+    lx, rx = img[py, px - 1] - bg, img[py, px + 1] - bg
+    uy, dy = img[py - 1, px] - bg, img[py + 1, px] - bg
+    ok = (lx > 0) & (rx > 0) & (uy > 0) & (dy > 0) & (img[py, px] < sat_adu) & (c > 20.0 * cand.noise)
+    if np.count_nonzero(ok) < 3:
+        ok = (lx > 0) & (rx > 0) & (uy > 0) & (dy > 0) & (img[py, px] < sat_adu)
+    if not np.any(ok):
+        return 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cx = 2.0 * np.log(c[ok]) - np.log(lx[ok]) - np.log(rx[ok])
+        cy = 2.0 * np.log(c[ok]) - np.log(uy[ok]) - np.log(dy[ok])
+        var = 0.5 * (1.0 / cx + 1.0 / cy)
+    var = var[np.isfinite(var) & (var > 0)]
+    if var.size == 0:
+        return 1.0
+    return float(np.clip(np.sqrt(max(np.median(var) - 1.0 / 12.0, 0.0)), 0.4, 8.0))
+
+
+def _fit_points(cand, idx, bg0, s_est, fixed_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
     r = int(np.clip(np.ceil(3.0 * s_est + 0.5), 3, 10))
     win, x0, y0 = _windows(cand, idx, r)
     sat = win >= sat_adu
-    s0, mx, my = _moments_sigma(win, bg0)
-    sig0 = np.full(len(idx), s_est) if psf_sigma is None else np.full(len(idx), psf_sigma)
-    p = np.column_stack([mx, my, np.clip((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0, None), bg0, sig0])
-    p = _gauss_newton(win, p, sat, cand.noise, gain, psf_sigma is None, iterations)
+    # start: the intensity-weighted centre of the 3x3 pixels around the peak
+    px, py = cand.peak[idx, 0] - x0, cand.peak[idx, 1] - y0
+    m = len(idx)
+    off = np.arange(-1, 2)
+    yy = np.clip(py[:, None] + off, 0, 2 * r)
+    xx = np.clip(px[:, None] + off, 0, 2 * r)
+    s3 = np.clip(win[np.arange(m)[:, None, None], yy[:, :, None], xx[:, None, :]] - bg0[:, None, None], 0, None)
+    t3 = s3.sum(axis=(1, 2)) + 1e-9
+    mx = (s3.sum(axis=1) * xx).sum(axis=1) / t3
+    my = (s3.sum(axis=2) * yy).sum(axis=1) / t3
+    p = np.column_stack([mx, my, np.clip((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0, None), bg0,
+                         np.full(m, s_est)])
+    p = _gauss_newton(win, p, sat, cand.noise, gain, not fixed_sigma, iterations)
     xy = np.column_stack([x0 + p[:, 0], y0 + p[:, 1]])
     flux, sig = p[:, 2], p[:, 4]
     n = win.shape[1]
@@ -344,67 +412,109 @@ def _fit_points(cand, psf_sigma, gain, sat_adu, iterations, min_sigma_px, max_si
             int(np.count_nonzero(~ok)))
 
 
-def _model(p: np.ndarray, n: int, fit_sigma: bool):
-    """Pixel-integrated Gaussian model (M, n, n) and its Jacobian (M, P, n, n)."""
+def _model(p: np.ndarray, n: int, fit_sigma: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel-integrated Gaussian model (M, n*n) and its Jacobian (M, P, n*n), P = 5 (or 4, sigma fixed).
+
+    Both axes in one pass: u = (pixel edge - centre) / sigma, e = diff(Phi(u)) per axis; every
+    Jacobian column is an outer product of per-axis profiles (the sigma column a sum of two),
+    so one broadcast product builds them all.
+    """
+    m = len(p)
     edges = np.arange(n + 1, dtype=float) - 0.5
-    s = p[:, 4][:, None]
-
-    def axis(c):
-        u = (edges[None, :] - c[:, None]) / s
-        cdf = 0.5 * erf(u / _SQRT2)
-        pdf = _INV_SQRT2PI * np.exp(-0.5 * u * u)
-        e = np.diff(cdf, axis=1)
-        de_dc = -np.diff(pdf, axis=1) / s
-        de_ds = -np.diff(u * pdf, axis=1) / s
-        return e, de_dc, de_ds
-
-    ex, dex, dsx = axis(p[:, 0])
-    ey, dey, dsy = axis(p[:, 1])
-    a = p[:, 2][:, None, None]
-    shape = ey[:, :, None] * ex[:, None, :]
-    model = a * shape + p[:, 3][:, None, None]
-    jac = [a * ey[:, :, None] * dex[:, None, :], a * dey[:, :, None] * ex[:, None, :], shape,
-           np.ones_like(shape)]
+    inv_s = (1.0 / p[:, 4])[:, None, None]
+    u = (edges - p[:, :2, None]) * inv_s  # (M, 2, n + 1): x then y
+    cdf = erf(u * (1.0 / _SQRT2))
+    pdf = np.exp(-0.5 * u * u) * _INV_SQRT2PI
+    a = p[:, 2, None]
+    k = 6 if fit_sigma else 4
+    rows = np.empty((m, k, n))  # y profiles
+    cols = np.empty((m, k, n))  # x profiles
+    e = np.subtract(cdf[:, :, 1:], cdf[:, :, :-1])
+    e *= 0.5
+    de_dc = np.subtract(pdf[:, :, :-1], pdf[:, :, 1:])
+    de_dc *= inv_s
+    ex, ey = e[:, 0], e[:, 1]
+    aey = a * ey
+    rows[:, 0] = aey
+    cols[:, 0] = de_dc[:, 0]
+    np.multiply(a, de_dc[:, 1], out=rows[:, 1])
+    rows[:, 2] = ey
+    cols[:, 1:3] = ex[:, None]
+    rows[:, 3] = 1.0
+    cols[:, 3] = 1.0
     if fit_sigma:
-        jac.append(a * (dsy[:, :, None] * ex[:, None, :] + ey[:, :, None] * dsx[:, None, :]))
-    return model, np.stack(jac, axis=1)
+        up = u * pdf
+        de_ds = np.subtract(up[:, :, :-1], up[:, :, 1:])
+        de_ds *= inv_s
+        np.multiply(a, de_ds[:, 1], out=rows[:, 4])
+        cols[:, 4] = ex
+        rows[:, 5] = aey
+        cols[:, 5] = de_ds[:, 0]
+    jac = (rows[:, :, :, None] * cols[:, :, None, :]).reshape(m, k, n * n)
+    model = a * jac[:, 2] + p[:, 3, None]
+    if fit_sigma:
+        jac[:, 4] += jac[:, 5]
+        jac = jac[:, :5]
+    return model, jac
 
 
 def _gauss_newton(win, p, sat, noise, gain, fit_sigma, iterations):
-    """Iteratively reweighted Gauss–Newton; saturated pixels get zero weight."""
-    m, n = win.shape[0], win.shape[1]
+    """Iteratively reweighted Gauss–Newton; saturated pixels get zero weight.
+
+    A star stops when each step is below a tenth of that parameter's standard error (from the
+    inverse of the weighted normal matrix), or below 1e-4 px in position and 0.5 % in flux and
+    sigma (noise-free images); the background is a nuisance parameter. From the 3x3 centre and
+    a common sigma estimate that takes 2-4 iterations on Gaussian PSFs; on real, non-Gaussian
+    PSFs flux and background trade slowly, which the relative criterion stops.
+    """
+    m = win.shape[0]
+    n = win.shape[1]
     npar = 5 if fit_sigma else 4
+    data = win.reshape(m, -1)
+    unsat = (~sat.reshape(m, -1)).astype(float)
+    noise2 = noise ** 2
+    inv_gain = 1.0 / gain
     ridge = 1e-9 * np.eye(npar)
-    active = np.ones(m, bool)
+    rel = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3][:npar])
+    absolute = np.array([1e-4, 1e-4, 0.0, 0.0, 0.0][:npar])
+    active = np.arange(m)
+    pa = p
     for _ in range(iterations):
-        pa = p[active]
         model, jac = _model(pa, n, fit_sigma)
-        wts = np.where(sat[active], 0.0,
-                       1.0 / (noise ** 2 + np.clip(model - pa[:, 3][:, None, None], 0, None) / gain))
-        jf = jac.reshape(len(pa), npar, -1)
-        jw = jf * wts.reshape(len(pa), 1, -1)
-        hess = np.einsum("mpk,mqk->mpq", jw, jf)
-        grad = np.einsum("mpk,mk->mp", jw, (win[active] - model).reshape(len(pa), -1))
-        hess += ridge * np.diagonal(hess, axis1=1, axis2=2).max(axis=1)[:, None, None]
+        sig = model - pa[:, 3, None]
+        np.maximum(sig, 0.0, out=sig)
+        sig *= inv_gain
+        sig += noise2
+        wts = np.divide(unsat[active], sig, out=sig)
+        jw = jac * wts[:, None, :]
+        hess = jw @ jac.transpose(0, 2, 1)
+        hess += ridge * hess.diagonal(axis1=1, axis2=2).max(axis=1)[:, None, None]
+        resid = data[active] - model
+        grad = (jw @ resid[:, :, None])[:, :, 0]
         try:
-            step = np.linalg.solve(hess, grad[:, :, None])[:, :, 0]
+            cov = np.linalg.inv(hess)
         except np.linalg.LinAlgError:
             break
-        step[:, :2] = np.clip(step[:, :2], -1.0, 1.0)
+        step = (cov @ grad[:, :, None])[:, :, 0]
+        ast = np.abs(step)
+        # converged: a tenth of the standard error, or the absolute / relative floors
+        tiny = (step * step <= 1e-2 * np.abs(cov.diagonal(axis1=1, axis2=2))) | (ast <= absolute) \
+            | (ast <= rel * np.abs(pa[:, :npar]))
+        small = tiny.all(axis=1)
+        np.clip(step[:, :2], -1.0, 1.0, out=step[:, :2])
         if fit_sigma:
-            step[:, 4] = np.clip(step[:, 4], -0.3 * pa[:, 4], 0.3 * pa[:, 4])
-        pa = pa.copy()
+            lim = 0.3 * pa[:, 4]
+            np.clip(step[:, 4], -lim, lim, out=step[:, 4])
         pa[:, :npar] += step
-        pa[:, 2] = np.maximum(pa[:, 2], 1e-3)
-        pa[:, 4] = np.clip(pa[:, 4], 0.2, 8.0)
-        p[active] = pa
-        idx = np.flatnonzero(active)
-        done = np.all(np.abs(step[:, :2]) < 1e-4, axis=1) & (np.abs(step[:, 2]) < 1e-4 * pa[:, 2])
-        if fit_sigma:
-            done &= np.abs(step[:, 4]) < 1e-4
-        active[idx[done]] = False
-        if not active.any():
+        np.maximum(pa[:, 2], 1e-3, out=pa[:, 2])
+        np.clip(pa[:, 4], 0.2, 8.0, out=pa[:, 4])
+        if pa is not p:
+            p[active] = pa
+        if small.all():
             break
+        if small.any():
+            active = active[~small]
+            pa = p[active]
     return p
 
 
@@ -425,7 +535,7 @@ def _streak_centroids(cand, gain):
         lab = np.kron(lab, np.ones((b, b), np.uint8))[: yb - ya, : xb - xa] if b > 1 else lab[: yb - ya, : xb - xa]
         sub = img[ya:yb, xa:xb]
         ring = sub[lab == 0]
-        bg = float(np.median(ring)) if ring.size > 8 else cand.bg_at(np.array([x0]), np.array([y0]))[0]
+        bg = float(np.median(ring)) if ring.size > 8 else float(cand.bg_at(np.array([x0]), np.array([y0]))[0])
         s = (sub - bg) * lab[: sub.shape[0], : sub.shape[1]]
         tot = float(s.sum())
         if tot <= 0:
