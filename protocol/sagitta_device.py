@@ -134,7 +134,6 @@ _CHECKS: dict[int, Callable[[Parameter], bool]] = {
     Distortion.PARAM_ID: lambda p: p.mode in (0, 1, 2),  # type: ignore[attr-defined]
 }
 
-_TRACKER_TLM = frozenset((24, 27, 28, 36, 37, 39, 40, 49))
 
 
 class SagittaDevice:

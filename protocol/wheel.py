@@ -13,7 +13,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 
-from . import nsp
+from . import nsp, slip
 from .errors import LengthError, ParameterError, UnknownMessageError
 from .nsp import HOST_ADDRESS, NspCode, NspMessage
 
@@ -200,8 +200,7 @@ def decode_reply(raw: bytes, name: str = "rw4-12", *, address: int | None = None
     if p.i2c:
         return nsp.decode_i2c_reply(raw, host=HOST_ADDRESS,
                                     wheel=p.default_address if address is None else address)
-    from .slip import decode as slip_decode
-    return nsp.decode(slip_decode(raw))
+    return nsp.decode(slip.decode(raw))
 
 
 def decode_read_reply(msg: NspMessage) -> tuple[int, float]:
