@@ -135,7 +135,6 @@ _CHECKS: dict[int, Callable[[Parameter], bool]] = {
 }
 
 
-
 class SagittaDevice:
     """Sagitta device model. See module docstring and docs/protocol-mapping.md.
 
