@@ -56,7 +56,7 @@ import numpy as np
 
 from emulator.campaign_run import MetricSettings, RunResult, RunSpec, run_one
 from emulator.errors import EmulatorError
-from emulator.scenario import ScenarioError, scenario_from_dict
+from emulator.scenario import Scenario, ScenarioError, scenario_from_dict
 
 __all__ = [
     "Campaign",
@@ -219,8 +219,8 @@ def _get_base(data: dict, keys: list[str], parameter: str):
     if node is None:
         node = _base_defaults(data, keys)
     if node is None:
-        # the dataclass default of the validated base scenario (e.g. tracker.mag_limit)
-        obj: object = scenario_from_dict(data)
+        # the dataclass default (e.g. tracker.mag_limit), independent of other draws in ``data``
+        obj: object = Scenario(name="defaults")
         for k in keys:
             obj = getattr(obj, k, None)
         node = copy.deepcopy(list(obj) if isinstance(obj, tuple) else obj)

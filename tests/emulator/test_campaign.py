@@ -153,8 +153,9 @@ def test_out_of_range_sensor_value_is_rejected_before_start():
 
 def test_invalid_dispersed_tracker_value_is_rejected_before_start():
     disp = {"parameter": "tracker.exposure_s", "distribution": "uniform", "low": 0.05, "high": 0.5}
-    with pytest.raises(CampaignError, match=r"tracker.exposure_s.*drew"):
-        draw_runs(_campaign(runs=10, dispersions=[disp]))
+    mag = {"parameter": "tracker.mag_limit", "distribution": "normal", "std": 0.1, "apply": "add"}  # base: default
+    with pytest.raises(CampaignError, match=r"'tracker.exposure_s' drew .*exposure_s .* must not exceed interval_s"):
+        draw_runs(_campaign(runs=10, dispersions=[disp, mag]))
 
 
 # ------------------------------------------------------------------------------ metrics
