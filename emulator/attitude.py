@@ -20,12 +20,24 @@ variance; the first two are the cross-boresight variances.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["AttitudeSolution", "fisher_covariance", "solve_wahba", "wahba_matrix"]
+__all__ = [
+    "AttitudeSolution",
+    "fisher_covariance",
+    "gauss_newton_step",
+    "quaternion_from_matrix",
+    "refine_small_angle",
+    "rotation_from_matrix",
+    "rotation_from_quaternion",
+    "solve_wahba",
+    "wahba_matrix",
+    "wahba_matrix_batch",
+]
 
 
 @dataclass(frozen=True)
@@ -55,6 +67,135 @@ def wahba_matrix(v_sensor: np.ndarray, v_icrf: np.ndarray, weights: np.ndarray |
         u[:, 2] = -u[:, 2]
         a = u @ vt
     return a
+
+
+def wahba_matrix_batch(v_sensor: np.ndarray, v_icrf: np.ndarray) -> np.ndarray:
+    """Unweighted Wahba solutions of a batch: (H, M, 3) sensor and ICRF vectors -> (H, 3, 3)."""
+    b = np.einsum("hmi,hmj->hij", v_sensor, v_icrf)
+    u, _, vt = np.linalg.svd(b)
+    a = u @ vt
+    flip = np.linalg.det(a) < 0.0
+    if flip.any():
+        u[flip, :, 2] = -u[flip, :, 2]
+        a[flip] = u[flip] @ vt[flip]
+    return a
+
+
+def refine_small_angle(
+    matrix: np.ndarray, v_sensor: np.ndarray, v_icrf: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One Gauss-Newton step of the unweighted Wahba problem from a nearby attitude.
+
+    With ``p_i = A r_i`` and ``A_new = exp([theta]x) A``, the linearised residual is
+    ``b_i - p_i = theta x p_i``, whose least-squares solution is
+    ``theta = M^-1 sum_i p_i x b_i`` with ``M = sum_i (I - b_i b_i^T)`` (the QUEST information
+    matrix for unit noise). The error after the step is of the order of the squared error
+    before it, so from an attitude good to 1e-3 rad two steps reach the SVD solution to
+    ~1e-12 rad, at a fraction of an SVD's cost.
+
+    Returns:
+        (A_new, M^-1): the refined sensor_from_icrf and the inverse information matrix
+        (multiply by sigma^2 for the covariance in the sensor frame); M^-1 is all ``inf`` if
+        the geometry does not fix the attitude.
+    """
+    a, minv, _ = gauss_newton_step(matrix, v_sensor, v_icrf)
+    return a, minv
+
+
+def gauss_newton_step(
+    matrix: np.ndarray, v_sensor: np.ndarray, v_icrf: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`refine_small_angle` plus the squared size of the correction (rad^2)."""
+    p = v_icrf @ matrix.T
+    (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = (v_sensor.T @ p).tolist()  # sum b p^T
+    (b00, b01, b02), (_, b11, b12), (_, _, b22) = (v_sensor.T @ v_sensor).tolist()
+    k = float(len(v_sensor))
+    # M = k I - sum b b^T (symmetric) and its inverse by cofactors
+    m00, m11, m22, m01, m02, m12 = k - b00, k - b11, k - b22, -b01, -b02, -b12
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    if not (math.isfinite(det) and det > 1e-12 * k**3):
+        return matrix, np.full((3, 3), np.inf), math.inf
+    c11 = m00 * m22 - m02 * m02
+    c12 = m01 * m02 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    # g = sum p x b from the antisymmetric part of sum b p^T
+    g0, g1, g2 = s21 - s12, s02 - s20, s10 - s01
+    x = (c00 * g0 + c01 * g1 + c02 * g2) / det
+    y = (c01 * g0 + c11 * g1 + c12 * g2) / det
+    z = (c02 * g0 + c12 * g1 + c22 * g2) / det
+    minv = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) / det
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-8:  # series of sin(t)/t and (1 - cos t)/t^2, exact to double precision here
+        s, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        s, c = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    rot = np.array([
+        [1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+        [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+        [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
+    ])
+    return rot @ matrix, minv, t2
+
+
+def quaternion_from_matrix(m: np.ndarray) -> np.ndarray:
+    """Scalar-last unit quaternion (w >= 0) of an orthonormal 3x3 matrix (Shepperd's method)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    tr = a + e + i
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = ((h - f) / s, (c - g) / s, (d - b) / s, 0.25 * s)
+    elif a > e and a > i:
+        s = 2.0 * math.sqrt(1.0 + a - e - i)
+        q = (0.25 * s, (b + d) / s, (c + g) / s, (h - f) / s)
+    elif e > i:
+        s = 2.0 * math.sqrt(1.0 + e - a - i)
+        q = ((b + d) / s, 0.25 * s, (f + h) / s, (c - g) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + i - a - e)
+        q = ((c + g) / s, (f + h) / s, 0.25 * s, (d - b) / s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[3] < 0:
+        n = -n
+    return np.array(q) / n
+
+
+def _raw_rotation_factory():
+    """A constructor of a single Rotation from a valid unit quaternion without scipy's input
+    sanitising (~20 us in scipy 1.17, more than the rest of a tracking frame). It uses scipy's
+    own internal constructor when present and checked equal to ``Rotation.from_quat``;
+    otherwise the public one."""
+    make = getattr(Rotation, "_from_raw_quat", None)
+    if make is not None:
+        try:
+            ref = Rotation.from_quat([0.1, -0.2, 0.3, 0.927])
+            xp, backend = ref._xp, ref._backend
+            probe = make(np.asarray(ref.as_quat(), dtype=float), xp=xp, backend=backend)
+            ok = (isinstance(probe, Rotation) and probe.single
+                  and np.allclose(probe.as_matrix(), ref.as_matrix(), atol=1e-15)
+                  and np.allclose(probe.inv().apply([1.0, 2.0, 3.0]), ref.inv().apply([1.0, 2.0, 3.0])))
+        except Exception:  # noqa: BLE001 - any surprise in a private API: use the public one
+            ok = False
+        if ok:
+            return lambda q: make(q, xp=xp, backend=backend)
+    return Rotation.from_quat
+
+
+_make_rotation = _raw_rotation_factory()
+
+
+def rotation_from_quaternion(q: np.ndarray) -> Rotation:
+    """A scipy Rotation of a unit scalar-last quaternion (float64 array of 4), without
+    scipy's input checks (the caller guarantees a unit quaternion)."""
+    return _make_rotation(q)
+
+
+def rotation_from_matrix(m: np.ndarray) -> Rotation:
+    """A scipy Rotation of an orthonormal 3x3 matrix, quickly (Shepperd's method)."""
+    return _make_rotation(quaternion_from_matrix(m))
 
 
 def fisher_covariance(v_sensor: np.ndarray, sigma_rad: np.ndarray) -> np.ndarray:

@@ -16,10 +16,15 @@ from catalog.patterns.pairs import (
     build_pair_database,
     load_pair_database,
 )
+from catalog.patterns.quads import QUAD_DB_VERSION, QuadDatabase, build_quad_database, load_quad_database
 from catalog.patterns.triangle import TrianglePairs, build_triangle_pairs
 
 __all__ = [
     "PAIR_DB_VERSION",
+    "QUAD_DB_VERSION",
+    "QuadDatabase",
+    "build_quad_database",
+    "load_quad_database",
     "AngularDatabase",
     "PairDatabase",
     "build_pair_database",

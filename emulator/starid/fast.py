@@ -1,38 +1,45 @@
-"""``fast``: the product's lost-in-space identifier (pair k-vector, triangle join, strict verify).
+"""``fast``: the product's lost-in-space identifier (four-star pattern hash, pair fallback, strict verify).
 
-Design (ours; the facts behind it are public: Mortari's k-vector and pyramid, tetra3's
-brightness-ordered patterns, astrometry.net's verification by odds):
+Design (ours; the facts behind it are public: tetra3/cedar-solve's hashed patterns of the
+brightest stars, Mortari's k-vector and pyramid, astrometry.net's verification by odds):
 
-1. The catalogue's star pairs closer than the field's diagonal, both orientations, sorted by
-   separation (:mod:`catalog.patterns.pairs`). Candidates for an observed pair are one slice.
-2. Observed triangles are tried brightest first: (0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3),
-   (0, 1, 4), ... For a triangle the two shortest sides meeting at vertex ``i`` give two
-   candidate slices; joining them on the catalogue star at ``i`` (sort + binary search, all in
-   numpy) yields catalogue triplets, which keep only those whose third side and handedness
-   (sign of the triple product) agree with the observation.
-3. Each surviving triplet gives an attitude (SVD on three stars) that the shared verifier
-   (:mod:`emulator.starid.verify`) checks against every observed star, refines and scores.
-   The look-elsewhere factor is the number of catalogue pair hypotheses behind the tried
-   triangles (every oriented pair in the searched slices is an attitude hypothesis), with the
-   two stars of a pair not counted as evidence. Only a strict false-match probability is
-   accepted: a wrong answer is worse than none.
+1. The typical frame: four-star patterns of the brightest observed stars, brightest first
+   ((0, 1, 2, 3), (0, 1, 2, 4), ... within the ``quad_stars`` brightest), whose six separations
+   are all below the database limit, are looked up at once in a static hash table of every
+   catalogue four-star pattern (:mod:`catalog.patterns.quads`; keys are the six *absolute*
+   separations, quantised; the focal length is known). Hits are checked exactly: the
+   catalogue pattern's separations must agree with the observed ones within
+   ``pair_tolerance_px`` under one of the 24 vertex correspondences. Each surviving
+   correspondence gives an attitude (batched SVD on four stars), which must reproduce the four
+   stars, and then passes to the shared verifier (:mod:`emulator.starid.verify`).
+2. Frames the hash does not solve (few stars, or false stars among the brightest): the pair
+   k-vector search of observed triangles (:mod:`catalog.patterns.pairs`): the two shortest
+   sides of a triangle give two candidate slices of catalogue pairs, joined on their common
+   star, filtered by the third side and handedness.
+3. Look-elsewhere: every observed pattern looked up stands for as many attitude hypotheses as
+   there are oriented catalogue pairs within tolerance of its longest side (a hypothesis fixes
+   the attitude with two stars; the pattern's other two stars and the rest of the frame are
+   the evidence), and every triangle of the fallback for its first side's candidate pairs; the
+   verifier multiplies its chance-match probability by their running total. Only a strict
+   false-match probability is accepted: a wrong answer is worse than none.
 """
 
 from __future__ import annotations
 
-from itertools import combinations
+from itertools import combinations, permutations
 from typing import Any
 
 import numpy as np
 
 from catalog import StarCatalog
 from catalog.patterns.pairs import load_pair_database
+from catalog.patterns.quads import QUAD_EDGES, load_quad_database
 from emulator.attitude import wahba_matrix
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
 from emulator.starid.verify import Verification, Verifier
 
-__all__ = ["FastIdentifier", "triangle_order"]
+__all__ = ["FastIdentifier", "quad_order", "triangle_order"]
 
 
 def triangle_order(n: int, max_triangles: int) -> np.ndarray:
@@ -46,6 +53,21 @@ def triangle_order(n: int, max_triangles: int) -> np.ndarray:
     return np.array(out, dtype=np.intp).reshape(-1, 3)
 
 
+def quad_order(n: int) -> np.ndarray:
+    """Index quadruples (i < j < k < l) of the ``n`` brightest stars, those using only bright
+    stars first (ordered by their faintest star)."""
+    out = [(*c, l) for l in range(3, n) for c in combinations(range(l), 3)]
+    return np.array(out, dtype=np.intp).reshape(-1, 4)
+
+
+# vertex correspondences: _PERM_EDGES[p, e] is the catalogue edge matched to observed edge e
+# when observed vertex a is catalogue vertex _PERMS[p, a]
+_PERMS = np.array(list(permutations(range(4))), dtype=np.intp)
+_EDGE_INDEX = {(int(a), int(b)): e for e, (a, b) in enumerate(QUAD_EDGES)}
+_PERM_EDGES = np.array([[_EDGE_INDEX[tuple(sorted((int(p[a]), int(p[b]))))] for a, b in QUAD_EDGES]
+                        for p in _PERMS], dtype=np.intp)
+
+
 class FastIdentifier:
     """Lost-in-space identification in a fraction of a millisecond.
 
@@ -53,13 +75,24 @@ class FastIdentifier:
         catalog: navigation stars (their ids are the ``matches``' second column).
         camera: the sensor's optics.
         pair_tolerance_px: allowed error of an observed separation (px at the focal length).
-        max_stars: only the brightest ``max_stars`` observed stars form triangles.
-        max_triangles: give up after this many triangles.
+        max_stars: only the brightest ``max_stars`` observed stars form triangles (fallback).
+        max_triangles: the fallback gives up after this many triangles.
         max_false_probability: the verifier's acceptance threshold.
         match_radius_px: the verifier's match radius.
         min_matches: fewest matched stars accepted.
         centroid_sigma_px: noise for the reported covariance (None: from residuals).
-        cache: pair-database cache folder, None for the default, False for none.
+        cache: database cache folder, None for the default, False for none.
+        quads: use the four-star pattern hash (False: the pair search only).
+        quad_stars: patterns are formed from this many brightest observed stars (4..12).
+        quad_first: patterns looked up one at a time before the rest are looked up in batches
+            of 4, 16 and all the rest.
+        quad_max_separation_deg: largest separation inside a pattern; None: 5/6 of the
+            detector's shorter side's field of view.
+        quad_bin_px: quantisation step of the pattern keys (px at the focal length; > 2x the
+            tolerance); None: 10x ``pair_tolerance_px``.
+        quad_max_brighter: a catalogue star takes part in patterns only with fewer brighter
+            stars than this within the pattern size (None: every star).
+        verifier_options: further options of the shared verifier.
     """
 
     name = "fast"
@@ -77,17 +110,26 @@ class FastIdentifier:
         min_matches: int = 4,
         centroid_sigma_px: float | None = None,
         cache: Any = None,
+        quads: bool = True,
+        quad_stars: int = 10,
+        quad_first: int = 2,
+        quad_max_separation_deg: float | None = None,
+        quad_bin_px: float | None = None,
+        quad_max_brighter: int | None = 25,
+        verifier_options: dict | None = None,
     ) -> None:
         if not (np.isfinite(pair_tolerance_px) and 0 < pair_tolerance_px < 100):
             raise ValueError(f"pair_tolerance_px must be in (0, 100) px, got {pair_tolerance_px}")
         if max_stars < 3 or max_triangles < 1:
             raise ValueError(f"max_stars must be >= 3 and max_triangles >= 1, got {max_stars}, {max_triangles}")
+        if not (4 <= quad_stars <= 12) or quad_first < 1:
+            raise ValueError(f"quad_stars must be in [4, 12] and quad_first >= 1, got {quad_stars}, {quad_first}")
         self.catalog = catalog
         self.camera = camera
         self.verifier = Verifier(
             catalog, camera, match_radius_px=match_radius_px,
             max_false_probability=max_false_probability, min_matches=min_matches,
-            centroid_sigma_px=centroid_sigma_px,
+            centroid_sigma_px=centroid_sigma_px, **(verifier_options or {}),
         )
         f = camera.focal_length_px
         self._f = f
@@ -108,33 +150,156 @@ class FastIdentifier:
         self._count_below = np.minimum(self._count_below, len(self.triangles))
         self._ea = np.array([0, 0, 1])
         self._eb = np.array([1, 2, 2])
+        # four-star patterns
+        self.quad_db = None
+        self.quad_stars = int(quad_stars)
+        self.quad_first = int(quad_first)
+        self._quad_batches = (1,) * self.quad_first + (4, 16, 1 << 30)
+        if quads and self._n >= 4:
+            if quad_max_separation_deg is None:
+                side = min(camera.width, camera.height) / 2.0
+                quad_max = 2.0 * np.arctan(side / f) * 5.0 / 6.0
+            else:
+                if not (np.isfinite(quad_max_separation_deg) and 0 < quad_max_separation_deg < 45):
+                    raise ValueError(f"quad_max_separation_deg must be in (0, 45) deg, got {quad_max_separation_deg}")
+                quad_max = np.deg2rad(quad_max_separation_deg)
+            bin_px = 10.0 * pair_tolerance_px if quad_bin_px is None else float(quad_bin_px)
+            if not (np.isfinite(bin_px) and bin_px > 2.0 * pair_tolerance_px):
+                raise ValueError(f"quad_bin_px must be > 2 * pair_tolerance_px = {2 * pair_tolerance_px} px, "
+                                 f"got {bin_px}")
+            self.quad_db = load_quad_database(catalog, float(quad_max), bin_px / f, self._tol, quad_max_brighter,
+                                              cache=cache)
+            self._quad_limit = float(quad_max) - self._tol
+            self._quads = quad_order(self.quad_stars)
+            self._quad_count = np.searchsorted(self._quads[:, 3], np.arange(self.quad_stars + 2))
+            self._quad_flat = {
+                n: self._quads[: self._quad_count[n]][:, QUAD_EDGES[:, 0]] * n
+                + self._quads[: self._quad_count[n]][:, QUAD_EDGES[:, 1]]
+                for n in range(4, self.quad_stars + 1)
+            }
+        w, h = camera.width, camera.height
+        self._bounds = (-0.5, w - 0.5, -0.5, h - 0.5)
+        self._c = np.array([camera.cx, camera.cy])
+        self._pinhole = not camera.has_distortion
 
     # -- public ---------------------------------------------------------------------------
     def identify(
         self, xy: np.ndarray, brightness: np.ndarray | None = None, **kwargs: Any
     ) -> Solution | None:
         """Identify centroids ``xy`` (N, 2) px, brightest first; None when not sure."""
-        index, pts, bright = sanitize_observations(xy, brightness, self.camera.width, self.camera.height)
-        if bright is not None and len(bright) > 1 and np.any(np.diff(bright) > 0):
-            order = np.argsort(-bright, kind="stable")
-            index, pts = index[order], pts[order]
+        index, pts = self._clean(xy, brightness)
         if len(pts) < max(3, self.verifier.min_matches) or len(self._sep) == 0:
             return None
-        v = self.camera.unproject(pts)
+        v = self._unproject(pts)
         result = self.search(v)
         if result is None:
             return None
         ver, tried = result
-        return Solution.build(
-            ver.sensor_from_icrf, np.column_stack([index[ver.obs], self._ids[ver.rows]]),
-            ver.residuals_rad, ver.covariance_rad2, ver.false_match_probability, self.name, tried,
+        return Solution(
+            ver.sensor_from_icrf, ver.sensor_from_icrf.as_quat(canonical=True),
+            np.column_stack([index[ver.obs] if index is not None else ver.obs, self._ids[ver.rows]]),
+            ver.residuals_rad, ver.covariance_rad2, float(ver.false_match_probability), self.name, int(tried),
         )
 
     def search(self, v: np.ndarray) -> tuple[Verification, int] | None:
         """Search observed sensor-frame unit vectors (brightest first) for a verified attitude.
 
-        Returns the verification and the number of catalogue triplets tried, or None.
+        Returns the verification and the number of hypotheses verified, or None.
         """
+        hypotheses = 0.0
+        tried = 0
+        if self.quad_db is not None and len(v) >= 4:
+            out = self._quad_search(v)
+            if isinstance(out[0], Verification):
+                return out
+            hypotheses, tried = out
+        return self._pair_search(v, hypotheses, tried)
+
+    # -- internals ------------------------------------------------------------------------
+    def _clean(self, xy, brightness):
+        """(original indices or None when unchanged, usable centroids brightest first)."""
+        arr = np.asarray(xy, dtype=float) if not isinstance(xy, np.ndarray) or xy.dtype != float else xy
+        index = None
+        simple = arr.ndim == 2 and arr.shape[1] == 2 and len(arr) > 0 and (
+            brightness is None or np.shape(brightness) == (len(arr),))
+        if simple:
+            x0, x1, y0, y1 = self._bounds
+            lo = arr.min(axis=0)
+            hi = arr.max(axis=0)
+            simple = bool(lo[0] >= x0 and lo[1] >= y0 and hi[0] <= x1 and hi[1] <= y1)  # False on NaN
+            if simple and len(arr) > 1:
+                sx = np.sort(arr[:, 0])
+                simple = not bool((np.diff(sx) < 0.1).any())  # no two centroids within 0.1 px
+        if simple:
+            pts = arr
+            bright = None if brightness is None else np.asarray(brightness, dtype=float)
+        else:
+            index, pts, bright = sanitize_observations(xy, brightness, self.camera.width, self.camera.height)
+        if bright is not None and len(bright) > 1 and (np.diff(bright) > 0).any():
+            order = np.argsort(-bright, kind="stable")
+            index = order if index is None else index[order]
+            pts = pts[order]
+        return index, pts
+
+    def _unproject(self, pts: np.ndarray) -> np.ndarray:
+        if not self._pinhole:
+            return self.camera.unproject(pts)
+        v = np.empty((len(pts), 3))
+        v[:, :2] = (pts - self._c) / self._f
+        v[:, 2] = 1.0
+        v /= np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+        return v
+
+    def _quad_search(self, v: np.ndarray):
+        """Hash lookups of the brightest stars' four-star patterns; the verification and the
+        number tried, or (hypotheses so far, tried) when unsolved."""
+        n = min(len(v), self.quad_stars)
+        vt = v[:n]
+        ang = np.arccos(np.clip(vt @ vt.T, -1.0, 1.0)).ravel()
+        edges = ang[self._quad_flat[n]]                           # (Q, 6), QUAD_EDGES order
+        longest = edges.max(axis=1)
+        valid = np.flatnonzero(longest <= self._quad_limit)
+        hypotheses = 0.0
+        tried = 0
+        tol = self._tol
+        start = 0
+        for size in self._quad_batches:  # the first patterns one by one, then the rest at once
+            batch = valid[start:start + size]
+            start += size
+            if len(batch) == 0:
+                break
+            e = edges[batch]
+            hypotheses += self._pair_count(longest[batch])
+            cand, which = self.quad_db.lookup(np.sort(e, axis=1))
+            if len(cand) == 0:
+                continue
+            cu = self._unit[cand]                                    # (C, 4, 3)
+            cat_e = np.arccos(np.clip(np.einsum("cei,cei->ce", cu[:, QUAD_EDGES[:, 0]], cu[:, QUAD_EDGES[:, 1]]),
+                                      -1.0, 1.0))
+            mis = np.abs(cat_e[:, _PERM_EDGES] - e[which][:, None, :]).max(axis=2)   # (C, 24)
+            best = mis.argmin(axis=1)
+            bmis = mis[np.arange(len(best)), best]
+            ok = np.flatnonzero(bmis <= tol)
+            if len(ok) == 0:
+                continue
+            if len(ok) > 1:
+                ok = ok[np.lexsort((bmis[ok], which[ok]))]           # brightest pattern, best fit first
+            rows = cand[ok[:, None], _PERMS[best[ok]]]                # catalogue row of obs vertex a
+            obs = self._quads[batch[which[ok]]]                       # (H, 4) observed indices
+            for h in range(len(ok)):
+                tried += 1
+                a = wahba_matrix(vt[obs[h]], self._unit[rows[h]])
+                ver = self.verifier.verify(a, v, n_hypotheses=hypotheses)
+                if ver is not None:
+                    return ver, tried
+        return hypotheses, tried
+
+    def _pair_count(self, sep: np.ndarray) -> float:
+        """Oriented catalogue pairs within the tolerance of each separation, summed."""
+        lo, hi = np.searchsorted(self._sep, np.concatenate((sep - self._tol, sep + self._tol))).reshape(2, -1)
+        return float((hi - lo).sum())
+
+    def _pair_search(self, v: np.ndarray, hypotheses: float = 0.0, tried: int = 0):
         n = min(len(v), self.max_stars)
         if n < 3:
             return None
@@ -146,8 +311,6 @@ class FastIdentifier:
         # within a brightness tier, compact triangles first (their candidate slices are short)
         d = dist[tris[:, self._ea], tris[:, self._eb]]
         tris = tris[np.argsort(self._tier[:count] + d.sum(axis=1) - d.max(axis=1))]
-        tried = 0
-        hypotheses = 0.0
         for i0, j0, k0 in tris:
             out = self._triangle(vt, dist, i0, j0, k0)
             if out is None:
@@ -163,7 +326,6 @@ class FastIdentifier:
                     return ver, tried
         return None
 
-    # -- internals ------------------------------------------------------------------------
     def _triangle(self, v, dist, i0, j0, k0):
         """Catalogue triplets matching observed triangle (i0, j0, k0), best-fitting first."""
         # the join vertex is opposite the longest side: its two sides are the shortest

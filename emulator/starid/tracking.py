@@ -4,28 +4,49 @@ The prior attitude (given, or this identifier's last solution) is propagated ove
 the sensor-frame rate ``rate_sensor_rad_s`` (``sensor_from_icrf(t + dt) =
 exp(-[omega dt]x) sensor_from_icrf(t)``; without a rate, the rate estimated from the last two
 solutions). Catalogue stars near the predicted field (a cached neighbourhood, refreshed when
-the boresight moves) are projected to pixels, every observed centroid takes its nearest
-predicted star inside a gate, the attitude is solved on the matches (SVD, :mod:`emulator.attitude`),
-matches with residuals above the match radius are dropped, and the result is scored with the
-shared false-match probability (one hypothesis). On loss (too few matches, a poor score, no
-prior) it falls back to the lost-in-space identifier ``fast``.
+the boresight moves) are rotated into the sensor frame; every observed direction takes its
+nearest predicted star inside a gate (one small matrix product of unit vectors), the attitude is
+refined on the matches by Gauss-Newton steps of the Wahba problem (exact for the small
+corrections of tracking, :func:`emulator.attitude.gauss_newton_step`), matches with residuals
+above the match radius are dropped, and the result is scored with the shared false-match
+probability (one hypothesis; the number of predicted stars is bounded by those within the
+detector's half diagonal, which errs on the strict side). On loss (too few matches, a poor
+score, an ambiguous association, no prior) it falls back to the lost-in-space identifier
+``fast``. Everything is plain 3x3 matrices and small arrays: the per-frame cost is a few dozen
+numpy calls.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.special import bdtrc
 
 from catalog import StarCatalog
-from emulator.attitude import wahba_matrix
+from emulator.attitude import gauss_newton_step, quaternion_from_matrix, rotation_from_quaternion
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
 from emulator.starid.fast import FastIdentifier
-from emulator.starid.verify import false_match_probability, rotation_from_matrix
 
 __all__ = ["TrackingIdentifier"]
+
+
+def _rotvec_matrix(x: float, y: float, z: float) -> np.ndarray:
+    """exp([w]x) of a rotation vector (Rodrigues), as a 3x3 array."""
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-8:
+        s, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        s, c = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    return np.array([
+        [1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+        [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+        [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
+    ])
 
 
 class TrackingIdentifier:
@@ -85,17 +106,26 @@ class TrackingIdentifier:
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
         self._ids = np.asarray(catalog.ids, dtype=np.int64)
         self._margin = np.deg2rad(2.0)
+        self._cos_margin = float(np.cos(self._margin))
         self._cos_region = np.cos(min(camera.half_diagonal_rad + 2 * self._margin, np.pi / 2))
-        self._region_axis: np.ndarray | None = None
+        self._cos_half_diag = float(np.cos(camera.half_diagonal_rad))
+        self._inv_f = 1.0 / f
+        self._pinhole = not camera.has_distortion
+        self._tracked: np.ndarray | None = None
+        self._floor_rad = 0.5 / f
+        self._region_axis: list | None = None
         self._region_rows = np.zeros(0, dtype=np.intp)
+        self._region_unit = np.zeros((0, 3))
         self.last: Solution | None = None
-        self._history: list[tuple[Rotation, float]] = []
+        self._last_matrix: np.ndarray | None = None
+        self._history: list[tuple[np.ndarray, float]] = []
         self.n_fallbacks = 0
 
     # -- public ---------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the track (the next frame is lost-in-space unless a prior is given)."""
         self.last = None
+        self._last_matrix = None
         self._history.clear()
 
     @property
@@ -115,9 +145,9 @@ class TrackingIdentifier:
         **kwargs: Any,
     ) -> Solution | None:
         """Track from ``prior`` (or the last solution) propagated by the rate over ``dt_s``."""
-        if not np.isfinite(dt_s) or dt_s < 0:
+        if not (dt_s >= 0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s must be >= 0 s, got {dt_s}")
-        arr = np.asarray(xy, dtype=float)
+        arr = xy if isinstance(xy, np.ndarray) and xy.dtype == np.float64 else np.asarray(xy, dtype=float)
         if arr.ndim != 2 or arr.shape[1] != 2 or (
                 brightness is not None and np.shape(brightness) != (len(arr),)):
             index, arr, _ = sanitize_observations(xy, brightness, self.camera.width, self.camera.height)
@@ -125,8 +155,12 @@ class TrackingIdentifier:
             index, arr, _ = sanitize_observations(arr, None, self.camera.width, self.camera.height)
         else:
             index = None
-        base = prior if prior is not None else (self.last.sensor_from_icrf if self.last else None)
+        if prior is not None:
+            base = prior.as_matrix()
+        else:
+            base = self._last_matrix
         solution = None
+        self._tracked = None
         if base is not None and len(arr) >= self.min_matches:
             solution = self._track(arr, index, base, rate_sensor_rad_s, dt_s, prior is None)
         if solution is None and self.fallback:
@@ -139,79 +173,94 @@ class TrackingIdentifier:
     def _remember(self, solution: Solution | None, dt_s: float) -> None:
         self.last = solution
         if solution is None:
+            self._last_matrix = None
             self._history.clear()
             return
-        self._history.append((solution.sensor_from_icrf, float(dt_s)))
+        m = self._tracked if solution.identifier == self.name else None
+        self._last_matrix = m if m is not None else solution.sensor_from_icrf.as_matrix()
+        self._history.append((self._last_matrix, float(dt_s)))
         del self._history[:-2]
 
-    def _predict(self, base: Rotation, rate: np.ndarray | None, dt_s: float, own: bool):
+    def _predict(self, base: np.ndarray, rate: np.ndarray | None, dt_s: float, own: bool):
         gate = self.gate_px
         if rate is not None:
             step = np.asarray(rate, dtype=float).reshape(3) * dt_s
             if not np.all(np.isfinite(step)):
                 raise ValueError("rate_sensor_rad_s must be 3 finite numbers (rad/s)")
+            x, y, z = step.tolist()
         elif own and len(self._history) == 2 and self._history[1][1] > 0 and dt_s > 0:
-            (r0, _), (r1, dt1) = self._history
-            step = (r1 * r0.inv()).inv().as_rotvec() * (dt_s / dt1)
+            (m0, _), (m1, dt1) = self._history
+            # m1 = exp(-[w dt1]x) m0  ->  exp(-[w dt1]x) = m1 m0^T
+            d = m1 @ m0.T
+            x, y, z = (-Rotation.from_matrix(d).as_rotvec() * (dt_s / dt1)).tolist()
         else:
-            step = None
+            x = y = z = 0.0
             gate = self.gate_px_no_rate
-        a = base.as_matrix()
-        if step is not None and np.any(step):
-            a = Rotation.from_rotvec(-step).as_matrix() @ a
-            gate += 0.1 * float(np.linalg.norm(step)) * self._f
-        return a, gate
+        if x or y or z:
+            base = _rotvec_matrix(-x, -y, -z) @ base
+            gate += 0.1 * math.sqrt(x * x + y * y + z * z) * self._f
+        return base, gate
 
-    def _rows_near(self, axis: np.ndarray) -> np.ndarray:
-        if self._region_axis is None or float(axis @ self._region_axis) < np.cos(self._margin):
-            self._region_axis = axis.copy()
+    def _region(self, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ax = axis.tolist()
+        ra = self._region_axis
+        if ra is None or ax[0] * ra[0] + ax[1] * ra[1] + ax[2] * ra[2] < self._cos_margin:
+            self._region_axis = ax
             self._region_rows = np.flatnonzero(self._unit @ axis > self._cos_region)
-        return self._region_rows
+            self._region_unit = np.ascontiguousarray(self._unit[self._region_rows])
+        return self._region_rows, self._region_unit
 
     def _track(self, xy, index, base, rate, dt_s, own) -> Solution | None:
         a, gate = self._predict(base, rate, dt_s, own)
-        rows = self._rows_near(a[2])
+        rows, unit = self._region(a[2])
         if len(rows) < self.min_matches:
             return None
-        vp = self._unit[rows] @ a.T
-        front = vp[:, 2] > 0.1
-        rows, vp = rows[front], vp[front]
-        pp = self._f * vp[:, :2] / vp[:, 2:3] + self._c
-        d2 = (xy[:, 0:1] - pp[:, 0]) ** 2 + (xy[:, 1:2] - pp[:, 1]) ** 2
-        best = d2.argmin(axis=1)
-        obs = np.flatnonzero(d2[np.arange(len(xy)), best] < gate * gate)
-        if len(obs) < self.min_matches:
+        vp = unit @ a.T                                     # predicted sensor-frame directions
+        if self._pinhole:
+            b = np.empty((len(xy), 3))
+            b[:, :2] = (xy - self._c) * self._inv_f
+            b[:, 2] = 1.0
+            b /= np.sqrt(np.einsum("ij,ij->i", b, b))[:, None]
+        else:
+            b = self.camera.unproject(xy)
+        dots = b @ vp.T
+        best = dots.argmax(axis=1)
+        obs = np.flatnonzero(dots.max(axis=1) > math.cos(gate * self._inv_f))
+        k = len(obs)
+        if k < self.min_matches:
             return None
         best = best[obs]
-        if np.bincount(best).max() > 1:
+        if len(set(best.tolist())) < k:
             return None  # ambiguous association: let lost-in-space decide
-        t = (xy[obs] - self._c) / self._f
-        b = np.column_stack([t, np.ones(len(t))])
-        b /= np.sqrt((b * b).sum(axis=1))[:, None]
-        r = self._unit[rows[best]]
-        a = wahba_matrix(b, r)
-        res = np.sqrt(((b - r @ a.T) ** 2).sum(axis=1))
-        good = res <= self._match_rad
-        if not good.all():
+        b = b[obs]
+        r = unit[best]
+        a, minv, t2 = gauss_newton_step(a, b, r)
+        if t2 > 1e-12:  # a correction above 1 urad: once more (quadratic convergence)
+            a, minv, _ = gauss_newton_step(a, b, r)
+        d = b - r @ a.T
+        res = np.sqrt(np.einsum("ij,ij->i", d, d))
+        if res.max() > self._match_rad:
+            good = res <= self._match_rad
             obs, b, r, best = obs[good], b[good], r[good], best[good]
-            if len(obs) < self.min_matches:
+            k = len(obs)
+            if k < self.min_matches:
                 return None
-            a = wahba_matrix(b, r)
-            res = np.sqrt(((b - r @ a.T) ** 2).sum(axis=1))
-        k = len(obs)
-        on = (pp[:, 0] >= -0.5) & (pp[:, 0] <= self.camera.width - 0.5) & (
-            pp[:, 1] >= -0.5) & (pp[:, 1] <= self.camera.height - 0.5)
-        m = int(on.sum())
-        radius = max(float(res.max()), 0.5 / self._f)
-        prob = false_match_probability(k, len(xy), max(m, k), max(radius, gate / self._f) if
-                                       False else radius, self._omega_sr, 1.0, 2)
-        if prob > self.max_false_probability or k < 0.5 * min(len(xy), m):
+            a, minv, _ = gauss_newton_step(a, b, r)
+            d = b - r @ a.T
+            res = np.sqrt(np.einsum("ij,ij->i", d, d))
+        n = len(xy)
+        m = max(int(np.count_nonzero(vp[:, 2] > self._cos_half_diag)), k)
+        radius = max(float(res.max()), self._floor_rad)
+        p = min(1.0, m * math.pi * radius * radius / self._omega_sr)
+        prob = float(bdtrc(k - 3, n - 2, p)) if k > 2 and n > 2 else 1.0  # P(>= k-2 of n-2)
+        if prob > self.max_false_probability or k < 0.5 * min(n, m):
             return None
         if self._sigma_rad is not None:
             s2 = self._sigma_rad**2
         else:
-            s2 = max(float((res**2).sum()) / max(2 * k - 3, 1), 1e-6 / self._f**2)
-        cov = np.linalg.inv((np.eye(3) * k - b.T @ b) / s2)
-        obs_index = obs if index is None else index[obs]
-        return Solution.build(rotation_from_matrix(a), np.column_stack(
-            [obs_index, self._ids[rows[best]]]), res, cov, prob, self.name, 1)
+            s2 = max(float(np.dot(res, res)) / max(2 * k - 3, 1), 1e-6 * self._inv_f**2)
+        q = quaternion_from_matrix(a)
+        cat = self._ids[rows[best]]
+        self._tracked = a
+        return Solution(rotation_from_quaternion(q), q, np.column_stack([obs if index is None else index[obs], cat]),
+                        res, minv * s2, prob, self.name, 1)

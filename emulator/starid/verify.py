@@ -5,8 +5,9 @@ Given a hypothesis ``sensor_from_icrf`` (from any identifier), the verifier
 1. predicts the catalogue stars on the detector,
 2. matches every observed direction to its nearest predicted star within ``match_radius_px``
    (one to one: a catalogue star keeps its closest observation),
-3. refines the attitude on all matches (weighted SVD, :mod:`emulator.attitude`), matches
-   again, and refines once more,
+3. refines the attitude on all matches (a Gauss-Newton step of the Wahba problem,
+   :func:`emulator.attitude.refine_small_angle`), drops matches whose residual then exceeds
+   the match radius, and refines once more,
 4. scores the result with a false-match probability and accepts it below a strict threshold.
 
 The false-match probability is a look-elsewhere-corrected binomial tail. Under a wrong
@@ -19,7 +20,13 @@ so the chance of ``k`` matches or more is ``P(X >= k - n_fixed)`` with
 hypotheses the caller considered (explicitly or implicitly, e.g. every database entry a hash
 lookup compared against), and capped at 1. A second, independent check uses the stars that are
 *missing*: an accepted attitude must match at least ``min_fraction`` of
-``min(n, m)`` (a wrong attitude in a rich region predicts many stars nobody sees).
+``min(n, m)`` (a wrong attitude in a rich region predicts many stars nobody sees). A third
+rejects weak geometry: the covariance's 1-sigma cross-boresight error must not exceed
+``max_boresight_sigma_px`` (a fraction of a pixel at the focal length, so it scales with the
+camera): right stars in a tight cluster give an attitude too poor to report.
+
+Catalogue stars near the boresight come from a cube-map sky grid (:mod:`emulator.starid.skygrid`),
+so a verification costs the same whatever the catalogue size.
 """
 
 from __future__ import annotations
@@ -31,8 +38,9 @@ from scipy.spatial.transform import Rotation
 from scipy.special import bdtrc
 
 from catalog import StarCatalog
-from emulator.attitude import wahba_matrix
+from emulator.attitude import refine_small_angle, rotation_from_matrix, wahba_matrix
 from emulator.camera import Camera
+from emulator.starid.skygrid import SkyGrid
 
 __all__ = ["Verification", "Verifier", "false_match_probability", "rotation_from_matrix"]
 
@@ -90,8 +98,11 @@ class Verifier:
         n_fixed: stars a hypothesis is fitted to (not counted as evidence).
         evidence_floor_px: smallest radius used for the chance-match probability.
         centroid_sigma_px: noise per axis for the covariance; None estimates it from residuals.
-        max_boresight_sigma_arcsec: reject a match whose covariance puts the boresight's
-            1-sigma cross-axis error above this (few, clustered stars: right stars, weak attitude).
+        max_boresight_sigma_px: reject a match whose covariance puts the boresight's 1-sigma
+            cross-axis error above this many pixels at the focal length (few, clustered stars:
+            right stars, weak attitude). The default 0.47 px is 20 arcsec on the paper camera.
+        max_boresight_sigma_arcsec: the same limit as an angle; when given it replaces
+            ``max_boresight_sigma_px``.
     """
 
     def __init__(
@@ -106,13 +117,15 @@ class Verifier:
         n_fixed: int = 2,
         evidence_floor_px: float = 0.5,
         centroid_sigma_px: float | None = None,
-        max_boresight_sigma_arcsec: float = 20.0,
+        max_boresight_sigma_px: float = 0.47,
+        max_boresight_sigma_arcsec: float | None = None,
     ) -> None:
         for name, value, lo, hi in (
             ("match_radius_px", match_radius_px, 1e-3, 1e3),
             ("max_false_probability", max_false_probability, 0.0, 1.0),
             ("min_fraction", min_fraction, 0.0, 1.0),
             ("evidence_floor_px", evidence_floor_px, 0.0, 1e3),
+            ("max_boresight_sigma_px", max_boresight_sigma_px, 1e-6, 1e6),
         ):
             if not (np.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
@@ -120,6 +133,9 @@ class Verifier:
             raise ValueError(f"min_matches must be >= 2 and n_fixed >= 0, got {min_matches}, {n_fixed}")
         if centroid_sigma_px is not None and not (centroid_sigma_px > 0):
             raise ValueError(f"centroid_sigma_px must be > 0 px, got {centroid_sigma_px}")
+        if max_boresight_sigma_arcsec is not None and not (
+                np.isfinite(max_boresight_sigma_arcsec) and max_boresight_sigma_arcsec > 0):
+            raise ValueError(f"max_boresight_sigma_arcsec must be > 0 arcsec, got {max_boresight_sigma_arcsec}")
         self.catalog = catalog
         self.camera = camera
         f = camera.focal_length_px
@@ -131,7 +147,9 @@ class Verifier:
         self.n_fixed = int(n_fixed)
         self.evidence_floor_rad = evidence_floor_px / f
         self.centroid_sigma_rad = None if centroid_sigma_px is None else centroid_sigma_px / f
-        self.max_boresight_var = (np.deg2rad(max_boresight_sigma_arcsec / 3600.0)) ** 2
+        sigma_b = (np.deg2rad(max_boresight_sigma_arcsec / 3600.0) if max_boresight_sigma_arcsec is not None
+                   else max_boresight_sigma_px / f)
+        self.max_boresight_var = float(sigma_b) ** 2
         self.fov_solid_angle_sr = camera.width * camera.height / f**2
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
         self._cos_half_diag = np.cos(camera.half_diagonal_rad)
@@ -139,18 +157,27 @@ class Verifier:
         self._cos_loose = np.cos(2.0 * self.match_radius_rad)
         self._lim = np.array([camera.cx + 0.5, camera.cy + 0.5,
                               camera.width - 0.5 - camera.cx, camera.height - 0.5 - camera.cy]) / f
+        self._grid: SkyGrid | None = None
+
+    @property
+    def grid(self) -> SkyGrid:
+        """The sky grid of the catalogue (radius: the detector's half diagonal); built on first use."""
+        if self._grid is None:
+            self._grid = SkyGrid(self._unit, min(self.camera.half_diagonal_rad, 1.5))
+        return self._grid
 
     def predict(self, matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Catalogue rows on the detector under ``matrix`` (sensor_from_icrf) and their
         sensor-frame directions."""
         if len(self._unit) == 0:
             return np.zeros(0, dtype=np.intp), np.zeros((0, 3))
-        rows = np.flatnonzero(self._unit @ matrix[2] > self._cos_half_diag)
-        v = self._unit[rows] @ matrix.T
-        tx = v[:, 0] / v[:, 2]
-        ty = v[:, 1] / v[:, 2]
+        rows, unit = self.grid.near(matrix[2])
+        v = unit @ matrix.T
+        z = v[:, 2]
+        tx = v[:, 0] / z
+        ty = v[:, 1] / z
         lim = self._lim
-        on = (tx >= -lim[0]) & (ty >= -lim[1]) & (tx <= lim[2]) & (ty <= lim[3])
+        on = (z > self._cos_half_diag - 1e-9) & (tx >= -lim[0]) & (ty >= -lim[1]) & (tx <= lim[2]) & (ty <= lim[3])
         return rows[on], v[on]
 
     def _match(self, matrix: np.ndarray, v_obs: np.ndarray, cos_limit: float):
@@ -159,13 +186,13 @@ class Verifier:
             return rows, rows, np.zeros(0), 0
         dots = v_obs @ v_pred.T
         best = np.argmax(dots, axis=1)
-        bd = dots[np.arange(len(v_obs)), best]
+        bd = np.take_along_axis(dots, best[:, None], axis=1)[:, 0]
         obs = np.flatnonzero(bd > cos_limit)
         if len(obs) == 0:
             return obs, obs, np.zeros(0), len(rows)
         best = best[obs]
         bd = bd[obs]
-        if np.bincount(best).max() > 1:  # one to one: each star keeps its closest observation
+        if len(np.unique(best)) < len(best):  # one to one: each star keeps its closest observation
             order = np.lexsort((-bd, best))
             first = np.ones(len(order), dtype=bool)
             first[1:] = best[order][1:] != best[order][:-1]
@@ -192,19 +219,30 @@ class Verifier:
         matches whose residual then exceeds the match radius are dropped (and the attitude
         refined again)."""
         need = self.min_matches if accept else 2
+        matrix = np.asarray(matrix, dtype=float)
         obs, rows, _, m = self._match(matrix, v_obs, self._cos_loose)
         if len(obs) < need:
             return None
-        matrix = self._fit(v_obs[obs], rows)
         b = v_obs[obs]
-        res = np.linalg.norm(b - self._unit[rows] @ matrix.T, axis=1)  # chord = angle here
+        r = self._unit[rows]
+        if len(obs) < 3:
+            matrix = wahba_matrix(b, r)
+        else:
+            matrix, _ = refine_small_angle(matrix, b, r)
+        d = b - r @ matrix.T
+        res = np.sqrt(np.einsum("ij,ij->i", d, d))  # chord = angle here
         good = res <= self.match_radius_rad
         if not good.all():
-            obs, rows, b = obs[good], rows[good], b[good]
+            obs, rows, b, r = obs[good], rows[good], b[good], r[good]
             if len(obs) < need:
                 return None
-            matrix = self._fit(b, rows)
-            res = np.linalg.norm(b - self._unit[rows] @ matrix.T, axis=1)
+        if len(obs) < 3:
+            matrix = wahba_matrix(b, r)
+            minv = np.full((3, 3), np.inf)
+        else:
+            matrix, minv = refine_small_angle(matrix, b, r)
+        d = b - r @ matrix.T
+        res = np.sqrt(np.einsum("ij,ij->i", d, d))
         k, n = len(obs), len(v_obs)
         radius = max(float(res.max()), self.evidence_floor_rad)
         prob = false_match_probability(k, n, m, radius, self.fov_solid_angle_sr,
@@ -219,32 +257,9 @@ class Verifier:
             sigma = self.centroid_sigma_rad
         else:
             dof = 2 * k - 3
-            s2 = float(np.sum(res**2) / dof) if dof > 0 else np.inf
+            s2 = float(np.dot(res, res) / dof) if dof > 0 else np.inf
             sigma = np.sqrt(max(s2, 1e-6 / self.focal_px**2))
-        info = (np.eye(3) * k - b.T @ b) / sigma**2
-        try:
-            cov = np.linalg.inv(info)
-        except np.linalg.LinAlgError:
-            cov = np.full((3, 3), np.inf)
+        cov = minv * sigma**2
         if accept and not cov[0, 0] + cov[1, 1] <= self.max_boresight_var:
             return None
         return Verification(rotation_from_matrix(matrix), matrix, obs, rows, res, cov, prob, m)
-
-
-def rotation_from_matrix(m: np.ndarray) -> Rotation:
-    """A scipy Rotation of an orthonormal matrix (Shepperd's method; faster than from_matrix)."""
-    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
-    tr = a + e + i
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = ((h - f) / s, (c - g) / s, (d - b) / s, 0.25 * s)
-    elif a > e and a > i:
-        s = 2.0 * np.sqrt(1.0 + a - e - i)
-        q = (0.25 * s, (b + d) / s, (c + g) / s, (h - f) / s)
-    elif e > i:
-        s = 2.0 * np.sqrt(1.0 + e - a - i)
-        q = ((b + d) / s, 0.25 * s, (f + h) / s, (c - g) / s)
-    else:
-        s = 2.0 * np.sqrt(1.0 + i - a - e)
-        q = ((c + g) / s, (f + h) / s, 0.25 * s, (d - b) / s)
-    return Rotation.from_quat(q)

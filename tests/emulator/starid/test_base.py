@@ -23,7 +23,14 @@ def camera():
 @pytest.fixture(scope="session")
 def fast(stars, camera, tmp_path_factory):
     from emulator.starid import make_identifier
-    return make_identifier("fast", stars, camera, cache=tmp_path_factory.mktemp("cache"))
+    return make_identifier("fast", stars, camera, cache=shared_cache(tmp_path_factory))
+
+
+def shared_cache(tmp_path_factory):
+    """One database cache for the whole session (the pattern hash takes seconds to build)."""
+    path = tmp_path_factory.getbasetemp() / "starid-cache"
+    path.mkdir(exist_ok=True)
+    return path
 
 
 def boresight_error_arcsec(solution, scene):

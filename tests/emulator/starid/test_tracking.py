@@ -22,7 +22,14 @@ def camera():
 @pytest.fixture(scope="session")
 def fast(stars, camera, tmp_path_factory):
     from emulator.starid import make_identifier
-    return make_identifier("fast", stars, camera, cache=tmp_path_factory.mktemp("cache"))
+    return make_identifier("fast", stars, camera, cache=shared_cache(tmp_path_factory))
+
+
+def shared_cache(tmp_path_factory):
+    """One database cache for the whole session (the pattern hash takes seconds to build)."""
+    path = tmp_path_factory.getbasetemp() / "starid-cache"
+    path.mkdir(exist_ok=True)
+    return path
 
 
 def boresight_error_arcsec(solution, scene):
@@ -30,8 +37,8 @@ def boresight_error_arcsec(solution, scene):
     return float(np.degrees(np.arccos(c)) * 3600.0)
 
 
-def test_slew_keeps_lock(stars, camera, tmp_path):
-    tr = make_identifier("tracking", stars, camera, fast_options={"cache": tmp_path})
+def test_slew_keeps_lock(stars, camera, tmp_path_factory):
+    tr = make_identifier("tracking", stars, camera, fast_options={"cache": shared_cache(tmp_path_factory)})
     rng = np.random.default_rng(20)
     w = np.deg2rad([0.6, 0.8, 0.0])  # 1 deg/s
     att = Rotation.random(random_state=rng)
@@ -49,8 +56,8 @@ def test_slew_keeps_lock(stars, camera, tmp_path):
     assert tr.n_fallbacks <= 2
 
 
-def test_slew_without_rate_uses_estimate(stars, camera, tmp_path):
-    tr = make_identifier("tracking", stars, camera, fast_options={"cache": tmp_path})
+def test_slew_without_rate_uses_estimate(stars, camera, tmp_path_factory):
+    tr = make_identifier("tracking", stars, camera, fast_options={"cache": shared_cache(tmp_path_factory)})
     rng = np.random.default_rng(21)
     w = np.deg2rad([0.0, 1.0, 0.0])
     att = Rotation.random(random_state=rng)
@@ -62,8 +69,8 @@ def test_slew_without_rate_uses_estimate(stars, camera, tmp_path):
             assert sol is not None and boresight_error_arcsec(sol, scene) < 60.0
 
 
-def test_wrong_prior_never_gives_wrong_attitude(stars, camera, tmp_path):
-    tr = make_identifier("tracking", stars, camera, fast_options={"cache": tmp_path})
+def test_wrong_prior_never_gives_wrong_attitude(stars, camera, tmp_path_factory):
+    tr = make_identifier("tracking", stars, camera, fast_options={"cache": shared_cache(tmp_path_factory)})
     rng = np.random.default_rng(22)
     for _ in range(10):
         scene = make_scene(stars, camera, rng, noise_px=0.5, n_false=2)
