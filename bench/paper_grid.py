@@ -141,7 +141,7 @@ def run_cedar(cells, cam, fov_deg: float) -> tuple[list[dict], dict] | str:
     truth = np.array([s.boresight_icrf() for s in scenes])
     err = np.where(out["solved"], np.degrees(np.arccos(np.clip(np.sum(out["boresight_icrf"] * truth, 1), -1, 1)))
                    * 3600, np.inf)
-    err = np.nan_to_num(err, nan=np.inf)
+    err = np.where(np.isnan(err), np.inf, err)        # unsolved: no answer (inf), never "finite"
     res, raw, k = [], [], 0
     for c in cells:
         n = len(c["scenes"])
