@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -210,6 +211,9 @@ def markdown(report: dict) -> str:
            f"{report['catalog']}, {report['camera']}. Correct = boresight error < 60\"; FP = a "
            "returned attitude that is not correct. Times: wall time per frame, one process "
            "(shared 2-core machine). Main star = the star nearest the centre got its true id.", ""]
+    if report.get("load_average"):
+        la = ", ".join(f"{x:.1f}" for x in report["load_average"])
+        out += [f"Load average at the end of the run (1, 5, 15 min): {la} on 2 cores.", ""]
     if report.get("cedar_error"):
         out += [f"cedar-solve could not run: `{report['cedar_error']}`", ""]
     for table, data in report["tables"].items():
@@ -319,7 +323,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--identifiers", default=",".join(VARIANTS), help=f"comma list of {list(VARIANTS)}")
     p.add_argument("--no-cedar", action="store_true", help="skip cedar-solve")
     p.add_argument("--output", default=str(ROOT / "BENCHMARKS_paper_grid.md"))
+    p.add_argument("--from-json", help="re-render the markdown and plots of a saved paper_grid.json")
+    p.add_argument("--notes", help="a markdown file appended to the report (observations of the run)")
     args = p.parse_args(argv)
+    if args.from_json:
+        report = json.loads(Path(args.from_json).read_text())
+        text = markdown(report) + (Path(args.notes).read_text() if args.notes else "")
+        Path(args.output).write_text(text)
+        plots(report)
+        print(text)
+        return
     n = 100 if args.quick else args.frames
     if n < 1:
         raise SystemExit("--frames must be >= 1")
@@ -328,9 +341,10 @@ def main(argv: list[str] | None = None) -> None:
     if bad:
         raise SystemExit(f"unknown identifiers {bad}; known: {list(VARIANTS)}")
     report = run(n, names, not args.no_cedar)
+    report["load_average"] = list(os.getloadavg())
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "paper_grid.json").write_text(json.dumps(report, indent=1))
-    text = markdown(report)
+    text = markdown(report) + (Path(args.notes).read_text() if args.notes else "")
     Path(args.output).write_text(text)
     plots(report)
     print(text)
