@@ -7,8 +7,8 @@ configuration need not change between runs; the link is replaced on open and rem
 
 The emulator holds only the master. When the flight computer closes its end the master reports
 a hang-up: the link becomes ``connected == False``, output is dropped (as on an unplugged
-cable) and the link resumes as soon as the slave is opened again; stale bytes queued across
-the unplug are flushed on reconnect.
+cable) and the link resumes as soon as the slave is opened again; stale output queued across
+the unplug is flushed on reconnect (input the flight computer sent since reopening is kept).
 """
 
 from __future__ import annotations
@@ -105,7 +105,9 @@ class PtyLink(Link):
     def _transition(self, now: bool) -> None:
         self._was_connected = now
         if now:
-            termios.tcflush(self._fd, termios.TCIOFLUSH)
+            # Drop only what was queued *for* the flight computer while it was away; bytes it has
+            # already written since opening the port (its boot/subscribe) are real commands.
+            termios.tcflush(self._fd, termios.TCOFLUSH)
             self.stats.reconnects += 1
             log.info("[%s] flight computer opened %s", self.name, self.device_path)
         else:

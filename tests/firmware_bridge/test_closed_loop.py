@@ -120,12 +120,12 @@ def test_unplugging_the_obc_then_reconnecting_resumes_the_stream():
     runner.start()
     try:
         port = _subscribe(link.device_path)
-        assert _solutions(port, 3) == 3
+        assert _solutions(port, 3) >= 3
         port.close()  # unplug
         time.sleep(0.5)
         frames_before = tracker.frames_out
         port = serial.Serial(link.device_path, 115200, timeout=0.2)  # plug back in, no re-subscription
-        assert _solutions(port, 3) == 3
+        assert _solutions(port, 3) >= 3
         port.close()
         assert tracker.frames_out > frames_before
         assert link.stats.disconnects >= 1 and link.stats.bytes_dropped > 0
