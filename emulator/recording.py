@@ -36,7 +36,7 @@ import time
 import tomllib
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -360,6 +360,8 @@ class RecordedMessage:
     value: Any
     link: str | None = None
     direction: str | None = None
+    extra: dict = field(default_factory=dict, compare=False)
+    """Recorded fields that are not part of ``value`` (e.g. ``t_out_ns`` of an output)."""
 
 
 class Recording:
@@ -513,7 +515,8 @@ def _decode(topic: str, data: bytes) -> RecordedMessage:
     if topic == TRUTH_TOPIC:
         return RecordedMessage(topic, "truth", t_ns, wall_ns, _build(Truth, body))
     if topic == OUTPUT_TOPIC:
-        return RecordedMessage(topic, "output", t_ns, wall_ns, _build(TrackerOutput, body))
+        extra = {"t_out_ns": body.pop("t_out_ns")} if "t_out_ns" in body else {}
+        return RecordedMessage(topic, "output", t_ns, wall_ns, _build(TrackerOutput, body), extra=extra)
     if topic == IMAGE_TOPIC:
         import cv2
 

@@ -7,7 +7,8 @@
 * ``stars.png``           stars in view (truth), detected and identified per frame;
 * ``mode.png``            tracker mode and validity over time, with the reason of each invalid frame;
 * ``wheels.png``          wheel speeds, and wheel motor torques ``J_w dω/dt`` from the recorded speeds;
-* ``latency.png``         histograms of frame -> telemetry latency (simulation time) and
+* ``latency.png``         histograms of frame -> output latency (simulation time: the recorded
+  ``t_out_ns``, or the first telemetry byte after the frame in older recordings) and
   request -> reply latency on each link (wall clock);
 * ``summary.md``          the scenario, figures of merit and the plots.
 
@@ -50,7 +51,7 @@ class ReportData:
     n_identified: np.ndarray
     wheel_speeds_rad_s: np.ndarray  # (N, n_wheels)
     wheel_inertia_kg_m2: np.ndarray  # (n_wheels,)
-    frame_latency_s: np.ndarray     # frame mid-exposure -> first telemetry byte (sim time)
+    frame_latency_s: np.ndarray     # frame mid-exposure -> output on the link (t_out_ns, else first tx byte)
     reply_latency_s: dict[str, np.ndarray]  # link -> rx chunk -> next tx chunk (wall)
     bytes_per_link: dict[str, tuple[int, int]]  # link -> (rx, tx)
     scenario_name: str
@@ -67,12 +68,14 @@ def attitude_errors_arcsec(estimated_xyzw: np.ndarray, true_xyzw: np.ndarray) ->
 
 def load_report_data(recording: Recording) -> ReportData:
     """Pair each tracker output with its frame's truth and collect the arrays of the plots."""
-    truth, outputs, byte_msgs = {}, [], []
+    truth, outputs, byte_msgs, t_out = {}, [], [], {}
     for m in recording:
         if m.kind == "truth":
             truth[m.t_ns] = m.value
         elif m.kind == "output":
             outputs.append(m.value)
+            if "t_out_ns" in m.extra:
+                t_out[m.t_ns] = m.extra["t_out_ns"]
         elif m.kind == "bytes":
             byte_msgs.append(m)
     outputs = [o for o in outputs if o.t_ns in truth]
@@ -96,7 +99,8 @@ def load_report_data(recording: Recording) -> ReportData:
         n_detected=np.array([o.n_detected for o in outputs], dtype=int),
         n_identified=np.array([o.n_identified for o in outputs], dtype=int),
         wheel_speeds_rad_s=speeds, wheel_inertia_kg_m2=_wheel_inertia(scenario, n_wheels),
-        frame_latency_s=_frame_latency(outputs, byte_msgs, scenario.links),
+        frame_latency_s=(np.array([(t_out[o.t_ns] - o.t_ns) / NS_PER_S for o in outputs if o.t_ns in t_out])
+                         if t_out else _frame_latency(outputs, byte_msgs, scenario.links)),
         reply_latency_s=_reply_latency(byte_msgs),
         bytes_per_link=_byte_counts(byte_msgs),
         scenario_name=scenario.name, description=scenario.description, seed=recording.seed,
@@ -242,7 +246,7 @@ def _plot_latency(plt, d: ReportData):
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
     if d.frame_latency_s.size:
         ax1.hist(d.frame_latency_s * 1e3, bins=30)
-    ax1.set_xlabel("frame mid-exposure -> telemetry [ms, sim time]")
+    ax1.set_xlabel("frame mid-exposure -> output on the link [ms, sim time]")
     ax1.set_ylabel("frames")
     for link, lat in d.reply_latency_s.items():
         if lat.size:
@@ -287,7 +291,7 @@ def summary_markdown(d: ReportData, source: Path) -> str:
     lines += [f"- `{link}`: {rx} bytes received from the flight computer, {tx} bytes sent" for link, (rx, tx)
               in d.bytes_per_link.items()] or ["- no link bytes recorded"]
     if d.frame_latency_s.size:
-        lines += ["", f"Frame -> telemetry latency (sim time): median {np.median(d.frame_latency_s) * 1e3:.1f} ms, "
+        lines += ["", f"Frame -> output latency (sim time): median {np.median(d.frame_latency_s) * 1e3:.1f} ms, "
                       f"p99 {np.percentile(d.frame_latency_s, 99) * 1e3:.1f} ms."]
     for link, lat in d.reply_latency_s.items():
         if lat.size:

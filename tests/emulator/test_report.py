@@ -19,7 +19,7 @@ from emulator.tracker import TrackerOutput
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def _record(path, n=40, images=False):
+def _record(path, n=40, images=False, t_out_s=None):
     scenario = scenario_from_dict({"name": "report-unit", "seed": 9, "duration_s": 4.0,
                                    "description": "Synthetic run with a 10 arcsec x-axis bias."})
     rng = np.random.default_rng(5)
@@ -38,7 +38,8 @@ def _record(path, n=40, images=False):
                               n_detected=15, n_identified=12 if valid else 0,
                               sigma_arcsec=(5.0, 5.0, 40.0) if valid else (0.0, 0.0, 0.0)),
                 Truth(t_ns, q_true, q_true, (0.0, 0.0, 0.0), wheels, 18),
-                image=np.zeros((16, 16), np.uint16) if images else None), wall_ns=10**12 + t_ns)
+                image=np.zeros((16, 16), np.uint16) if images else None),
+                None if t_out_s is None else t_ns + round(t_out_s * 1e9), wall_ns=10**12 + t_ns)
             rec.on_bytes("tracker", "rx", b"\xc0req\xc0", t_ns + 1_000_000, 10**12 + t_ns + 1_000_000)
             rec.on_bytes("tracker", "tx", b"\xc0reply-bytes\xc0", t_ns + 20_000_000, 10**12 + t_ns + 3_000_000)
     return scenario
@@ -54,6 +55,13 @@ def test_errors_per_axis_are_those_of_the_injected_bias(tmp_path):
     np.testing.assert_allclose(d.reply_latency_s["tracker"], 0.002)
     assert d.bytes_per_link == {"tracker": (40 * 5, 40 * 13)}
     assert d.wheel_inertia_kg_m2 == pytest.approx([1.2e-3] * 4)
+
+
+def test_frame_latency_is_the_recorded_output_time(tmp_path):
+    _record(tmp_path / "r.mcap", n=12, t_out_s=0.045)
+    recording = Recording(tmp_path / "r.mcap")
+    assert recording.messages(kind="output")[0].extra == {"t_out_ns": 45_000_000}
+    np.testing.assert_allclose(load_report_data(recording).frame_latency_s, 0.045)
 
 
 def test_attitude_errors_about_sensor_axes():
