@@ -567,7 +567,12 @@ def _run_local(specs: Sequence[RunSpec], run_fn: Callable, workers: int, progres
     if workers == 1:
         out = []
         for spec in specs:
-            out.append(run_fn(spec))
+            try:
+                out.append(run_fn(spec))
+            except Exception as exc:  # run_fn is not run_one, or run_one itself broke
+                import traceback
+
+                out.append(RunResult.failure(spec, exc, "".join(traceback.format_exception(exc))))
             progress.update(out[-1])
         return out
     with ProcessPoolExecutor(max_workers=workers) as pool:

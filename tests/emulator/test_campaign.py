@@ -255,9 +255,10 @@ def _fast_metrics(spec: RunSpec):
                      metrics=metrics, params=spec.params, parameter_seeds=spec.parameter_seeds)
 
 
-def test_a_failing_run_is_reported_with_seed_and_traceback_and_the_rest_complete(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failing_run_is_reported_with_seed_and_traceback_and_the_rest_complete(tmp_path, workers):
     camp = _campaign(runs=8, dispersions=[NOISE])
-    result = run_campaign(camp, workers=2, progress=False, run_fn=_explode_in_run_3)
+    result = run_campaign(camp, workers=workers, progress=False, run_fn=_explode_in_run_3)
     assert [r.run for r in result.results] == list(range(8))
     assert [r.run for r in result.failed] == [3]
     bad = result.failed[0]
