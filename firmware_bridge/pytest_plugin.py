@@ -63,7 +63,7 @@ class EmulatorProcess:
 
 
 def start_emulator(scenario: str, folder: Path, *, links: list[str] | None = None, pacing: str = "realtime",
-                   duration_s: float | None = None, obc: str = "external", record: str | None = None,
+                   duration_s: float | None = None, obc: str = "external",
                    startup_timeout_s: float = 60.0) -> EmulatorProcess:
     """Start ``stemu run SCENARIO`` with each of ``links`` (default: tracker) on a pty under ``folder``.
 
@@ -78,8 +78,6 @@ def start_emulator(scenario: str, folder: Path, *, links: list[str] | None = Non
         cmd += ["--link", f"{name}=pty://{path}"]
     if duration_s is not None:
         cmd += ["--duration", str(duration_s)]
-    if record is not None:
-        cmd += ["--record", record]
     env = dict(os.environ)
     env["PYTHONPATH"] = str(_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     log_path = folder / "stemu.log"

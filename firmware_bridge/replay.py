@@ -295,9 +295,9 @@ def verify_recording(recording: Recording | str | Path, *, reply_timeout_s: floa
     from emulator.loop import Simulation
 
     from .closed_loop import ClosedLoop
-    from .endpoints import EmulatedWheel, TrackerEndpoint, WheelEndpoint
+    from .endpoints import TrackerEndpoint, WheelEndpoint, emulated_wheels
     from .pacing import LockstepPacer
-    from .session import WHEEL_ADDRESS_STEP, _tracker_device, _wheel_links
+    from .session import _tracker_device, _wheel_links
 
     if not isinstance(recording, Recording):
         recording = Recording(recording)
@@ -312,16 +312,9 @@ def verify_recording(recording: Recording | str | Path, *, reply_timeout_s: floa
     verifier = _Verifier(script, lambda: sim.spacecraft.t_ns)
     links = {name: ReplayLink(name, verifier) for name in scenario.links}
     tracker = TrackerEndpoint("tracker", links["tracker"], _tracker_device(scenario)) if "tracker" in links else None
-    from protocol.wheel import profile as wheel_profile_of
-    from protocol.wheel_device import WheelDevice
-
     wheel_profile = recording.metadata.get("wheel_profile", "rw4-12")
-    prof = wheel_profile_of(wheel_profile)
-    endpoints = []
-    for name, indices in _wheel_links(links, len(sim.spacecraft.config.wheels)):
-        wheels = [EmulatedWheel(WheelDevice(wheel_profile, prof.default_address + k * WHEEL_ADDRESS_STEP),
-                                sim.spacecraft, k) for k in indices]
-        endpoints.append(WheelEndpoint(name, links[name], wheels))
+    endpoints = [WheelEndpoint(name, links[name], emulated_wheels(wheel_profile, sim.spacecraft, indices))
+                 for name, indices in _wheel_links(links, len(sim.spacecraft.config.wheels))]
     kind = recording.metadata.get("obc", scenario.flight_computer.kind)
     loop = ClosedLoop(sim, tracker, endpoints, LockstepPacer(reply_timeout_s),
                       reply="none" if kind == "none" else None,
@@ -364,11 +357,13 @@ class ReplayServer:
         timing: ``original`` (recorded simulation times, real-time paced) or ``fast``.
         idle_s: in ``fast`` timing, send the next chunk anyway after this much silence.
         only: serve only these recorded links (default: all that have outbound bytes).
+        speed: ``original`` timing runs this many times faster than recorded.
+        connect_timeout_s: how long :meth:`run` waits for the flight computer to open every link.
     """
 
     def __init__(self, recording: Recording | str | Path, links: dict[str, str] | None = None, *,
                  timing: str = "original", idle_s: float = 0.5, default_url: str = "pty://",
-                 only: list[str] | None = None, speed: float = 1.0) -> None:
+                 only: list[str] | None = None, speed: float = 1.0, connect_timeout_s: float = 60.0) -> None:
         if timing not in TIMINGS:
             raise ValueError(f"timing must be one of {TIMINGS}, got {timing!r}")
         if not 0 < idle_s <= 60:
@@ -384,6 +379,7 @@ class ReplayServer:
         self.timing = timing
         self.idle_s = idle_s
         self.speed = speed
+        self.connect_timeout_s = connect_timeout_s
         self.links: dict[str, Link] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -395,7 +391,9 @@ class ReplayServer:
             self.close()
             raise
         self.received: dict[str, bytearray] = {name: bytearray() for name in self.links}
+        self.received_frames: dict[str, int] = dict.fromkeys(self.links, 0)
         self.sent_chunks = 0
+        self.dropped_bytes = 0
 
     @property
     def device_paths(self) -> dict[str, str]:
@@ -407,9 +405,9 @@ class ReplayServer:
 
     # -- running --------------------------------------------------------------------------
     def run(self) -> int:
-        """Play every chunk; return the number sent. Blocks."""
+        """Wait for the flight computer to open every link, play every chunk; return the number sent."""
         chunks = [c for c in self.script.order if c.link in self.links and c.direction == "tx"]
-        if not chunks:
+        if not chunks or not self._wait_connected():
             return 0
         t0_ns = chunks[0].t_ns
         wall0 = time.perf_counter_ns()
@@ -431,8 +429,18 @@ class ReplayServer:
             last_rx = time.monotonic()
         return self.sent_chunks
 
+    def _wait_connected(self) -> bool:
+        deadline = time.monotonic() + self.connect_timeout_s
+        while not all(link.connected for link in self.links.values()):
+            if self._stop.is_set() or time.monotonic() > deadline:
+                missing = [n for n, link in self.links.items() if not link.connected]
+                log.warning("replay: no flight computer opened %s within %.0f s", missing, self.connect_timeout_s)
+                return False
+            time.sleep(0.01)
+        return True
+
     def _due(self, chunk: _Chunk) -> bool:
-        return all(self.received[k].count(FEND) >= n for k, n in chunk.frames_before.items() if k in self.received)
+        return all(self.received_frames[k] >= n for k, n in chunk.frames_before.items() if k in self.received)
 
     def _drain(self, timeout_s: float) -> bool:
         got = False
@@ -440,23 +448,27 @@ class ReplayServer:
             data = link.read(4096, timeout=0)
             if data:
                 self.received[link.name] += data
+                self.received_frames[link.name] += data.count(FEND)
                 got = True
         return got
 
     def _send(self, chunk: _Chunk) -> None:
+        """Write a chunk whole; a transport that takes part of it gets the rest as it drains (1 s at most).
+
+        A flight computer that closed its port loses the chunk, as with a real device.
+        """
         link = self.links[chunk.link]
         data = chunk.data
-        deadline = time.monotonic() + 5.0
-        while data and not self._stop.is_set():
-            if link.connected:
-                sent = link.write(data)
-                data = data[sent:]
+        deadline = time.monotonic() + 1.0
+        while data and not self._stop.is_set() and link.connected:
+            data = data[link.write(data):]
             if data:
                 if time.monotonic() > deadline:
-                    log.warning("[%s] flight computer is not reading; dropped %d bytes of the replay",
-                                link.name, len(data))
                     break
-                self._drain(0.005)
+                self._drain(0.002)
+        if data:
+            self.dropped_bytes += len(data)
+            log.warning("[%s] flight computer is not reading; %d bytes of the replay dropped", link.name, len(data))
         self.sent_chunks += 1
 
     def start(self) -> ReplayServer:

@@ -243,3 +243,28 @@ def test_recorded_bytes_are_the_spied_bytes(live):
     assert rx > 0 and tx > 0
     assert np.all(np.diff([m.t_ns for m in recording.link_bytes("wheels", "rx")]) >= 0)
     assert Recording(path).metadata["pacing"] == "lockstep"
+
+
+def test_pytest_plugin_starts_the_emulator_on_stable_ptys(tmp_path):
+    """``start_emulator`` (the ``stemu_emulator`` fixture's worker): ``stemu run`` in its own
+    process, links on stable pty paths; a flight computer opens them and reads solutions."""
+    import serial
+
+    from firmware_bridge.pytest_plugin import start_emulator
+    from firmware_bridge.reference_obc.drivers import SagittaClient
+
+    emu = start_emulator("hold", tmp_path / "emu", links=["tracker", "wheels"], duration_s=4.0)
+    try:
+        assert sorted(emu.device_paths) == ["tracker", "wheels"]
+        port = serial.Serial(emu.device_paths["tracker"], timeout=0.1)
+        try:
+            client = SagittaClient(port)
+            booted = any(client.boot() for _ in range(5))  # retried: see the pty first-connect race
+            assert booted and client.subscribe(24)
+            got = client.next_solution(5.0)
+            assert got is not None and got[0].valid and got[1] >= 1_774_008_000_000_000  # Unix us, from the epoch
+        finally:
+            port.close()
+    finally:
+        code = emu.stop()
+    assert code in (0, 1, 130, -2), emu.log()
