@@ -128,7 +128,7 @@ def detect(
     max_sigma_px: float = 3.0,
     streak_min_px: float = 6.0,
     saturation_adu: float | None = None,
-    iterations: int = 20,
+    iterations: int = 8,
 ) -> Detections:
     """Stars in ``image`` (2-D, uint8/uint16/int/float), brightest first.
 
@@ -146,7 +146,8 @@ def detect(
             second-moment eigenvalues)) exceeds this (full-resolution px) are streaks.
         saturation_adu: pixels at or above are left out of fits; ``None``: the image maximum if
             at least two pixels share it.
-        iterations: at most this many Gauss–Newton iterations per star (1 to 100).
+        iterations: at most this many Gauss–Newton iterations per star (1 to 100); Gaussian PSFs
+            converge in 3-5, the cap stops blends sliding along flat likelihood valleys.
     """
     img = _check_image(image)
     _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
@@ -182,9 +183,9 @@ def detect(
     stats, cents = stats[1:][keep], cents[1:][keep]
     if len(stats) == 0:
         return empty
-    if saturation_adu is None:
-        saturation_adu = _auto_saturation(img)
     cand = _Candidates(img, bg_tiles, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels, max_sigma_px)
+    if saturation_adu is None:
+        saturation_adu = _auto_saturation(img, cand.peak_val)
     cand.reject_sharp(max_peak_fraction)
     points = _fit_brightest(cand, max_stars, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations,
                             min_sigma_px, max_sigma_px)
@@ -200,11 +201,15 @@ def detect(
                       sat[order].astype(bool), bg_med, noise, cand.n_rejected + int(n_bad))
 
 
-def _auto_saturation(img: np.ndarray) -> float:
-    """The image maximum if it looks like a clipping level (an ADC full scale shared by >= 2 pixels)."""
-    if img.dtype.kind not in "ui":
+def _auto_saturation(img: np.ndarray, peaks: np.ndarray) -> float:
+    """The image maximum if it looks like a clipping level (an ADC full scale shared by >= 2 pixels).
+
+    Every pixel at the image maximum is above the detection threshold, so the maximum is the
+    largest candidate peak (``peaks``); the whole image is scanned only when that is a full scale.
+    """
+    if img.dtype.kind not in "ui" or peaks.size == 0:
         return np.inf
-    vmax = int(img.max())
+    vmax = int(peaks.max())
     full_scales = [(1 << bits) - 1 for bits in (8, 10, 12, 14, 16)]
     if vmax not in full_scales and vmax < 0.99 * np.iinfo(img.dtype).max:
         return np.inf
@@ -247,6 +252,7 @@ class _Candidates:
         self.box = np.stack([x0, y0, x1, y1], axis=1)
         self.label_ids = label_ids
         self.is_streak = np.zeros(len(stats), bool)
+        self.major = np.zeros(len(stats))  # RMS extent along the major axis (large components only)
         extended = np.zeros(len(stats), bool)
         big = np.flatnonzero(np.maximum(x1 - x0, y1 - y0) > max(streak_min_px, 6))
         for i in big:  # streak length from the intensity-weighted second moments of the component
@@ -262,6 +268,7 @@ class _Candidates:
             cxy = (sub * (xx - mx) * (yy - my)).sum() / tot
             lam = np.linalg.eigvalsh(np.array([[cxx, cxy], [cxy, cyy]]))
             width = np.sqrt(max(lam[0], 0.0))
+            self.major[i] = np.sqrt(max(lam[1], 0.0))
             self.is_streak[i] = np.sqrt(12.0 * max(lam[1] - lam[0], 0.0)) > streak_min_px and width <= 1.75
             extended[i] = width > max_sigma_px  # glow, not a trail
         # full-resolution peak: the brightest pixel within b + 1 px of the component's centroid
@@ -291,7 +298,7 @@ class _Candidates:
         return self.bg_at(np.arange(xa, xb)[None, :], np.arange(ya, yb)[:, None])
 
     def _keep(self, keep: np.ndarray) -> None:
-        for name in ("box", "is_streak", "peak", "peak_val", "flux3", "label_ids"):
+        for name in ("box", "is_streak", "major", "peak", "peak_val", "flux3", "label_ids"):
             setattr(self, name, getattr(self, name)[keep])
 
     def reject_sharp(self, max_peak_fraction: float) -> None:
@@ -321,18 +328,6 @@ def _windows(cand: _Candidates, idx: np.ndarray, r: int):
     return win.astype(float), x0, y0
 
 
-def _moments_sigma(win: np.ndarray, bg: np.ndarray) -> np.ndarray:
-    n = win.shape[1]
-    off = np.arange(n, dtype=float)
-    s = np.clip(win - bg[:, None, None], 0, None)
-    tot = s.sum(axis=(1, 2)) + 1e-9
-    mx = (s.sum(axis=1) * off).sum(axis=1) / tot
-    my = (s.sum(axis=2) * off).sum(axis=1) / tot
-    vx = (s.sum(axis=1) * (off[None] - mx[:, None]) ** 2).sum(axis=1) / tot
-    vy = (s.sum(axis=2) * (off[None] - my[:, None]) ** 2).sum(axis=1) / tot
-    return np.sqrt(np.clip(0.5 * (vx + vy) - 1.0 / 12.0, 0.09, None)), mx, my
-
-
 def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
     """Fit point candidates in batches, brightest 3x3 flux first, until ``max_stars`` are accepted.
 
@@ -347,14 +342,21 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
     bg0 = cand.bg_at(cand.peak[idx, 0], cand.peak[idx, 1])
     s_est = _psf_sigma_estimate(cand, idx[: max_stars + 20], bg0[: max_stars + 20], sat_adu) \
         if psf_sigma is None else psf_sigma
+    # windows of +-3.5 sigma; components wider than that (blends, short or broad trails) get
+    # windows of +-3.5 times their RMS major-axis extent, fitted as a second group
+    r0 = int(np.clip(np.ceil(3.5 * s_est + 0.5), 3, 10))
+    r_own = np.clip(np.ceil(3.5 * cand.major[idx] + 0.5), r0, 10).astype(int)
     batch = max_stars + max(10, max_stars // 4)
     rows, n_ok, start = [], 0, 0
     while start < idx.size and n_ok < max_stars:
-        sl = slice(start, start + batch)
-        row = _fit_points(cand, idx[sl], bg0[sl], s_est, psf_sigma is not None, gain, sat_adu, iterations,
-                          min_sigma_px, max_sigma_px)
-        rows.append(row)
-        n_ok += len(row[0])
+        sl = np.arange(start, min(start + batch, idx.size))
+        wide = r_own[sl] > r0
+        for group, r in ((sl[~wide], r0), (sl[wide], int(r_own[sl].max()))):
+            if group.size:
+                row = _fit_points(cand, idx[group], bg0[group], s_est, r, psf_sigma is not None, gain, sat_adu,
+                                  iterations, min_sigma_px, max_sigma_px)
+                rows.append(row)
+                n_ok += len(row[0])
         start += batch
     return tuple(np.concatenate([r[i] for r in rows]) for i in range(6)) + (sum(r[6] for r in rows),)
 
@@ -384,8 +386,7 @@ def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
     return float(np.clip(np.sqrt(max(np.median(var) - 1.0 / 12.0, 0.0)), 0.4, 8.0))
 
 
-def _fit_points(cand, idx, bg0, s_est, fixed_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
-    r = int(np.clip(np.ceil(3.0 * s_est + 0.5), 3, 10))
+def _fit_points(cand, idx, bg0, s_est, r, fixed_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
     win, x0, y0 = _windows(cand, idx, r)
     sat = win >= sat_adu
     # start: the intensity-weighted centre of the 3x3 pixels around the peak
@@ -459,10 +460,14 @@ def _model(p: np.ndarray, n: int, fit_sigma: bool) -> tuple[np.ndarray, np.ndarr
 
 
 def _gauss_newton(win, p, sat, noise, gain, fit_sigma, iterations):
-    """Iteratively reweighted Gauss–Newton; saturated pixels get zero weight.
+    """Iteratively reweighted Gauss–Newton with Levenberg–Marquardt damping; saturated pixels get
+    zero weight.
 
-    A star stops when each step is below a tenth of that parameter's standard error (from the
-    inverse of the weighted normal matrix), or below 1e-4 px in position and 0.5 % in flux and
+    Each trial point is kept only if it lowers the negative log-likelihood
+    ``sum(r^2 / v + ln v)`` (v = noise^2 + model / gain); otherwise the damping grows tenfold
+    and the step is retried from the last kept point, so noise blobs settle instead of wandering.
+    A star stops when each step is below 0.3 of that parameter's standard error (from the
+    inverse of the damped normal matrix), or below 1e-5 px in position and 0.5 % in flux and
     sigma (noise-free images); the background is a nuisance parameter. From the 3x3 centre and
     a common sigma estimate that takes 2-4 iterations on Gaussian PSFs; on real, non-Gaussian
     PSFs flux and background trade slowly, which the relative criterion stops.
@@ -474,47 +479,64 @@ def _gauss_newton(win, p, sat, noise, gain, fit_sigma, iterations):
     unsat = (~sat.reshape(m, -1)).astype(float)
     noise2 = noise ** 2
     inv_gain = 1.0 / gain
-    ridge = 1e-9 * np.eye(npar)
+    eye = np.eye(npar)
     rel = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3][:npar])
-    absolute = np.array([1e-4, 1e-4, 0.0, 0.0, 0.0][:npar])
+    absolute = np.array([1e-5, 1e-5, 0.0, 0.0, 0.0][:npar])
+    trial = p.copy()
+    nll_kept = np.full(m, np.inf)
+    hess_kept = np.zeros((m, npar, npar))
+    grad_kept = np.zeros((m, npar))
+    lam = np.full(m, 1e-4)
     active = np.arange(m)
-    pa = p
     for _ in range(iterations):
-        model, jac = _model(pa, n, fit_sigma)
-        sig = model - pa[:, 3, None]
-        np.maximum(sig, 0.0, out=sig)
-        sig *= inv_gain
-        sig += noise2
-        wts = np.divide(unsat[active], sig, out=sig)
-        jw = jac * wts[:, None, :]
-        hess = jw @ jac.transpose(0, 2, 1)
-        hess += ridge * hess.diagonal(axis1=1, axis2=2).max(axis=1)[:, None, None]
+        pt = trial[active]
+        model, jac = _model(pt, n, fit_sigma)
+        var = model - pt[:, 3, None]
+        np.maximum(var, 0.0, out=var)
+        var *= inv_gain
+        var += noise2
+        u = unsat[active]
+        wts = u / var
         resid = data[active] - model
-        grad = (jw @ resid[:, :, None])[:, :, 0]
+        nll = (wts * resid * resid).sum(axis=1) + (u * np.log(var)).sum(axis=1)
+        better = nll <= nll_kept[active]
+        kept = active[better]
+        if kept.size:
+            jw = jac[better] * wts[better, None, :]
+            hess = jw @ jac[better].transpose(0, 2, 1)
+            hess += 1e-9 * eye * hess.diagonal(axis1=1, axis2=2).max(axis=1)[:, None, None]
+            hess_kept[kept] = hess
+            grad_kept[kept] = (jw @ resid[better, :, None])[:, :, 0]
+            nll_kept[kept] = nll[better]
+            p[kept] = pt[better]
+            lam[kept] = np.maximum(lam[kept] * 0.3, 1e-7)
+        lam[active[~better]] *= 10.0
+        h = hess_kept[active]
+        damped = h + lam[active, None, None] * (h * eye)
         try:
-            cov = np.linalg.inv(hess)
+            cov = np.linalg.inv(damped)
         except np.linalg.LinAlgError:
             break
-        step = (cov @ grad[:, :, None])[:, :, 0]
+        step = (cov @ grad_kept[active, :, None])[:, :, 0]
+        pa = p[active]
         ast = np.abs(step)
-        # converged: a tenth of the standard error, or the absolute / relative floors
-        tiny = (step * step <= 1e-2 * np.abs(cov.diagonal(axis1=1, axis2=2))) | (ast <= absolute) \
+        # converged: 0.3 standard errors, or the absolute / relative floors
+        tiny = (step * step <= 0.09 * np.abs(cov.diagonal(axis1=1, axis2=2))) | (ast <= absolute) \
             | (ast <= rel * np.abs(pa[:, :npar]))
-        small = tiny.all(axis=1)
-        np.clip(step[:, :2], -1.0, 1.0, out=step[:, :2])
+        done = tiny.all(axis=1) | (lam[active] > 1e6)
+        xy_step = step[:, :2]
+        np.minimum(np.maximum(xy_step, -1.0, out=xy_step), 1.0, out=xy_step)
         if fit_sigma:
             lim = 0.3 * pa[:, 4]
-            np.clip(step[:, 4], -lim, lim, out=step[:, 4])
+            np.minimum(np.maximum(step[:, 4], -lim, out=step[:, 4]), lim, out=step[:, 4])
         pa[:, :npar] += step
         np.maximum(pa[:, 2], 1e-3, out=pa[:, 2])
-        np.clip(pa[:, 4], 0.2, 8.0, out=pa[:, 4])
-        if pa is not p:
-            p[active] = pa
-        if small.all():
+        np.minimum(np.maximum(pa[:, 4], 0.2, out=pa[:, 4]), 8.0, out=pa[:, 4])
+        trial[active] = pa
+        p[active[done]] = pa[done]  # the last step is below the noise: take it unverified
+        active = active[~done]
+        if active.size == 0:
             break
-        if small.any():
-            active = active[~small]
-            pa = p[active]
     return p
 
 
