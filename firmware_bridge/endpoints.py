@@ -169,6 +169,35 @@ class EmulatedWheel:
         self.spacecraft.set_wheel_mode(self.index, command.mode, command.setpoint)
 
 
+def simulated_wheel_limits(profile_name: str, wheel_config):
+    """An emulated wheel's protocol limits: the profile's datasheet acceptance limits (a setpoint
+    beyond them is NACKed as the real firmware does), with the *simulated* rotor inertia, so
+    momentum read-backs and momentum-mode setpoints agree with the MuJoCo wheel. Setpoints the
+    profile accepts but the simulated motor cannot deliver are clipped by the motor and logged."""
+    import dataclasses
+
+    from protocol.wheel import profile
+
+    return dataclasses.replace(profile(profile_name).limits, inertia_kg_m2=wheel_config.inertia_kg_m2)
+
+
+WHEEL_ADDRESS_STEP = 1  # wheel k answers at the profile's default address + k
+
+
+def emulated_wheels(profile_name: str, spacecraft, indices: list[int]) -> list[EmulatedWheel]:
+    """The emulated wheels ``indices`` of ``spacecraft`` speaking ``profile_name``, one NSP address each."""
+    from protocol.wheel import profile
+    from protocol.wheel_device import WheelDevice
+
+    base = profile(profile_name).default_address
+    return [
+        EmulatedWheel(WheelDevice(profile_name, base + k * WHEEL_ADDRESS_STEP,
+                                  limits=simulated_wheel_limits(profile_name, spacecraft.config.wheels[k])),
+                      spacecraft, k)
+        for k in indices
+    ]
+
+
 class WheelEndpoint:
     """One link shared by one or more wheels (NSP multi-drop: the address selects the wheel)."""
 

@@ -26,7 +26,7 @@ import numpy as np
 from emulator.frames import xyzw_from_rotation
 
 from .closed_loop import ClosedLoop, LoopSummary
-from .endpoints import EmulatedWheel, TrackerEndpoint, WheelEndpoint
+from .endpoints import TrackerEndpoint, WheelEndpoint, emulated_wheels
 from .errors import BridgeError, UrlError
 from .link import Link
 from .pacing import LockstepPacer, RealTimePacer
@@ -38,7 +38,6 @@ __all__ = ["SessionSummary", "cli_demo", "cli_devices", "cli_run", "run_session"
 log = logging.getLogger("firmware_bridge")
 
 PACINGS = ("realtime", "lockstep")
-WHEEL_ADDRESS_STEP = 1
 
 
 @dataclass
@@ -163,18 +162,11 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         tracker = None
         if "tracker" in opened:
             tracker = TrackerEndpoint("tracker", opened["tracker"], _tracker_device(scenario))
-        from protocol.wheel import profile as wheel_profile_of
-        from protocol.wheel_device import WheelDevice
-
-        prof = wheel_profile_of(wheel_profile)
         n_wheels = len(sim.spacecraft.config.wheels)
         endpoints, addresses, wheel_urls = [], [], []
         for name, indices in _wheel_links(opened, n_wheels):
-            wheels = []
-            for k in indices:
-                address = prof.default_address + k * WHEEL_ADDRESS_STEP
-                wheels.append(EmulatedWheel(WheelDevice(wheel_profile, address), sim.spacecraft, k))
-                addresses.append(address)
+            wheels = emulated_wheels(wheel_profile, sim.spacecraft, indices)
+            addresses.extend(w.device.address for w in wheels)
             endpoints.append(WheelEndpoint(name, opened[name], wheels))
         for name, link in opened.items():
             summary.links[name] = link.description

@@ -17,7 +17,7 @@ from .errors import ChecksumError, LengthError
 from .nsp import NspCode, NspMessage, reply_to
 from .report import as_bool, as_float, as_int
 from .slip import SlipDecoder
-from .wheel import WheelCommand, WheelProfile, WheelTelemetry
+from .wheel import WheelCommand, WheelLimits, WheelProfile, WheelTelemetry
 from .wheel import profile as _profile
 
 __all__ = ["I2C_BUS_ADDRESSES", "WheelDevice", "WheelStats"]
@@ -49,8 +49,12 @@ class WheelDevice:
     """
 
     def __init__(self, profile: str = "rw4-12", address: int | None = None, *,
-                 initialised: bool = False, max_frame: int = 256) -> None:
+                 initialised: bool = False, max_frame: int = 256, limits: WheelLimits | None = None) -> None:
         self.profile: WheelProfile = _profile(profile)
+        # The profile's datasheet limits, unless the emulated rotor is another size (then the
+        # emulator passes the simulated wheel's own inertia and limits, so momentum read-backs
+        # and setpoint checks agree with the physics).
+        self.limits: WheelLimits = limits if limits is not None else self.profile.limits
         self.address = self.profile.default_address if address is None else address
         if not 0 <= self.address <= 255:
             raise ValueError(f"address must be in 0..255, got {self.address}")
@@ -165,7 +169,7 @@ class WheelDevice:
         return reply_to(cmd, self.address, struct.pack("<Bf", file, _f32(value)))
 
     def _quantity(self, name: str, file: int, tlm: WheelTelemetry) -> float:
-        lim = self.profile.limits
+        lim = self.limits
         if file in self._params:
             return self._params[file]
         speed = as_float(tlm.speed_rad_s)
@@ -204,7 +208,7 @@ class WheelDevice:
 
     def _to_command(self, mode_code: int, value: float) -> WheelCommand | None:
         mode = self.profile.modes.get(mode_code)
-        lim = self.profile.limits
+        lim = self.limits
         if mode is None or not math.isfinite(value):
             return None
         if mode == "idle":

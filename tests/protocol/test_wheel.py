@@ -233,3 +233,15 @@ def test_malformed_physics_telemetry_reads_as_nan_and_never_raises(name):
     if p.diagnostic_channels:
         (r,) = d.receive(wheel.encode_diagnostic(0, name), 0, junk)
         assert wheel.decode_read_reply(wheel.decode_reply(r, name)) == (0, 0.0)
+
+
+def test_limits_override_sets_the_momentum_read_back_of_the_simulated_rotor():
+    import dataclasses
+
+    inertia = 1.2e-3
+    limits = dataclasses.replace(PROFILES["rw4-12"].limits, inertia_kg_m2=inertia)
+    d = WheelDevice("rw4-12", initialised=True, limits=limits)
+    (r,) = d.receive(wheel.encode_read(0x16), 0, WheelTelemetry(speed_rad_s=-50.0))
+    assert wheel.decode_read_reply(wheel.decode_reply(r)) == (0x16, pytest.approx(-50.0 * inertia))
+    (r,) = d.receive(wheel.encode_read(0x28), 0, TLM)
+    assert wheel.decode_read_reply(wheel.decode_reply(r)) == (0x28, pytest.approx(inertia))
