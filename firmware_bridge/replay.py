@@ -393,7 +393,8 @@ class ReplayServer:
         self.received: dict[str, bytearray] = {name: bytearray() for name in self.links}
         self.received_frames: dict[str, int] = dict.fromkeys(self.links, 0)
         self.sent_chunks = 0
-        self.dropped_bytes = 0
+        self.dropped: dict[str, int] = {}
+        """Link name -> replay bytes dropped because the flight computer was not reading it."""
 
     @property
     def device_paths(self) -> dict[str, str]:
@@ -405,7 +406,7 @@ class ReplayServer:
 
     # -- running --------------------------------------------------------------------------
     def run(self) -> int:
-        """Wait for the flight computer to open every link, play every chunk; return the number sent."""
+        """Wait for the flight computer to open the links, play every chunk; return the number sent."""
         chunks = [c for c in self.script.order if c.link in self.links and c.direction == "tx"]
         if not chunks or not self._wait_connected():
             return 0
@@ -430,12 +431,16 @@ class ReplayServer:
         return self.sent_chunks
 
     def _wait_connected(self) -> bool:
+        """Wait until the flight computer has opened a link (then 0.2 s for it to open the others)."""
         deadline = time.monotonic() + self.connect_timeout_s
-        while not all(link.connected for link in self.links.values()):
+        while not any(link.connected for link in self.links.values()):
             if self._stop.is_set() or time.monotonic() > deadline:
-                missing = [n for n, link in self.links.items() if not link.connected]
-                log.warning("replay: no flight computer opened %s within %.0f s", missing, self.connect_timeout_s)
+                log.warning("replay: no flight computer opened %s within %.0f s", sorted(self.links),
+                            self.connect_timeout_s)
                 return False
+            time.sleep(0.01)
+        grace = time.monotonic() + 0.2
+        while not all(link.connected for link in self.links.values()) and time.monotonic() < grace:
             time.sleep(0.01)
         return True
 
@@ -467,8 +472,10 @@ class ReplayServer:
                     break
                 self._drain(0.002)
         if data:
-            self.dropped_bytes += len(data)
-            log.warning("[%s] flight computer is not reading; %d bytes of the replay dropped", link.name, len(data))
+            if not self.dropped.get(link.name):
+                log.warning("[%s] the flight computer is not reading this link; its replay bytes are dropped "
+                            "(counted) until it does", link.name)
+            self.dropped[link.name] = self.dropped.get(link.name, 0) + len(data)
         self.sent_chunks += 1
 
     def start(self) -> ReplayServer:
@@ -532,5 +539,7 @@ def cli_replay(args: argparse.Namespace) -> int:
             print(line, flush=True)
         sent = server.run()
         print(f"stemu replay: sent {sent} recorded chunks ({args.timing} timing)")
+        for name, n in server.dropped.items():
+            print(f"stemu replay: link {name}: {n} bytes dropped (nobody was reading it)")
     return 0
 
