@@ -12,7 +12,8 @@ Run: ``.venv/bin/python bench/campaign.py [--campaign scenarios/campaigns/slew-d
   (``0`` means bit-identical metrics). ``--identical-runs 0`` skips it.
 
 Writes ``bench/out/campaign.png`` (runs/min per worker count, per-run wall-time histogram) and
-``bench/out/campaign.txt`` (the printed figures).
+``bench/out/campaign.txt`` (the printed figures); the identical check's local run also writes
+its table and report into ``bench/out/campaign-report/``.
 """
 
 from __future__ import annotations
@@ -86,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
                     f"{m / t_dask * 60:.1f} runs/min, failed {len(dask.failed)}; digest {dask.digest()[:16]}")
         _say(lines, f"identical per-run metrics local vs dask: {differ == 0} ({differ} of {m} runs differ)")
         per_run.append(np.array([r.wall_s for r in local.results]))
+        from emulator.campaign_report import write_outputs
+
+        write_outputs(local, OUT / "campaign-report", campaign_path=args.campaign)
 
     # -- plot ----------------------------------------------------------------------------------
     import matplotlib
