@@ -12,7 +12,7 @@ Per frame (all draws from the ``rng`` passed in; the fixed pattern from the ``se
    dark current with hot pixels, DSNU (fixed offset), sky background, stray light from bright
    bodies near the field, Earth/Moon discs in the field, a washed-out frame when the Sun is in
    its exclusion cone, cosmic-ray hits, full-well clipping (no blooming), read noise, gain,
-   bias, ADC quantisation (floor) and clipping to ``adc_bits``.
+   bias, ADC quantisation (to the nearest code) and clipping to ``adc_bits``.
 
 Background noise: the dark/sky/stray-light electrons and the read noise are drawn together as
 one Gaussian per pixel with the exact mean and variance (``read^2 + mean electrons``) — exact
@@ -20,6 +20,10 @@ in the first two moments, and accurate as a distribution whenever the read noise
 background dominates (as in every preset: read noise >= 4 e-). The Gaussian field comes from
 OpenCV's ``randn`` seeded from ``rng`` for every frame (4x faster than NumPy's), so every frame's
 noise is fresh and the run is still fully determined by the generator.
+
+Speed (``bench/sensor.py``): the star stamps of a frame are computed as one batch (common window
+size, one Poisson draw, one scatter-add), and the frame is held as ADU above the mean background
+until one OpenCV pass adds the mean, rounds and saturates to uint16.
 """
 
 from __future__ import annotations
@@ -208,6 +212,21 @@ def pixel_psf(x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
     return ey.T @ ex / len(ex)
 
 
+def _pixel_psf_batch(x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
+                     x_lo: np.ndarray, y_lo: np.ndarray, wx: int, wy: int) -> np.ndarray:
+    """:func:`pixel_psf` for M stars at once: x0, y0 (M, K) sub-positions, windows (M, wy, wx) at (x_lo, y_lo)."""
+    xe = x_lo[:, None].astype(float) + (np.arange(wx + 1) - 0.5)[None, :]
+    ye = y_lo[:, None].astype(float) + (np.arange(wy + 1) - 0.5)[None, :]
+    cx = erf((xe[:, None, :] - x0[:, :, None]) * (1.0 / (np.sqrt(2.0) * sigma_x)))
+    cy = erf((ye[:, None, :] - y0[:, :, None]) * (1.0 / (np.sqrt(2.0) * sigma_y)))
+    ex = cx[:, :, 1:] - cx[:, :, :-1]
+    ey = cy[:, :, 1:] - cy[:, :, :-1]
+    k = x0.shape[1]
+    if k == 1:
+        return ey[:, 0, :, None] * ex[:, 0, None, :] * 0.25
+    return np.matmul(ey.transpose(0, 2, 1), ex) * (0.25 / k)
+
+
 def _disc_offsets(radius_px: float) -> np.ndarray:
     """Points uniformly covering a disc (sunflower pattern) for the defocus blur."""
     if radius_px <= 0:
@@ -257,8 +276,8 @@ class Renderer:
         mean_e = self.background_e(exposure_s, 0.0 if extra_e_s is None else extra_e_s)
         np.minimum(mean_e, s.full_well_e, out=mean_e)
         sigma_adu = (np.sqrt(s.read_noise_e ** 2 + mean_e) / s.gain_e_per_adu).astype(np.float32)
-        mean_adu = ((mean_e + self.dsnu_map) / s.gain_e_per_adu + (s.bias_adu + 0.5)).astype(np.float32)
-        sat_adu = np.float32(s.bias_adu + 0.5 + s.full_well_e / s.gain_e_per_adu)
+        mean_adu = ((mean_e + self.dsnu_map) / s.gain_e_per_adu + s.bias_adu).astype(np.float32)
+        sat_adu = np.float32(s.bias_adu + s.full_well_e / s.gain_e_per_adu)
         maps = (mean_adu, sigma_adu, sat_adu)
         if extra_e_s is None:
             if len(self._maps) > 4:
@@ -329,41 +348,61 @@ class Renderer:
         return t
 
     def _add_stars(self, frame: np.ndarray, stars: StarsInView, rate: np.ndarray, exposure_s: float,
-                   rng: np.random.Generator, sat_adu: np.float32) -> tuple[np.ndarray, np.ndarray]:
+                   rng: np.random.Generator, mean_adu: np.ndarray,
+                   sat_adu: np.float32) -> tuple[np.ndarray, np.ndarray]:
+        """Photo-electrons of all stars at once: one window size for the batch (the largest track's
+        box), one Poisson draw for all windows, one scatter-add into ``frame`` (ADU above
+        ``mean_adu``), clipped at the full well ``sat_adu``."""
         s, cam = self.sensor, self.camera
         v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
         t_star = self._star_times(v, rate)
         v_mid = Rotation.from_rotvec(-t_star[:, None] * rate[None, :]).apply(v) if np.any(t_star) else v
-        tracks = self._tracks(v_mid, rate, exposure_s)
+        tracks = self._tracks(v_mid, rate, exposure_s)  # (K, N, 2)
         truth_xy = cam.project(v_mid)
         electrons = s.electrons_per_s(stars.mag) * exposure_s
         offsets = _disc_offsets(s.psf_defocus_px)
+        if len(offsets) > 1:
+            tracks = (tracks[:, None, :, :] + offsets[None, :, None, :]).reshape(-1, len(v), 2)
         sx, sy = s.psf_sigma_px, s.psf_sigma_px * s.psf_aspect
         pad_x = int(np.ceil(4.5 * sx + s.psf_defocus_px)) + 1
         pad_y = int(np.ceil(4.5 * sy + s.psf_defocus_px)) + 1
         h, w = frame.shape
-        gain = np.float32(s.gain_e_per_adu)
-        for i in range(len(v)):
-            p = tracks[:, i, :]
-            if not np.all(np.isfinite(p)):
-                continue
-            if len(offsets) > 1:
-                p = (p[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
-            x_lo = max(int(np.floor(p[:, 0].min())) - pad_x, 0)
-            x_hi = min(int(np.ceil(p[:, 0].max())) + pad_x, w - 1)
-            y_lo = max(int(np.floor(p[:, 1].min())) - pad_y, 0)
-            y_hi = min(int(np.ceil(p[:, 1].max())) + pad_y, h - 1)
-            if x_hi < x_lo or y_hi < y_lo:
-                continue
-            win = pixel_psf(p[:, 0], p[:, 1], sx, sy, x_lo, y_lo, x_hi - x_lo + 1, y_hi - y_lo + 1)
-            sl = (slice(y_lo, y_hi + 1), slice(x_lo, x_hi + 1))
-            lam = win * electrons[i] * self.prnu_map[sl]
-            counts = rng.poisson(lam).astype(np.float32) / gain
-            frame[sl] = np.minimum(frame[sl] + counts, sat_adu)
+        with np.errstate(invalid="ignore"):
+            ok = np.all(np.isfinite(tracks), axis=(0, 2))
+        if not np.any(ok):
+            return truth_xy, electrons
+        trk = tracks[:, ok, :]
+        x_lo = np.floor(trk[:, :, 0].min(axis=0)).astype(np.int64) - pad_x
+        x_hi = np.ceil(trk[:, :, 0].max(axis=0)).astype(np.int64) + pad_x
+        y_lo = np.floor(trk[:, :, 1].min(axis=0)).astype(np.int64) - pad_y
+        y_hi = np.ceil(trk[:, :, 1].max(axis=0)).astype(np.int64) + pad_y
+        on = (x_hi >= 0) & (x_lo <= w - 1) & (y_hi >= 0) & (y_lo <= h - 1)
+        if not np.any(on):
+            return truth_xy, electrons
+        trk, x_lo, x_hi, y_lo, y_hi = trk[:, on], x_lo[on], x_hi[on], y_lo[on], y_hi[on]
+        e_star = electrons[ok][on]
+        x_lo, y_lo = np.maximum(x_lo, 0), np.maximum(y_lo, 0)
+        wx = int(min((np.minimum(x_hi, w - 1) - x_lo).max() + 1, w))
+        wy = int(min((np.minimum(y_hi, h - 1) - y_lo).max() + 1, h))
+        x_lo, y_lo = np.minimum(x_lo, w - wx), np.minimum(y_lo, h - wy)  # windows stay on the detector
+        win = _pixel_psf_batch(trk[:, :, 0].T, trk[:, :, 1].T, sx, sy, x_lo, y_lo, wx, wy)  # (M, wy, wx)
+        rows = y_lo[:, None, None] + np.arange(wy)[None, :, None]
+        cols = x_lo[:, None, None] + np.arange(wx)[None, None, :]
+        flat = (rows * w + cols).reshape(-1)
+        lam = (win * e_star[:, None, None]).reshape(-1) * self.prnu_map.reshape(-1)[flat]
+        counts = rng.poisson(lam).astype(np.float32) / np.float32(s.gain_e_per_adu)
+        out = frame.reshape(-1)
+        apart = (np.abs(x_lo[:, None] - x_lo[None, :]) >= wx) | (np.abs(y_lo[:, None] - y_lo[None, :]) >= wy)
+        if np.count_nonzero(~apart) == len(e_star):  # only the diagonal: no two windows share a pixel
+            out[flat] += counts
+        else:  # overlapping windows
+            np.add.at(out, flat, counts)
+        # full well (counts >= 0, so clipping once after all stars is exact)
+        out[flat] = np.minimum(out[flat], sat_adu - mean_adu.reshape(-1)[flat])
         return truth_xy, electrons
 
     def _add_cosmic_rays(self, frame: np.ndarray, exposure_s: float, rng: np.random.Generator,
-                         sat_adu: np.float32) -> np.ndarray:
+                         mean_adu: np.ndarray, sat_adu: np.float32) -> np.ndarray:
         s, cam = self.sensor, self.camera
         area_cm2 = cam.width * cam.height * (cam.pixel_pitch_m * 100.0) ** 2
         n = rng.poisson(s.cosmic_ray_rate_per_cm2_s * area_cm2 * exposure_s)
@@ -377,7 +416,7 @@ class Renderer:
             py = np.clip(np.rint(y + f * length * np.sin(ang)).astype(int), 0, cam.height - 1)
             charge = rng.exponential(s.cosmic_ray_mean_e) / m / s.gain_e_per_adu
             np.add.at(frame, (py, px), np.float32(charge))
-            frame[py, px] = np.minimum(frame[py, px], sat_adu)
+            frame[py, px] = np.minimum(frame[py, px], sat_adu - mean_adu[py, px])
         return xy
 
     # -- the frame ----------------------------------------------------------------------
@@ -412,16 +451,17 @@ class Renderer:
         extra = self._body_light_e_s(bodies) if bodies is not None else None
         mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp), extra)
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-        frame = self._noise
+        frame = self._noise  # ADU above the mean background; the mean is added at digitisation
         cv2.randn(frame, 0.0, 1.0)
         np.multiply(frame, sigma_adu, out=frame)
-        np.add(frame, mean_adu, out=frame)
         if extra is not None:
-            np.minimum(frame, sat_adu, out=frame)
-        truth_xy, electrons = self._add_stars(frame, stars, rate, float(t_exp), rng, sat_adu)
-        cr_xy = self._add_cosmic_rays(frame, float(t_exp), rng, sat_adu) if cosmic_rays else np.zeros((0, 2))
-        np.clip(frame, 0.0, float(self.sensor.adc_max), out=frame)
-        image = frame.astype(np.uint16)
+            np.minimum(frame, sat_adu - mean_adu, out=frame)
+        truth_xy, electrons = self._add_stars(frame, stars, rate, float(t_exp), rng, mean_adu, sat_adu)
+        cr_xy = (self._add_cosmic_rays(frame, float(t_exp), rng, mean_adu, sat_adu) if cosmic_rays
+                 else np.zeros((0, 2)))
+        # ADC: mean + signal, rounded to the nearest code and saturated at 0 in one OpenCV pass
+        image = cv2.add(frame, mean_adu, dtype=cv2.CV_16U)
+        cv2.min(image, self.sensor.adc_max, dst=image)
         truth = StarTruth(np.asarray(stars.ids), truth_xy, electrons, np.asarray(stars.mag, float))
         washed = bool(bodies is not None and bodies.sun.excluded)
         return RenderResult(image, truth, float(t_exp), cr_xy, washed)
