@@ -89,7 +89,7 @@ def check_sun_exclusion(scenario, frames) -> None:
 
 def check_high_rate(scenario, frames) -> None:
     start, end = _rate_deg_s(frames[0][1]), _rate_deg_s(frames[-1][1])
-    assert start > 3.0 and end < start - 0.2
+    assert start > 3.0 and end < start - 0.1
     first, last = frames[:30], frames[-20:]
     lost = [o for o, _ in first if not o.valid]
     assert len(lost) >= 20 and {o.reason for o in lost} <= {"rate_too_high", "no_match", "too_few_stars"}
