@@ -163,63 +163,86 @@ def bench_completeness(frames: int = 25) -> tuple[np.ndarray, np.ndarray, np.nda
     return bins, found / np.maximum(total, 1), false_by_mag / frames, n_false / frames
 
 
-def bench_timing(reps: int = 200) -> dict:
-    stars = catalog.load(mag_limit=6.5, epoch=2026.0)
-    sky = Sky(stars)
-    cam = Camera.preset("paper")
-    sensor = SensorModel.preset("paper")
-    r = Renderer(cam, sensor, seed=3)
-    rng = np.random.default_rng(4)
-    att = next(a for a in (Rotation.random(random_state=s) for s in range(1000))
-               if len(sky.stars_in_view(a, cam)) >= 30)
-    v = sky.stars_in_view(att, cam)
-    v30 = StarsInView(v.ids[:30], v.v_sensor[:30], v.mag[:30], v.xy[:30])
-    r.render(v30, rng=rng)  # build the cached noise maps once
-    t_render, t_detect, t_sky, c_render, c_detect = [], [], [], [], []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        sky.stars_in_view(att, cam)
-        t1 = time.perf_counter()
-        c1 = time.process_time()
-        res = r.render(v30, rng=rng)
-        t2 = time.perf_counter()
-        c2 = time.process_time()
-        d = detect(res.image, gain_e_per_adu=sensor.gain_e_per_adu)
-        t3 = time.perf_counter()
-        c3 = time.process_time()
-        t_sky.append(t1 - t0)
-        t_render.append(t2 - t1)
-        t_detect.append(t3 - t2)
-        c_render.append(c2 - c1)
-        c_detect.append(c3 - c2)
-    ms = {k: 1e3 * np.array(x) for k, x in (("sky", t_sky), ("render", t_render), ("detect", t_detect),
-                                              ("render cpu", c_render), ("detect cpu", c_detect))}
-    ms["n_detected"] = len(d)
-    return ms
+def _stats(x_s: list[float]) -> tuple[float, float]:
+    ms = 1e3 * np.asarray(x_s)
+    return float(np.median(ms)), float(np.percentile(ms, 99))
 
 
-def bench_real() -> list[tuple[str, int, float, float]]:
+def bench_timing(reps: int = 300, threads: int = 1) -> dict:
+    """Wall (perf_counter) and CPU (process_time) per frame: sky query, render, detect.
+
+    ``threads`` is OpenCV's thread count for the run (1: one-core figures; the detector and
+    renderer are otherwise single-threaded NumPy)."""
+    prev = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    try:
+        stars = catalog.load(mag_limit=6.5, epoch=2026.0)
+        sky = Sky(stars)
+        cam = Camera.preset("paper")
+        sensor = SensorModel.preset("paper")
+        r = Renderer(cam, sensor, seed=3)
+        rng = np.random.default_rng(4)
+        att = next(a for a in (Rotation.random(random_state=s) for s in range(1000))
+                   if len(sky.stars_in_view(a, cam)) >= 30)
+        v = sky.stars_in_view(att, cam)
+        v30 = StarsInView(v.ids[:30], v.v_sensor[:30], v.mag[:30], v.xy[:30])
+        for _ in range(5):  # build the cached noise maps, warm the caches
+            detect(r.render(v30, rng=rng).image, gain_e_per_adu=sensor.gain_e_per_adu)
+        t = {k: [] for k in ("sky", "render", "detect", "render cpu", "detect cpu")}
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            sky.stars_in_view(att, cam)
+            t1 = time.perf_counter()
+            c1 = time.process_time()
+            res = r.render(v30, rng=rng)
+            t2 = time.perf_counter()
+            c2 = time.process_time()
+            d = detect(res.image, gain_e_per_adu=sensor.gain_e_per_adu)
+            t3 = time.perf_counter()
+            c3 = time.process_time()
+            for k, x in (("sky", t1 - t0), ("render", t2 - t1), ("detect", t3 - t2),
+                         ("render cpu", c2 - c1), ("detect cpu", c3 - c2)):
+                t[k].append(x)
+    finally:
+        cv2.setNumThreads(prev)
+    out: dict = {k: 1e3 * np.array(x) for k, x in t.items()}
+    out["n_detected"] = len(d)
+    return out
+
+
+def bench_real(reps: int = 20, threads: int = 1) -> list[tuple[str, int, float, float, float, float]]:
+    """Per real frame: detections, median sigma of the brightest 10, wall and CPU median / p99 (ms)."""
     folder = ROOT.parent / "shared" / "data" / "real-sky"
     if not folder.is_dir():
         folder = ROOT / "tests" / "data" / "real-sky"
+    prev = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
     out = []
-    for path in sorted(folder.glob("*.tiff")):
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        t = []
-        for _ in range(20):
-            t0 = time.perf_counter()
-            d = detect(img)
-            t.append(time.perf_counter() - t0)
-        out.append((path.name, len(d), float(np.median(d.sigma_px[:10])), 1e3 * float(np.median(t))))
+    try:
+        for path in sorted(folder.glob("*.tiff")):
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            wall, cpu = [], []
+            for _ in range(reps):
+                t0, c0 = time.perf_counter(), time.process_time()
+                d = detect(img)
+                wall.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
+            out.append((path.name, len(d), float(np.median(d.sigma_px[:10])), *_stats(wall), *_stats(cpu)))
+    finally:
+        cv2.setNumThreads(prev)
     return out
 
 
 def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
-    timing = bench_timing()
-    for k in ("sky", "render", "detect", "render cpu", "detect cpu"):
-        print(f"{k:10s} time: median {np.median(timing[k]):6.2f} ms  p99 {np.percentile(timing[k], 99):6.2f} ms")
-    print(f"(render: paper 1024x1024, 30 stars, full noise; detect found {timing['n_detected']})")
+    n_default = cv2.getNumThreads()
+    timing = bench_timing(threads=1)
+    print("time per frame, paper 1024x1024, 30 stars, full noise (median / p99, ms):")
+    for label, tm in (("1 thread", timing), (f"{n_default} OpenCV threads", bench_timing(threads=n_default))):
+        print(f"  {label}:")
+        for k in ("sky", "render", "render cpu", "detect", "detect cpu"):
+            print(f"    {k:10s} median {np.median(tm[k]):6.2f}  p99 {np.percentile(tm[k], 99):6.2f}")
+    print(f"  (detect found {timing['n_detected']} of 30)")
     syst = bench_systematic()
     for s, e in syst.items():
         print(f"noise-free systematic error, sigma {s} px: max {e:.2e} px over 100 pixel phases")
@@ -241,8 +264,11 @@ def main() -> None:
     print("completeness vs Hp (paper, 0.1 s):", pairs)
     print(f"false detections per frame: {false_per_frame:.2f}")
     real = bench_real()
-    for name, n, sig, ms in real:
-        print(f"real frame {name}: {n} detections, median sigma of brightest 10 {sig:.2f} px, {ms:.1f} ms")
+    for name, n, sig, wall, wall99, cpu, cpu99 in real:
+        print(f"real frame {name}: {n} detections, median sigma of brightest 10 {sig:.2f} px, "
+              f"detect (1 thread) wall {wall:.1f} / p99 {wall99:.1f} ms, CPU {cpu:.1f} / p99 {cpu99:.1f} ms")
+    print(f"real frames, detect CPU median over frames: {np.median([r[5] for r in real]):.1f} ms, "
+          f"worst frame {max(r[5] for r in real):.1f} ms")
 
     fig, ax = plt.subplots(2, 2, figsize=(11, 9))
     for s in (0.7, 1.0, 1.5):
@@ -255,9 +281,9 @@ def main() -> None:
     ax[0, 1].bar(bins[:-1] + 0.25, false_mag, width=0.4, color="r", alpha=0.5, label="false / frame")
     ax[0, 1].set(xlabel="Hp magnitude", title="completeness and false detections (paper, 0.1 s)")
     ax[0, 1].legend()
-    ax[1, 0].hist(timing["render"], bins=50, alpha=0.6, label="render")
-    ax[1, 0].hist(timing["detect"], bins=50, alpha=0.6, label="detect")
-    ax[1, 0].set(xlabel="ms", title="time per 1024x1024 frame, 30 stars")
+    for k in ("render", "render cpu", "detect", "detect cpu"):
+        ax[1, 0].hist(timing[k], bins=np.linspace(0, 15, 61), alpha=0.5, label=k.replace("cpu", "CPU"))
+    ax[1, 0].set(xlabel="ms", title="time per 1024x1024 frame, 30 stars (1 thread; wall and CPU)")
     ax[1, 0].legend()
     mags = list(smear)
     ax[1, 1].plot(mags, [smear[m][0] for m in mags], "o-", label="rms")

@@ -362,28 +362,40 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
 
 
 def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
-    """The PSF sigma from the brightest unsaturated candidates: three-pixel Gaussian (log-parabola)
-    curvature through the peak along each axis, corrected for the pixel width (var + 1/12)."""
+    """The PSF sigma from the brightest unsaturated candidates: Gaussian (log-parabola) curvature
+    through the peak along each axis, from the pixels +-1 away, or +-2 away where the PSF is broad
+    (variance > 1 px^2: the +-1 contrast is then too small for the noise), corrected for the
+    pixel width (var + 1/12); the median over the candidates."""
     img = cand.img
     h, w = img.shape
-    px = np.clip(cand.peak[idx, 0], 1, w - 2)
-    py = np.clip(cand.peak[idx, 1], 1, h - 2)
+    px = np.clip(cand.peak[idx, 0], 2, w - 3)
+    py = np.clip(cand.peak[idx, 1], 2, h - 3)
     c = img[py, px].astype(float) - bg
-    lx, rx = img[py, px - 1] - bg, img[py, px + 1] - bg
-    uy, dy = img[py - 1, px] - bg, img[py + 1, px] - bg
-    ok = (lx > 0) & (rx > 0) & (uy > 0) & (dy > 0) & (img[py, px] < sat_adu) & (c > 20.0 * cand.noise)
-    if np.count_nonzero(ok) < 3:
-        ok = (lx > 0) & (rx > 0) & (uy > 0) & (dy > 0) & (img[py, px] < sat_adu)
-    if not np.any(ok):
+    unsat = img[py, px] < sat_adu
+
+    def curvature_var(d: int) -> np.ndarray:
+        lx, rx = img[py, px - d] - bg, img[py, px + d] - bg
+        uy, dy = img[py - d, px] - bg, img[py + d, px] - bg
+        ok = (lx > 0) & (rx > 0) & (uy > 0) & (dy > 0) & unsat & (c > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lc = 2.0 * np.log(np.where(ok, c, 1.0))
+            cx = lc - np.log(np.where(ok, lx, 1.0)) - np.log(np.where(ok, rx, 1.0))
+            cy = lc - np.log(np.where(ok, uy, 1.0)) - np.log(np.where(ok, dy, 1.0))
+            var = 0.5 * d * d * (1.0 / cx + 1.0 / cy)
+        return np.where(ok & np.isfinite(var) & (var > 0), var, np.nan)
+
+    var = curvature_var(1)
+    broad = ~(var <= 1.0)  # NaN (failed) or broad: try the +-2 stencil
+    if np.any(broad):
+        var2 = curvature_var(2)
+        var = np.where(broad & np.isfinite(var2), var2, var)
+    good = np.isfinite(var)
+    bright = good & (c > 20.0 * cand.noise)
+    if np.count_nonzero(bright) >= 3:
+        good = bright
+    if not np.any(good):
         return 1.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cx = 2.0 * np.log(c[ok]) - np.log(lx[ok]) - np.log(rx[ok])
-        cy = 2.0 * np.log(c[ok]) - np.log(uy[ok]) - np.log(dy[ok])
-        var = 0.5 * (1.0 / cx + 1.0 / cy)
-    var = var[np.isfinite(var) & (var > 0)]
-    if var.size == 0:
-        return 1.0
-    return float(np.clip(np.sqrt(max(np.median(var) - 1.0 / 12.0, 0.0)), 0.4, 8.0))
+    return float(np.clip(np.sqrt(max(np.median(var[good]) - 1.0 / 12.0, 0.0)), 0.4, 8.0))
 
 
 def _fit_points(cand, idx, bg0, s_est, r, fixed_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
@@ -524,11 +536,12 @@ def _gauss_newton(win, p, sat, noise, gain, fit_sigma, iterations):
         tiny = (step * step <= 0.09 * np.abs(cov.diagonal(axis1=1, axis2=2))) | (ast <= absolute) \
             | (ast <= rel * np.abs(pa[:, :npar]))
         done = tiny.all(axis=1) | (lam[active] > 1e6)
-        xy_step = step[:, :2]
-        np.minimum(np.maximum(xy_step, -1.0, out=xy_step), 1.0, out=xy_step)
+        # trust region: at most 1 px in position and 30 % in sigma, the whole step scaled alike
+        # (clipping one component would break the joint flux/background/sigma step)
+        scale = np.abs(step[:, :2]).max(axis=1)
         if fit_sigma:
-            lim = 0.3 * pa[:, 4]
-            np.minimum(np.maximum(step[:, 4], -lim, out=step[:, 4]), lim, out=step[:, 4])
+            scale = np.maximum(scale, np.abs(step[:, 4]) / (0.3 * pa[:, 4]))
+        step /= np.maximum(scale, 1.0)[:, None]
         pa[:, :npar] += step
         np.maximum(pa[:, 2], 1e-3, out=pa[:, 2])
         np.minimum(np.maximum(pa[:, 4], 0.2, out=pa[:, 4]), 8.0, out=pa[:, 4])
