@@ -342,10 +342,11 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
     bg0 = cand.bg_at(cand.peak[idx, 0], cand.peak[idx, 1])
     s_est = _psf_sigma_estimate(cand, idx[: max_stars + 20], bg0[: max_stars + 20], sat_adu) \
         if psf_sigma is None else psf_sigma
-    # windows of +-3.5 sigma; components wider than that (blends, short or broad trails) get
-    # windows of +-3.5 times their RMS major-axis extent, fitted as a second group
+    # windows of +-3.5 sigma; components more than 1.5x wider than the PSF (blends, short or broad
+    # trails) get windows of +-3.5 times their RMS major-axis extent, fitted as a second group
     r0 = int(np.clip(np.ceil(3.5 * s_est + 0.5), 3, 10))
-    r_own = np.clip(np.ceil(3.5 * cand.major[idx] + 0.5), r0, 10).astype(int)
+    major = cand.major[idx]
+    r_own = np.where(major > 1.5 * s_est, np.clip(np.ceil(3.5 * major + 0.5), r0, 10), r0).astype(int)
     batch = max_stars + max(10, max_stars // 4)
     rows, n_ok, start = [], 0, 0
     while start < idx.size and n_ok < max_stars:

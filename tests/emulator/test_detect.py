@@ -51,9 +51,9 @@ def _crb_x(x0, y0, n_e, sigma, read, n):
     return float(np.sqrt(np.linalg.inv((jac / var) @ jac.T)[0, 0]))
 
 
-@pytest.mark.parametrize("snr", [10.0, 100.0])
-def test_centroid_rms_within_1_2_of_cramer_rao(snr):
-    sigma, read, n = 1.0, 10.0, 24
+@pytest.mark.parametrize("snr, sigma", [(10.0, 1.0), (100.0, 1.0), (50.0, 1.5), (20.0, 0.7)])
+def test_centroid_rms_within_1_2_of_cramer_rao(snr, sigma):
+    read, n = 10.0, 24
     n_e = (snr ** 2 + np.sqrt(snr ** 4 + 4 * snr ** 2 * 4 * np.pi * sigma ** 2 * read ** 2)) / 2
     rng = np.random.default_rng(7)
     err, crb = [], []
@@ -79,6 +79,23 @@ def test_brightest_first_and_max_stars():
     assert np.all(np.diff(d.flux) < 0)
     assert detect(img, max_stars=2).xy.shape == (2, 2)
     assert d.noise == pytest.approx(3.0, rel=0.1)
+
+
+def test_rejected_bright_candidates_do_not_crowd_out_stars():
+    """Candidates are fitted brightest first in batches; when fit rejections (here bright two-pixel
+    hits, too narrow for a PSF) leave a batch short of max_stars, the next batch is fitted."""
+    rng = np.random.default_rng(5)
+    stars = [(30.0 + 40 * k + 0.3, 200.4 - 7 * k, 3000.0 + 100 * k) for k in range(5)]
+    img = _star_image(256, stars, 1.0) + rng.normal(0, 3, (256, 256))
+    for k in range(15):  # 15 bright double-pixel hits: peak holds half the 3x3 flux, fit sigma < 0.35
+        y, x = 20 + 15 * (k % 3), 20 + 45 * (k // 3)
+        img[y, x] += 20000.0
+        img[y, x + 1] += 20000.0
+    d = detect(img.astype(np.float32), max_stars=5)
+    assert len(d) == 5
+    truth = np.array([s[:2] for s in stars])
+    assert np.all(np.min(np.hypot(*(d.xy[:, None, :] - truth[None]).transpose(2, 0, 1)), axis=1) < 0.05)
+    assert d.n_rejected >= 15
 
 
 def test_hot_pixels_and_cosmic_ray_hits_are_rejected():

@@ -52,6 +52,31 @@ def test_photo_electrons_scale_with_exposure(rng):
     assert sums[1] / sums[0] == pytest.approx(4.0, rel=0.03)
 
 
+def test_overlapping_and_edge_stars_keep_their_electrons(rng):
+    """Star windows are drawn as one batch: overlapping windows add, windows at the edge are shifted
+    onto the detector and only the off-detector part of the PSF is lost."""
+    r = _renderer(**QUIET, gain_e_per_adu=1.0, adc_bits=16, full_well_e=1e7)
+    cam = r.camera
+    xy = [[400.3, 300.6], [403.1, 302.2], [0.4, 600.2], [1023.0, 10.7]]
+    res = r.render(_stars(cam, xy, [4.0, 4.5, 4.0, 4.0]), rng=rng)
+    img = res.image.astype(float) - r.sensor.bias_adu
+    e = res.truth.electrons
+    pair = img[285:320, 385:420].sum()
+    assert pair == pytest.approx(e[0] + e[1], abs=4 * np.sqrt(e[0] + e[1]) + 40)
+    # the star 0.4 px from the left edge keeps the part of its PSF that falls on pixels x >= 0
+    on_detector = pixel_psf(np.array([0.4]), np.array([600.2]), 1.0, 1.0, 0, 585, 12, 31).sum()
+    left = img[585:616, 0:12].sum()
+    assert left == pytest.approx(e[2] * on_detector, abs=4 * np.sqrt(e[2]) + 40)
+    corner = img[0:26, 1010:1024].sum()
+    on_detector = pixel_psf(np.array([1023.0]), np.array([10.7]), 1.0, 1.0, 1010, 0, 14, 26).sum()
+    assert corner == pytest.approx(e[3] * on_detector, abs=4 * np.sqrt(e[3]) + 40)
+    # and the overlap adds: the pair's centroid is the electron-weighted mean of the two stars
+    yy, xx = np.mgrid[285:320, 385:420]
+    sub = img[285:320, 385:420]
+    cx = (sub * xx).sum() / sub.sum()
+    assert cx == pytest.approx((e[0] * 400.3 + e[1] * 403.1) / (e[0] + e[1]), abs=0.02)
+
+
 def test_doubled_read_noise_doubles_background_sigma(rng):
     sig = []
     for read in (8.0, 16.0):
