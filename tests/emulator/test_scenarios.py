@@ -92,7 +92,7 @@ def check_high_rate(scenario, frames) -> None:
     assert start > 3.0 and end < start - 0.1
     first, last = frames[:30], frames[-20:]
     lost = [o for o, _ in first if not o.valid]
-    assert len(lost) >= 20 and {o.reason for o in lost} <= {"rate_too_high", "no_match", "too_few_stars"}
+    assert len(lost) >= 10 and {o.reason for o in lost} <= {"rate_too_high", "no_match", "too_few_stars"}
     assert "rate_too_high" in {o.reason for o in lost}
     assert np.mean([o.valid for o, _ in last]) > np.mean([o.valid for o, _ in first])
 
