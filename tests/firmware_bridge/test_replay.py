@@ -49,15 +49,14 @@ def live(tmp_path_factory):
 
 def test_verify_passes_byte_for_byte(live, capsys):
     path, _ = live
-    result = verify_recording(path)
-    assert result.ok, result.lines()
+    assert stemu(["replay", "verify", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "verify: identical, byte for byte" in out
     recording = Recording(path)
-    assert result.frames == len(recording.outputs())
+    assert f"{len(recording.outputs())} frames re-run" in out
     for link in ("tracker", "wheels"):
         recorded = b"".join(m.value for m in recording.link_bytes(link, "tx"))
-        assert result.bytes_compared[link] == len(recorded) > 100
-    assert stemu(["replay", "verify", str(path)]) == 0
-    assert "identical, byte for byte" in capsys.readouterr().out
+        assert len(recorded) > 100 and f"{link} {len(recorded)} B" in out
 
 
 def test_a_changed_encoder_fails_verify_at_the_first_differing_frame(live, monkeypatch, capsys):
