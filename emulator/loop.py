@@ -163,7 +163,7 @@ class Simulation:
             stars, rng=self.rng, rate_sensor_rad_s=rate_sensor, exposure_s=self.exposure_s, bodies=bodies,
         )
         blinded = self.forced_blinding or bodies.blinded_by
-        output = self.tracker.process(result.image, t_ns, blinded_by=blinded)
+        output = self.tracker.process(result.image, t_ns, blinded_by=blinded, observer_velocity_icrf_m_s=velocity)
         truth = Truth(
             t_ns=t_ns,
             sensor_from_icrf_xyzw=_tuple(canonical_xyzw(sensor_from_icrf.as_quat())),

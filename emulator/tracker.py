@@ -88,6 +88,10 @@ class TrackerSettings:
         max_stars: brightest detections passed to the identifier.
         rate_window: locked frames in the least-squares rate estimate (a straight-line fit of
             the attitude against time; 2 is the plain finite difference).
+        correct_aberration: when the caller passes the observer's velocity (Earth's orbital
+            velocity plus the spacecraft's, as a flight computer provides it to trackers that
+            accept it), the attitude is re-solved against aberrated catalogue directions, so the
+            output is the geometric attitude and not one biased by up to ~20 arcsec.
         detect_options: keyword arguments of ``emulator.detect.detect``.
     """
 
@@ -100,6 +104,7 @@ class TrackerSettings:
     max_rate_deg_s: float = 3.0
     max_stars: int = 30
     rate_window: int = 5
+    correct_aberration: bool = True
     identifier_options: dict = field(default_factory=dict)
     detect_options: dict = field(default_factory=dict)
 
@@ -132,6 +137,7 @@ class Tracker:
         )
         self._state = _State()
         self._zero_point: float | None = None
+        self._velocity: np.ndarray | None = None
 
     # -- mode commands -------------------------------------------------------------------
     @property
@@ -149,13 +155,16 @@ class Tracker:
             self._state.mode = "LOST_IN_SPACE"
 
     # -- one frame -------------------------------------------------------------------------
-    def process(self, image: np.ndarray, t_ns: int, *, blinded_by: str | None = None) -> TrackerOutput:
+    def process(self, image: np.ndarray, t_ns: int, *, blinded_by: str | None = None,
+                observer_velocity_icrf_m_s: np.ndarray | None = None) -> TrackerOutput:
         """Process one exposure whose mid-point is ``t_ns``.
 
         ``blinded_by`` ("sun", "earth", "moon") is the onboard bright-body prediction; when set
         the frame is reported invalid with that reason (what real trackers do with their
-        ephemeris-based avoidance flags).
+        ephemeris-based avoidance flags). ``observer_velocity_icrf_m_s`` enables the aberration
+        correction (see :class:`TrackerSettings`).
         """
+        self._velocity = observer_velocity_icrf_m_s if self.settings.correct_aberration else None
         st = self._state
         st.frame += 1
         if st.mode == "BOOT":
@@ -206,6 +215,8 @@ class Tracker:
     def _accept(self, solution, strategy, t_ns, xy, flux, n_det, centroids) -> TrackerOutput:
         st, cfg = self._state, self.settings
         rot = solution.sensor_from_icrf
+        if self._velocity is not None:
+            rot = self._deaberrated(solution, xy)
         if st.mode != "TRACKING" or st.last_rotation is None:
             st.history = []
         st.history = [*st.history[-(cfg.rate_window - 1):], (t_ns, rot)]
@@ -222,7 +233,7 @@ class Tracker:
         )
         sigma = np.sqrt(np.clip(np.diag(solution.covariance_rad2), 0, None)) * ARCSEC_PER_RAD
         rate_ok = np.degrees(np.linalg.norm(st.rate)) <= cfg.max_rate_deg_s
-        q = canonical_xyzw(solution.quaternion)
+        q = canonical_xyzw(rot.as_quat())
         return TrackerOutput(
             t_ns=t_ns, frame=st.frame, mode="TRACKING", valid=bool(rate_ok),
             reason="ok" if rate_ok else "rate_too_high",
@@ -251,6 +262,16 @@ class Tracker:
         return TrackerOutput(t_ns=t_ns, frame=self._state.frame, mode=self._state.mode, valid=False, reason=reason)
 
     # -- helpers ----------------------------------------------------------------------------
+    def _deaberrated(self, solution, xy: np.ndarray) -> Rotation:
+        """The attitude re-solved against the catalogue directions as the moving observer sees them."""
+        from emulator.attitude import rotation_from_matrix, wahba_matrix
+        from emulator.sky import aberrate
+
+        obs = self.camera.unproject(xy[solution.matches[:, 0].astype(int)])
+        rows = self._id_order[np.searchsorted(self._sorted_ids, solution.matches[:, 1])]
+        apparent = aberrate(self.catalog.unit_icrf[rows], np.asarray(self._velocity, dtype=float))
+        return rotation_from_matrix(wahba_matrix(obs, apparent))
+
     def _predicted_xy(self, rot: Rotation, ids: np.ndarray) -> np.ndarray:
         rows = np.searchsorted(self._sorted_ids, ids)
         v = rot.apply(self.catalog.unit_icrf[self._id_order[rows]])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -43,9 +45,28 @@ def test_attitude_agrees_with_the_mujoco_truth_and_its_own_sigma(open_loop_frame
         d = Rotation.from_quat(f.output.quaternion_xyzw) * Rotation.from_quat(f.truth.sensor_from_icrf_xyzw).inv()
         errs.append(np.abs(d.as_rotvec()) * 206264.806 / np.asarray(f.output.sigma_arcsec))
         assert f.output.sigma_arcsec[2] > 3 * f.output.sigma_arcsec[0]   # roll is the weak axis
-    # Normalised errors are of order one (not a covariance off by 10x either way); aberration
-    # of ~20 arcsec is in the image and not in the truth, so allow a generous bound.
-    assert np.median(np.concatenate(errs)) < 5.0
+    # Normalised errors are of order one: the reported sigma is honest per axis. (The image holds
+    # ~20 arcsec of stellar aberration that the truth does not: the firmware corrects it.)
+    z = np.array(errs)
+    assert np.sqrt(np.mean(z**2)) < 2.0
+    assert np.median(z) > 0.1                      # and the sigma is not inflated to hide errors
+
+
+def test_without_the_aberration_correction_the_attitude_is_biased_by_aberration():
+    from scipy.spatial.transform import Rotation
+
+    def mean_error(correct: bool) -> float:
+        sim = _sim()
+        sim.tracker.settings = dataclasses.replace(sim.tracker.settings, correct_aberration=correct)
+        rows = []
+        for f in sim.run(n_frames=8):
+            d = Rotation.from_quat(f.output.quaternion_xyzw) * Rotation.from_quat(f.truth.sensor_from_icrf_xyzw).inv()
+            rows.append(d.as_rotvec()[:2])
+        return float(np.linalg.norm(np.mean(rows, axis=0)) * 206264.806)
+
+    biased, corrected = mean_error(False), mean_error(True)
+    # Earth's 30 km/s gives v/c = 20.6 arcsec at most; this line of sight sees a good part of it.
+    assert biased > 3.0 and corrected < biased / 3, (biased, corrected)
 
 
 def test_rate_estimate_matches_the_truth(open_loop_frames):
