@@ -1,24 +1,29 @@
 """Star detection: background, threshold, labelling, rejection and sub-pixel centroids.
 
-1. Background and noise: medians of 64 px tiles of a 4x-subsampled image (a smooth map when the
-   tiles differ by more than a quarter of the noise, e.g. stray-light gradients) and the noise
-   as 1.4826 x the median absolute deviation from it.
+1. Background and noise: medians of 128 px tiles of an 8x-subsampled image (a smooth map when the
+   tiles differ by more than a quarter of the noise, e.g. stray-light gradients, interpolated
+   bilinearly; it is only ever built at the binned resolution, and evaluated at single pixels
+   elsewhere) and the noise as 1.4826 x the median absolute deviation from it.
 2. Candidates: the image binned ``bin_factor`` x ``bin_factor`` (a cheap matched filter),
    thresholded at ``threshold_sigma`` times the binned noise, labelled with OpenCV's
    ``connectedComponentsWithStats``.
 3. Rejection: single-pixel events (hot pixels, short cosmic-ray hits) whose peak holds more
    than ``max_peak_fraction`` of the 3x3 flux, fits narrower than ``min_sigma_px`` and
    extended blobs (clouds, glow) wider than ``max_sigma_px``.
-4. Centroids: point sources by a weighted least-squares fit (Gauss–Newton, batched over all stars)
-   of a pixel-integrated Gaussian plus a flat background, weights ``1 / (noise^2 + signal /
-   gain)`` — the maximum-likelihood estimate for shot plus read noise, which reaches the
-   Cramér–Rao bound and has no pixel-phase bias on Gaussian PSFs (``bench/sensor.py``).
-   Intensity-weighted centres were measured too and are biased toward the pixel centre
+4. Centroids: point sources by a weighted least-squares fit (Gauss–Newton with
+   Levenberg–Marquardt damping, batched over all stars) of a pixel-integrated Gaussian plus a
+   flat background, weights ``1 / (noise^2 + signal / gain)`` — the maximum-likelihood
+   estimate for shot plus read noise, which reaches the Cramér–Rao bound and has no pixel-phase
+   bias on Gaussian PSFs (``bench/sensor.py``). The fit starts from the 3x3 intensity-weighted
+   centre and one PSF sigma for the frame (log-parabola curvature of the brightest peaks) and
+   takes 2-4 iterations; candidates are fitted brightest (3x3 flux) first, in batches of
+   ``max_stars`` plus a margin, so a frame with hundreds of candidates fits only as many as it
+   returns. Intensity-weighted centres were measured too and are biased toward the pixel centre
    (~0.02-0.05 px at sigma 0.7 px) and far noisier at low SNR. Streaks (intensity-weighted length above
    ``streak_min_px``) take the intensity-weighted centre of the background-subtracted pixels
    of the dilated component, i.e. the star's mean position over the exposure; a streak must be
-   narrow (second-moment width <= 1.75 px), wider elongated blobs go to the point fit, which
-   rejects them if wider than ``max_sigma_px``.
+   narrow (second-moment width <= 1.75 px), wider elongated blobs go to the point fit (in
+   windows sized to the blob), which rejects them if wider than ``max_sigma_px``.
 5. Flux (ADU above background) and SNR ``flux / sqrt(flux / gain + n_eff noise^2)``, brightest first.
 """
 
@@ -371,25 +376,22 @@ def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
     h, w = img.shape
     px = np.clip(cand.peak[idx, 0], 2, w - 3)
     py = np.clip(cand.peak[idx, 1], 2, h - 3)
-    c = img[py, px].astype(float) - bg
+    # the cross through the peak: centre, x -1 +1 -2 +2, y -1 +1 -2 +2 (one gather)
+    dx = np.array([0, -1, 1, -2, 2, 0, 0, 0, 0])
+    dy = np.array([0, 0, 0, 0, 0, -1, 1, -2, 2])
+    v = img[py[:, None] + dy, px[:, None] + dx] - bg[:, None]
+    c = v[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lv = np.log(np.maximum(v, 1e-30))
+        curv = 2.0 * lv[:, :1] - (lv[:, 1::2] + lv[:, 2::2])  # (M, 4): x1, x2, y1, y2
+        var1 = 0.5 * (1.0 / curv[:, 0] + 1.0 / curv[:, 2])
+        var2 = 2.0 * (1.0 / curv[:, 1] + 1.0 / curv[:, 3])
+    pos = v > 0
     unsat = img[py, px] < sat_adu
-
-    def curvature_var(d: int) -> np.ndarray:
-        lx, rx = img[py, px - d] - bg, img[py, px + d] - bg
-        uy, dy = img[py - d, px] - bg, img[py + d, px] - bg
-        ok = (lx > 0) & (rx > 0) & (uy > 0) & (dy > 0) & unsat & (c > 0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lc = 2.0 * np.log(np.where(ok, c, 1.0))
-            cx = lc - np.log(np.where(ok, lx, 1.0)) - np.log(np.where(ok, rx, 1.0))
-            cy = lc - np.log(np.where(ok, uy, 1.0)) - np.log(np.where(ok, dy, 1.0))
-            var = 0.5 * d * d * (1.0 / cx + 1.0 / cy)
-        return np.where(ok & np.isfinite(var) & (var > 0), var, np.nan)
-
-    var = curvature_var(1)
-    broad = ~(var <= 1.0)  # NaN (failed) or broad: try the +-2 stencil
-    if np.any(broad):
-        var2 = curvature_var(2)
-        var = np.where(broad & np.isfinite(var2), var2, var)
+    ok1 = pos[:, [0, 1, 2, 5, 6]].all(axis=1) & unsat & np.isfinite(var1) & (var1 > 0)
+    ok2 = pos.all(axis=1) & unsat & np.isfinite(var2) & (var2 > 0)
+    broad = ~(ok1 & (var1 <= 1.0))  # failed or broad: the +-2 stencil where it works
+    var = np.where(broad & ok2, var2, np.where(ok1, var1, np.nan))
     good = np.isfinite(var)
     bright = good & (c > 20.0 * cand.noise)
     if np.count_nonzero(bright) >= 3:
