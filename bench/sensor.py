@@ -2,6 +2,9 @@
 completeness and false detections vs magnitude, render/detect time, real-frame detection counts.
 
 Run: ``.venv/bin/python bench/sensor.py`` (prints the figures, writes bench/out/sensor.png).
+Times are wall (``perf_counter``) and CPU (``process_time``) medians and 99th percentiles, with
+OpenCV limited to one thread (one-core figures) and again with its default thread count; on a
+shared machine the CPU figures are the ones to compare, wall times include waiting for a core.
 """
 
 from __future__ import annotations
