@@ -255,6 +255,7 @@ class Renderer:
         self.prnu_map.reshape(-1)[self.dead_pixels] = 0.0
         self._maps: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._noise = np.empty((h, w), np.float32)
+        self._dark_e: dict[float, np.ndarray] = {}
         self._dirs: np.ndarray | None = None
 
     # -- background ---------------------------------------------------------------------
@@ -272,6 +273,8 @@ class Renderer:
         key = float(exposure_s)
         if extra_e_s is None and key in self._maps:
             return self._maps[key]
+        if extra_e_s is not None and not np.isscalar(extra_e_s):
+            return self._lit_noise_maps(key, np.asarray(extra_e_s, np.float32))
         s = self.sensor
         mean_e = self.background_e(exposure_s, 0.0 if extra_e_s is None else extra_e_s)
         np.minimum(mean_e, s.full_well_e, out=mean_e)
@@ -284,6 +287,23 @@ class Renderer:
                 self._maps.clear()
             self._maps[key] = maps
         return maps
+
+    def _lit_noise_maps(self, exposure_s: float, light_e_s: np.ndarray):
+        """Noise maps with a stray-light field: the same arithmetic as the dark case, but on the
+        cached dark frame and in float32 OpenCV passes (a frame lit by glare costs ~2 ms, not ~30)."""
+        s = self.sensor
+        dark = self._dark_e.get(exposure_s)
+        if dark is None:
+            dark = self.background_e(exposure_s, 0.0).astype(np.float32)  # dark + hot + sky
+            self._dark_e = {exposure_s: dark}
+        mean_e = cv2.multiply(light_e_s, self.prnu_map, scale=float(exposure_s))
+        cv2.add(mean_e, dark, dst=mean_e)
+        cv2.min(mean_e, float(s.full_well_e), dst=mean_e)
+        sigma_adu = cv2.sqrt(cv2.add(mean_e, float(s.read_noise_e ** 2)))
+        cv2.multiply(sigma_adu, 1.0 / s.gain_e_per_adu, dst=sigma_adu)
+        mean_adu = cv2.add(mean_e, self.dsnu_map)
+        cv2.addWeighted(mean_adu, 1.0 / s.gain_e_per_adu, mean_adu, 0.0, float(s.bias_adu), dst=mean_adu)
+        return mean_adu, sigma_adu, np.float32(s.bias_adu + s.full_well_e / s.gain_e_per_adu)
 
     def _pixel_dirs(self) -> np.ndarray:
         if self._dirs is None:

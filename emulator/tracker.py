@@ -185,7 +185,7 @@ class Tracker:
         from emulator.detect import detect
 
         st, cfg = self._state, self.settings
-        det = detect(image, **cfg.detect_options)
+        det = detect(image, **{"max_stars": cfg.max_stars, **cfg.detect_options})
         n_det = len(det.xy)
         xy = det.xy[: cfg.max_stars]
         flux = det.flux[: cfg.max_stars]
