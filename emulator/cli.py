@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--dask", default=None, metavar="URL|local", help="Dask cluster: tcp://host:8786 or local")
     camp.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     camp.add_argument("--out", default=None, help="output folder for the table and the report")
+    camp.add_argument("--only", type=int, default=None, metavar="RUN",
+                      help="re-run one run of the campaign alone and print its draws, seeds and metrics")
     return p
 
 
