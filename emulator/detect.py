@@ -83,8 +83,13 @@ def _check_image(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def estimate_background(image: np.ndarray, tile_px: int = 128) -> tuple[np.ndarray, float, float]:
-    """Coarse background map (tiles), its median and the noise sigma, all in ADU."""
+def estimate_background(image: np.ndarray, tile_px: int = 64) -> tuple[np.ndarray, float, float]:
+    """Coarse background map (tiles), its median and the noise sigma, all in ADU.
+
+    The map is read between tile centres bilinearly and *extrapolated* linearly beyond the outer
+    centres, so a steep glare gradient at the image edge (Earth limb or Sun just outside the
+    field) is followed instead of flattened into a band of false detections.
+    """
     step = 8 if min(image.shape) >= 512 else (4 if min(image.shape) >= 128 else 1)
     sub = image[::step, ::step].astype(np.float32)
     t = max(tile_px // step, 4)
@@ -103,20 +108,59 @@ def estimate_background(image: np.ndarray, tile_px: int = 128) -> tuple[np.ndarr
     return bg, float(np.median(bg)), max(noise, 0.3)
 
 
-def _tile_coords(n_tiles: int, n_px: int, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bilinear stencil along one axis of a tile grid stretched over ``n_px`` pixels (as cv2.INTER_LINEAR)."""
-    t = np.clip((np.asarray(v, float) + 0.5) * (n_tiles / n_px) - 0.5, 0.0, n_tiles - 1.0)
-    i0 = np.minimum(t.astype(np.int64), max(n_tiles - 2, 0))
-    return i0, np.minimum(i0 + 1, n_tiles - 1), t - i0
+def _stencil(n_tiles: int, n_px: int, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices and weights (..., 3) reading a tile grid stretched over ``n_px`` pixels at ``v``.
+
+    Tile centres sit at the centres of their pixel spans (as cv2.INTER_LINEAR). Between centres
+    the reading is linear; beyond the outer centres it is the quadratic through the three outer
+    centres, which follows the curvature of a glare profile at the image edge.
+    """
+    t = (np.asarray(v, float) + 0.5) * (n_tiles / n_px) - 0.5
+    shape = np.shape(t) + (3,)
+    idx = np.zeros(shape, dtype=np.int64)
+    wts = np.zeros(shape)
+    if n_tiles == 1:
+        wts[..., 0] = 1.0
+        return idx, wts
+    i0 = np.clip(np.floor(t).astype(np.int64), 0, n_tiles - 2)
+    f = t - i0
+    idx[..., 0], idx[..., 1], idx[..., 2] = i0, i0 + 1, i0 + 1
+    wts[..., 0], wts[..., 1] = 1.0 - f, f
+    if n_tiles >= 3:
+        for outside, base, u in ((t < 0, 0, t), (t > n_tiles - 1, n_tiles - 3, t - (n_tiles - 3))):
+            if np.any(outside):  # Lagrange weights on centres base, base+1, base+2 at offset u
+                uu = u[outside]
+                idx[outside] = base + np.arange(3)
+                wts[outside] = np.stack([(uu - 1) * (uu - 2) / 2, -uu * (uu - 2), uu * (uu - 1) / 2], axis=-1)
+    return idx, wts
 
 
 def _interp_tiles(bg_tiles: np.ndarray, shape: tuple[int, int], x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """The smooth background map (tiles stretched over ``shape``) at pixels (x, y), any equal shapes."""
-    ix0, ix1, fx = _tile_coords(bg_tiles.shape[1], shape[1], x)
-    iy0, iy1, fy = _tile_coords(bg_tiles.shape[0], shape[0], y)
-    top = bg_tiles[iy0, ix0] * (1 - fx) + bg_tiles[iy0, ix1] * fx
-    bottom = bg_tiles[iy1, ix0] * (1 - fx) + bg_tiles[iy1, ix1] * fx
-    return top * (1 - fy) + bottom * fy
+    """The smooth background map (tiles stretched over ``shape``) at pixels (x, y) (broadcastable)."""
+    ix, wx = _stencil(bg_tiles.shape[1], shape[1], x)
+    iy, wy = _stencil(bg_tiles.shape[0], shape[0], y)
+    out = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(y)))
+    for a in range(3):
+        for c in range(3):
+            out += wy[..., a] * wx[..., c] * bg_tiles[iy[..., a], ix[..., c]]
+    return out
+
+
+def _tile_map(bg_tiles: np.ndarray, shape: tuple[int, int], b: int, out_shape: tuple[int, int]) -> np.ndarray:
+    """The smooth background map (same stencil as :func:`_interp_tiles`) on the binned pixel grid.
+
+    Separable: rows first (a small product), then three gathered columns per output column (a
+    BLAS product of this shape is pathologically slow on some OpenBLAS builds).
+    """
+    iy, wy = _stencil(bg_tiles.shape[0], shape[0], np.arange(out_shape[0]) * b + (b - 1) / 2.0)
+    ix, wx = _stencil(bg_tiles.shape[1], shape[1], np.arange(out_shape[1]) * b + (b - 1) / 2.0)
+    tiles = bg_tiles.astype(np.float32)
+    rows = tiles[iy[:, 0]] * wy[:, :1] + tiles[iy[:, 1]] * wy[:, 1:2] + tiles[iy[:, 2]] * wy[:, 2:3]
+    rows = rows.astype(np.float32)
+    out = rows[:, ix[:, 0]] * wx[:, 0].astype(np.float32)
+    out += rows[:, ix[:, 1]] * wx[:, 1].astype(np.float32)
+    out += rows[:, ix[:, 2]] * wx[:, 2].astype(np.float32)
+    return out
 
 
 def detect(
@@ -173,7 +217,7 @@ def detect(
         mask = binned > bg_med + thr
         bg_tiles = None
     else:  # the smooth map at the binned resolution only (the full-resolution one is never built)
-        level = cv2.resize(bg_tiles.astype(np.float32), (wb, hb), interpolation=cv2.INTER_LINEAR)
+        level = _tile_map(bg_tiles, (h, w), b, (hb, wb))
         level += np.float32(thr)
         mask = binned > level
     empty = Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
@@ -201,9 +245,24 @@ def detect(
                           bg_med, noise, cand.n_rejected)
     xy, flux, snr, sig, streak, sat, n_bad = (np.concatenate([r[i] for r in rows]) if i < 6 else
                                                sum(r[6] for r in rows) for i in range(7))
-    order = np.argsort(-flux, kind="stable")[:max_stars]
+    order = np.argsort(-flux, kind="stable")
+    order = order[_unique_positions(xy[order])][:max_stars]
     return Detections(xy[order], flux[order], snr[order], sig[order], streak[order].astype(bool),
                       sat[order].astype(bool), bg_med, noise, cand.n_rejected + int(n_bad))
+
+
+def _unique_positions(xy: np.ndarray, min_separation_px: float = 1.0) -> np.ndarray:
+    """Mask keeping each detection (brightest first) unless a brighter one lies within
+    ``min_separation_px``: two fits that converged on the same star are one star."""
+    if len(xy) < 2:
+        return np.ones(len(xy), dtype=bool)
+    d2 = np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, axis=2)
+    close = np.triu(d2 < min_separation_px**2, k=1)   # close[i, j]: j (fainter) near i (brighter)
+    keep = np.ones(len(xy), dtype=bool)
+    for j in np.flatnonzero(close.any(axis=0)):
+        if np.any(close[:j, j] & keep[:j]):
+            keep[j] = False
+    return keep
 
 
 def _auto_saturation(img: np.ndarray, peaks: np.ndarray) -> float:

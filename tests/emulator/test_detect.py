@@ -159,3 +159,34 @@ def test_real_night_sky_frames(path):
     assert np.all((d.sigma_px[top] > 0.35) & (d.sigma_px[top] < 3.0))
     assert np.median(d.sigma_px[top]) < 1.2
     assert np.all(d.snr[:5] > 20)
+
+
+def test_steep_glare_gradient_at_the_edge_gives_no_band_of_false_detections():
+    # Glare from a bright body just outside the field falls off like angle^-3: hundreds of ADU at
+    # one edge, ~100 ADU less at the other. A background read as flat tiles clamped at the edge
+    # turned this into a band of spurious "stars" along the bright edge.
+    rng = np.random.default_rng(7)
+    h = w = 1024
+    x = np.arange(w, dtype=float)
+    glare = 120.0 * (300.0 / (x + 300.0)) ** 3
+    image = 100.0 + glare[None, :] + rng.normal(0.0, 4.4, (h, w))
+    yy, xx = np.mgrid[0:h, 0:w]
+    truth = rng.uniform(20, 1000, (10, 2))
+    for cx, cy in truth:
+        sl = (slice(int(cy) - 6, int(cy) + 7), slice(int(cx) - 6, int(cx) + 7))
+        image[sl] += 3000.0 / (2 * np.pi) * np.exp(-((xx[sl] - cx) ** 2 + (yy[sl] - cy) ** 2) / 2.0)
+    det = detect(np.clip(image, 0, 65535).astype(np.uint16))
+    d = np.linalg.norm(det.xy[:, None, :] - truth[None, :, :], axis=2)
+    assert np.all(d.min(axis=0) < 0.5)            # every star found, to sub-pixel
+    assert np.count_nonzero(d.min(axis=1) > 2.0) <= 2   # and (almost) nothing else
+
+
+def test_no_two_detections_share_a_position():
+    rng = np.random.default_rng(3)
+    image = rng.normal(100.0, 4.0, (256, 256))
+    yy, xx = np.mgrid[0:256, 0:256]
+    for cx, cy, f in ((60.3, 70.7, 5e4), (61.9, 71.2, 3e3), (180.0, 40.0, 2e4)):
+        image += f / (2 * np.pi * 1.2**2) * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * 1.2**2))
+    det = detect(np.clip(image, 0, 65535).astype(np.uint16))
+    d = np.linalg.norm(det.xy[:, None, :] - det.xy[None, :, :], axis=2) + np.eye(len(det.xy)) * 99
+    assert d.min() >= 1.0
