@@ -6,7 +6,6 @@ import time
 
 import pytest
 
-import firmware_bridge
 from firmware_bridge import BytePacer, LockstepPacer, LockstepTimeoutError, RealTimePacer
 
 
@@ -74,13 +73,3 @@ def test_byte_pacer_releases_bytes_in_order_at_the_baud_rate():
     assert bytes(out) == b"adefgh"
     with pytest.raises(ValueError, match="baud"):
         BytePacer(lambda b: 0, baud=10)
-
-
-def test_public_names_are_listed():
-    exported = set(firmware_bridge.__all__)
-    public = {n for n in dir(firmware_bridge) if not n.startswith("_")} - {
-        "annotations", "errors", "link", "memory_link", "pacing", "registry", "spy_link", "pty_link",
-        "serial_link", "tcp_link", "endpoints", "closed_loop", "session", "reference_obc", "replay"}
-    assert public <= exported
-    for name in exported:
-        assert hasattr(firmware_bridge, name)

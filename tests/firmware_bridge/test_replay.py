@@ -214,7 +214,7 @@ def test_pytest_plugin_serves_a_replay_on_a_pty(live, tmp_path):
             port.close()
             assert len(frames) >= 13
     """))
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "firmware_bridge.pytest_plugin",
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q",  # the plugin loads through its pytest11 entry point
                            "-p", "no:cacheprovider", str(test_file)], cwd=ROOT, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
