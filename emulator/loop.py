@@ -4,6 +4,12 @@
 It never touches bytes or links (that is ``firmware_bridge``) and never reads the wall clock.
 Frame ``k`` is exposed around ``t_k = k * interval``; the attitude and rate at ``t_k`` are the
 mid-exposure truth, and the render integrates the smear of the body rate over the exposure.
+
+The scenario's frame events (Sun in the field, false stars, frame drops, tracker reboots) are
+applied in :meth:`Simulation.step_frame` by an :class:`emulator.timeline.FrameTimeline`; each
+effect is reported to ``Simulation.event_listeners`` (``(name, t_ns, fields)`` callables, e.g.
+a recorder's ``on_event``) and listed in ``FrameResult.events``. A dropped frame has
+``output = None``.
 """
 
 from __future__ import annotations
@@ -43,14 +49,23 @@ class Truth:
 
 @dataclass(frozen=True)
 class FrameResult:
-    output: TrackerOutput
+    """One frame: the tracker's output (``None`` when the timeline dropped the frame), the truth,
+    the image (with ``keep_images``) and the names of the timeline events that hit the frame."""
+
+    output: TrackerOutput | None
     truth: Truth
     image: np.ndarray | None = None
+    events: tuple[str, ...] = ()
+
+    @property
+    def dropped(self) -> bool:
+        """The frame never reached the firmware (a ``frame_drop`` event)."""
+        return self.output is None
 
     @property
     def error_arcsec(self) -> float | None:
         """Boresight-plus-roll attitude error of a valid output against the truth (arcsec)."""
-        if not self.output.valid:
+        if self.output is None or not self.output.valid:
             return None
         return attitude_error_arcsec(self.output.quaternion_xyzw, self.truth.sensor_from_icrf_xyzw)
 
@@ -111,20 +126,30 @@ class Simulation:
         self.interval_ns = nanoseconds(tcfg.interval_s)
         self.exposure_s = tcfg.exposure_s
         self.frame_index = 0
+        self.frames_stepped = 0
         self.forced_blinding: str | None = None
+        from emulator.timeline import FrameTimeline
+
+        self.timeline = FrameTimeline(scenario.timeline, scenario.seed, self.camera.width, self.camera.height)
+        self.event_listeners = self.timeline.listeners
 
     # -- control hooks (used by firmware_bridge and the scenario timeline) ------------------
-    def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None) -> None:
-        """Apply camera exposure/interval set by the flight computer (Sagitta Camera parameter)."""
+    def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None,
+                           wire_rounded: bool = False) -> None:
+        """Apply camera exposure/interval set by the flight computer (Sagitta Camera parameter).
+
+        ``wire_rounded``: the values came off the wire as float32 (0.1 s is 0.100000001 s), so
+        they are rounded to whole microseconds first, the resolution a camera timer has.
+        """
         if exposure_s is not None:
             if not (math.isfinite(exposure_s) and 0 < exposure_s <= 10):
                 raise ValueError(f"exposure_s must be in (0, 10] s, got {exposure_s!r}")
-            self.exposure_s = float(exposure_s)
+            self.exposure_s = round(exposure_s * 1e6) / 1e6 if wire_rounded else float(exposure_s)
         if interval_s is not None:
             if not (math.isfinite(interval_s) and 0.01 <= interval_s <= 10):
                 raise ValueError(f"interval_s must be in [0.01, 10] s, got {interval_s!r}")
             t_next = self.next_frame_time_ns()
-            self.interval_ns = nanoseconds(interval_s)
+            self.interval_ns = round(interval_s * 1e6) * 1000 if wire_rounded else nanoseconds(interval_s)
             self._origin_ns, self.frame_index = t_next, 0
 
     _origin_ns: int = 0
@@ -143,10 +168,14 @@ class Simulation:
     # -- one frame -------------------------------------------------------------------------------
     def step_frame(self) -> FrameResult:
         """Advance the dynamics to the next frame, render it and run the tracker on it."""
-        from emulator.sky import bright_body_check
+        from emulator.sky import StarsInView, bright_body_check
 
         t_ns = self.next_frame_time_ns()
         self.frame_index += 1
+        self.frames_stepped += 1
+        effects = self.timeline.effects(t_ns, self.frames_stepped - 1) if self.timeline else None
+        if effects is not None and effects.reboot:
+            self.tracker.reboot(t_ns)
         sc = self.spacecraft
         sc.step_to(t_ns)
         sensor_name = self.scenario.tracker.sensor
@@ -159,11 +188,29 @@ class Simulation:
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
         body_from_sensor = sc.attitude() * sensor_from_icrf.inv()
         rate_sensor = body_from_sensor.inv().apply(sc.rate_body())
+        shown = stars
+        forced = self.forced_blinding
+        if effects is not None:
+            if effects.sun:  # washed out: the renderer floods an excluded Sun's frame with stray light
+                bodies = dataclasses.replace(bodies, sun=dataclasses.replace(bodies.sun, excluded=True))
+                forced = forced or "sun"
+            if len(effects.false_mag):
+                n = len(effects.false_mag)
+                shown = StarsInView(
+                    np.concatenate([np.asarray(stars.ids), -1 - np.arange(n)]),
+                    np.vstack([np.asarray(stars.v_sensor, float).reshape(-1, 3),
+                               self.camera.unproject(effects.false_xy)]),
+                    np.concatenate([np.asarray(stars.mag, float), effects.false_mag]),
+                    np.vstack([np.asarray(stars.xy, float).reshape(-1, 2), effects.false_xy]))
         result = self.renderer.render(
-            stars, rng=self.rng, rate_sensor_rad_s=rate_sensor, exposure_s=self.exposure_s, bodies=bodies,
+            shown, rng=self.rng, rate_sensor_rad_s=rate_sensor, exposure_s=self.exposure_s, bodies=bodies,
         )
-        blinded = self.forced_blinding or bodies.blinded_by
-        output = self.tracker.process(result.image, t_ns, blinded_by=blinded, observer_velocity_icrf_m_s=velocity)
+        blinded = forced or bodies.blinded_by
+        if effects is not None and effects.drop:
+            output = None
+        else:
+            output = self.tracker.process(result.image, t_ns, blinded_by=blinded,
+                                          observer_velocity_icrf_m_s=velocity)
         truth = Truth(
             t_ns=t_ns,
             sensor_from_icrf_xyzw=_tuple(canonical_xyzw(sensor_from_icrf.as_quat())),
@@ -174,7 +221,11 @@ class Simulation:
             sun_icrf=_tuple(env.sun_icrf), moon_icrf=_tuple(env.moon_icrf), earth_icrf=_tuple(env.earth_icrf),
             blinded_by=blinded,
         )
-        return FrameResult(output, truth, result.image if self.keep_images else None)
+        names: tuple[str, ...] = ()
+        if effects is not None:
+            names = tuple(n for n, on in (("sun_in_fov", effects.sun), ("false_stars", len(effects.false_mag) > 0),
+                                          ("frame_drop", effects.drop), ("tracker_reboot", effects.reboot)) if on)
+        return FrameResult(output, truth, result.image if self.keep_images else None, names)
 
     def run(self, n_frames: int | None = None) -> list[FrameResult]:
         """Open-loop: step frames until the scenario ends (or ``n_frames``)."""

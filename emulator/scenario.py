@@ -46,6 +46,25 @@ EVENTS = (
     "attitude_command", "sun_in_fov", "false_stars", "frame_drop", "corrupt_bytes",
     "delay_bytes", "baud_skew", "tracker_reboot",
 )
+LINK_EVENTS = ("corrupt_bytes", "delay_bytes", "baud_skew")
+
+# Each event's parameters: name -> (kind, required, (low, high) or None). What they do:
+# emulator/timeline.py (frames) and firmware_bridge/timeline.py (bytes, the flight computer).
+EVENT_PARAMS: dict[str, dict[str, tuple[str, bool, tuple[float, float] | None]]] = {
+    "attitude_command": {"target_xyzw": ("quaternion", True, None), "controller": ("controller", False, None)},
+    "sun_in_fov": {"duration_s": ("float", True, (1e-6, 1e6))},
+    "false_stars": {"count": ("int", True, (1, 200)), "duration_s": ("float", True, (1e-6, 1e6)),
+                    "mag_min": ("float", False, (-2.0, 12.0)), "mag_max": ("float", False, (-2.0, 12.0))},
+    "frame_drop": {"count": ("int", True, (1, 1_000_000))},
+    "corrupt_bytes": {"link": ("str", True, None), "count": ("int", False, (1, 1_000_000)),
+                      "probability": ("float", False, (1e-9, 1.0)), "duration_s": ("float", False, (1e-6, 1e6))},
+    "delay_bytes": {"link": ("str", True, None), "delay_s": ("float", True, (0.0, 60.0)),
+                    "duration_s": ("float", False, (1e-6, 1e6))},
+    "baud_skew": {"link": ("str", True, None), "percent": ("float", True, (-50.0, 100.0)),
+                  "baud": ("int", False, (50, 10_000_000)), "duration_s": ("float", False, (1e-6, 1e6))},
+    "tracker_reboot": {},
+}
+CONTROLLERS = ("hold", "slew", "detumble")
 
 
 class ScenarioError(ValueError):
@@ -138,6 +157,53 @@ class TimelineEvent:
             raise ValueError(f"timeline event time t_s must be >= 0, got {self.t_s!r}")
         if self.event not in EVENTS:
             raise ValueError(f"timeline event must be one of {EVENTS}, got {self.event!r}")
+        _check_params(self.event, self.params)
+
+    @property
+    def t_ns(self) -> int:
+        """The event time in integer nanoseconds since the epoch."""
+        return round(self.t_s * 1e9)
+
+    def window_ns(self) -> tuple[int, int | None]:
+        """``[start, end)`` of the event in ns; ``end`` is None without a ``duration_s``."""
+        d = self.params.get("duration_s")
+        return self.t_ns, None if d is None else self.t_ns + round(float(d) * 1e9)
+
+
+def _check_params(event: str, params: dict) -> None:
+    spec = EVENT_PARAMS[event]
+    for key in params:
+        if key not in spec:
+            raise ValueError(f"{event}: unknown parameter {key!r}; expected one of {sorted(spec)}")
+    for key, (kind, required, bounds) in spec.items():
+        if key not in params:
+            if required:
+                raise ValueError(f"{event}: parameter {key!r} is required")
+            continue
+        value = params[key]
+        if kind in ("float", "int"):
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            if kind == "int":
+                ok = ok and isinstance(value, int)
+            if not ok or not math.isfinite(value) or not bounds[0] <= value <= bounds[1]:
+                raise ValueError(f"{event}: {key} must be {'an integer' if kind == 'int' else 'a number'} in "
+                                 f"[{bounds[0]}, {bounds[1]}], got {value!r}")
+        elif kind == "str":
+            if not isinstance(value, str) or not value:
+                raise ValueError(f"{event}: {key} must be a link name (string), got {value!r}")
+        elif kind == "controller":
+            if value not in CONTROLLERS:
+                raise ValueError(f"{event}: {key} must be one of {CONTROLLERS}, got {value!r}")
+        elif kind == "quaternion":
+            ok = isinstance(value, list | tuple) and len(value) == 4 and all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+            if not ok or abs(math.sqrt(sum(v * v for v in value)) - 1.0) > 1e-6:
+                raise ValueError(f"{event}: {key} must be a unit quaternion [x, y, z, w], got {value!r}")
+    if event == "corrupt_bytes" and ("count" in params) == ("probability" in params):
+        raise ValueError("corrupt_bytes: give exactly one of 'count' (frames with one flipped bit each) "
+                         "or 'probability' (per byte)")
+    if event == "false_stars" and params.get("mag_min", 3.0) > params.get("mag_max", 5.5):
+        raise ValueError("false_stars: mag_min must not exceed mag_max")
 
 
 @dataclass(frozen=True)
@@ -160,6 +226,11 @@ class Scenario:
             raise ValueError(f"duration_s must be > 0, got {self.duration_s!r}")
         if not 0 <= self.seed < 2**63:
             raise ValueError(f"seed must be in [0, 2**63), got {self.seed!r}")
+        for k, ev in enumerate(self.timeline):
+            link = ev.params.get("link")
+            if ev.event in LINK_EVENTS and link not in self.links:
+                raise ValueError(f"timeline[{k}] {ev.event}: link {link!r} is not one of the scenario's links "
+                                 f"{sorted(self.links)}")
 
     def with_links(self, overrides: dict[str, str]) -> Scenario:
         """A copy with some link URLs replaced (``stemu run --link NAME=URL``)."""

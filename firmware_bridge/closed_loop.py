@@ -19,6 +19,20 @@ computer's start-up as finished. ``reply="tracker"``: one well-formed tracker co
 (a polling reader). ``reply="none"``: no waiting (an open-loop reader).
 Because everything the flight computer sends within a step is applied at that step's fixed
 simulation time, a lockstep run is deterministic whatever the machine load.
+
+**Service time.** Bytes are read, answered and recorded at the loop's service time
+(:meth:`ClosedLoop.now_ns`): in lockstep the output time ``t_out`` of the current step, from its
+telemetry push on (before that, the previous step's; before the first push, 0); in real time the
+pacer's simulation clock. Spies, fault links and replay links all use it.
+
+**Timeline faults** (``firmware_bridge.timeline``): bytes a :class:`FaultLink` holds back are
+released at each service; in lockstep the loop adds a service point at each release time up to
+the next frame, so a delayed frame reaches the flight computer at its simulation time. A step
+waits for the reply only if intact telemetry went out during it, or if nothing was sent
+because nothing was due (start-up, a tracker in its bootloader after a ``tracker_reboot``); a
+step whose telemetry was dropped (``frame_drop``), corrupted or is still held does not wait,
+since a flight computer that never got a solution has nothing to answer. A ``tracker_reboot``
+power-cycles the device (``device_factory``).
 """
 
 from __future__ import annotations
@@ -33,6 +47,7 @@ from .endpoints import TrackerEndpoint, WheelEndpoint
 from .errors import LockstepTimeoutError
 from .link import wait_readable
 from .pacing import LockstepPacer, Pacer, PacingSummary
+from .timeline import FaultLink, LinkStep
 
 __all__ = ["ClosedLoop", "LoopSummary"]
 
@@ -50,6 +65,9 @@ class LoopSummary:
     link_stats: dict[str, dict[str, int]] = field(default_factory=dict)
     wheel_clipped: int = 0
     timed_out: str | None = None
+    dropped: int = 0
+    corrupted_writes: int = 0
+    reboots: int = 0
 
     def lines(self) -> list[str]:
         out = [f"frames {self.frames}, valid {self.valid}, telemetry frames pushed {self.frames_pushed}"]
@@ -60,6 +78,9 @@ class LoopSummary:
                        f"{st['bytes_dropped']} B, unplugged {st['disconnects']}x")
         if self.wheel_clipped:
             out.append(f"wheel commands clipped at the wheel limits: {self.wheel_clipped}")
+        if self.dropped or self.corrupted_writes or self.reboots:
+            out.append(f"timeline faults: {self.dropped} frames dropped, {self.corrupted_writes} writes corrupted, "
+                       f"{self.reboots} tracker power cycles")
         if self.timed_out:
             out.append(f"stopped: {self.timed_out}")
         return out
@@ -71,7 +92,8 @@ class ClosedLoop:
     def __init__(self, simulation, tracker: TrackerEndpoint | None, wheels: list[WheelEndpoint], pacer: Pacer,
                  *, reply: str | None = None, latency_s: float | None = None,
                  on_frame: Callable[[object, int], None] | None = None,
-                 first_reply_timeout_s: float = 30.0) -> None:
+                 first_reply_timeout_s: float = 30.0, device_factory: Callable[[], object] | None = None,
+                 on_event: Callable[[str, int, dict], None] | None = None) -> None:
         reply = reply or ("wheels" if wheels else "none")
         if reply not in REPLIES:
             raise ValueError(f"reply must be one of {REPLIES}, got {reply!r}")
@@ -88,8 +110,17 @@ class ClosedLoop:
         self.on_frame = on_frame
         self.first_reply_timeout_s = first_reply_timeout_s
         self._links = ([tracker.link] if tracker else []) + [w.link for w in wheels]
+        self._faulty = [link for link in self._links if isinstance(link, FaultLink)]
         self._t_service_ns = 0
         self._limit_ns = 0
+        self.device_factory = device_factory
+        self.on_event = on_event
+
+    def now_ns(self) -> int:
+        """The service time: when the devices see (and the recordings stamp) the bytes of now."""
+        if self.pacer.mode == "lockstep":
+            return self._t_service_ns
+        return max(self._t_service_ns, self.pacer.sim_now_ns())
 
     # -- servicing the links -----------------------------------------------------------------
     def _advance_dynamics(self) -> None:
@@ -99,10 +130,18 @@ class ClosedLoop:
         if t > sc.t_ns:
             sc.step_to(t)
 
+    def _pump(self, t_ns: int) -> None:
+        for link in self._faulty:
+            link.pump(t_ns)
+
     def service(self, timeout_s: float) -> None:
+        if self._faulty:
+            self._pump(self.now_ns())
+            dues = [d for d in (link.next_due_ns() for link in self._faulty) if d is not None]
+            if dues and self.pacer.mode != "lockstep":
+                timeout_s = max(0.0, min(timeout_s, (min(dues) - self.now_ns()) / 1e9))
         ready = wait_readable(self._links, timeout_s) if timeout_s > 0 else self._links
-        t_ns = self._t_service_ns if self.pacer.mode == "lockstep" else max(self._t_service_ns,
-                                                                            self.pacer.sim_now_ns())
+        t_ns = self.now_ns()
         for link in ready:
             if self.tracker is not None and link is self.tracker.link:
                 while self.tracker.service(t_ns):
@@ -120,14 +159,38 @@ class ClosedLoop:
         sim = self.sim
         if exposure is None or interval is None:
             return
-        if abs(exposure - sim.exposure_s) > 1e-9 or abs(interval * 1e9 - sim.interval_ns) > 1:
+        # float32 on the wire: compare and apply in whole microseconds (0.1 s is not 100000001 ns)
+        if round(exposure * 1e6) != round(sim.exposure_s * 1e6) or round(interval * 1e6) * 1000 != sim.interval_ns:
             try:
-                sim.set_tracker_timing(exposure_s=exposure, interval_s=interval)
+                sim.set_tracker_timing(exposure_s=exposure, interval_s=interval, wire_rounded=True)
                 log.info("[%s] camera timing set by the flight computer: exposure %.3f s, interval %.3f s",
                          self.tracker.link.name, exposure, interval)
             except ValueError as exc:
                 log.warning("[%s] camera timing from the flight computer not applied: %s",
                             self.tracker.link.name, exc)
+
+    def _release_due(self, limit_ns: int) -> None:
+        """Lockstep: a service point at each held write's release time up to ``limit_ns``."""
+        while self._faulty:
+            dues = [d for d in (link.next_due_ns() for link in self._faulty) if d is not None]
+            if not dues or min(dues) > limit_ns:
+                return
+            self._t_service_ns = max(self._t_service_ns, min(dues))
+            self._limit_ns = max(self._limit_ns, min(self._t_service_ns, limit_ns))
+            self._advance_dynamics()
+            self.service(0.0)
+
+    def _power_cycle(self, summary: LoopSummary, t_ns: int) -> None:
+        """``tracker_reboot``: a fresh protocol device (bootloader, default parameters)."""
+        summary.reboots += 1
+        if self.tracker is None or self.device_factory is None:
+            return
+        self.tracker.replace_device(self.device_factory())
+        if self.on_event is not None:
+            self.on_event("tracker_power_cycle", t_ns, {"device": type(self.tracker.device).__name__,
+                                                        "booted": bool(getattr(self.tracker.device, "booted", True))})
+        log.info("[%s] tracker power-cycled at t = %.3f s (timeline): back in its bootloader",
+                 self.tracker.link.name, t_ns / 1e9)
 
     # -- the loop ----------------------------------------------------------------------------
     def _done_marker(self) -> Callable[[], bool]:
@@ -164,16 +227,38 @@ class ClosedLoop:
         self._limit_ns = t_k
         self.pacer.wait_until(t_k + half_exposure_ns, self.service)
         result = sim.step_frame()
+        if "tracker_reboot" in result.events:
+            self._power_cycle(summary, t_k)
         t_out = t_k + half_exposure_ns + self.latency_ns
-        self._t_service_ns = t_out
         self._limit_ns = max(t_k, min(t_out, sim.next_frame_time_ns()))
         done = self._done_marker()
+        # Bytes read while waiting for t_out keep the earlier service time: in lockstep, t_out
+        # stamps exactly what the device saw after this frame's push (replay verify relies on it).
         self.pacer.wait_until(t_out, self.service)
-        if self.tracker is not None:
-            # Stamped with the measurement time (mid-exposure), as the attitude refers to it.
-            summary.frames_pushed += self.tracker.on_frame(result.output, result.output.t_ns)
+        self._t_service_ns = max(self._t_service_ns, t_out)
+        tracker_fault = self.tracker.link if self.tracker is not None and isinstance(self.tracker.link,
+                                                                                    FaultLink) else None
+        if tracker_fault is not None:
+            tracker_fault.take_step()
+        pushed = 0
+        if self.tracker is not None and result.output is not None:
+            if tracker_fault is not None:
+                tracker_fault.telemetry = True
+            try:
+                # Stamped with the measurement time (mid-exposure), as the attitude refers to it.
+                pushed = self.tracker.on_frame(result.output, result.output.t_ns)
+            finally:
+                if tracker_fault is not None:
+                    tracker_fault.telemetry = False
+            summary.frames_pushed += pushed
+        if result.output is None:
+            summary.dropped += 1
         if self.pacer.mode == "lockstep":
             self._advance_dynamics()
+            self._release_due(sim.next_frame_time_ns())
+            step = tracker_fault.take_step() if tracker_fault is not None else LinkStep(intact=pushed)
+            faulted = result.output is None or step.damaged > 0 or step.held > 0
+            expect = self.reply != "wheels" or self.tracker is None or step.intact > 0 or not faulted
             pacer = self.pacer
             assert isinstance(pacer, LockstepPacer)
             timeout = pacer.timeout_s
@@ -182,10 +267,12 @@ class ClosedLoop:
             try:
                 what = {"wheels": "WRITE FILE to every wheel", "tracker": "tracker command",
                         "none": "reply"}[self.reply]
-                pacer.wait_for_reply(done, self.service, result.output.frame, what)
+                frame = result.output.frame if result.output is not None else sim.frames_stepped
+                pacer.wait_for_reply(done if expect else (lambda: True), self.service, frame, what)
             finally:
                 pacer.timeout_s = timeout
         summary.frames += 1
-        summary.valid += bool(result.output.valid)
+        summary.valid += bool(result.output is not None and result.output.valid)
+        summary.corrupted_writes = sum(link.corrupted_writes for link in self._faulty)
         if self.on_frame is not None:
             self.on_frame(result, t_out)

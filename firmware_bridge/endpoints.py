@@ -52,6 +52,11 @@ class TrackerEndpoint:
         self.commands = 0
         self.frames_out = 0
 
+    def replace_device(self, device) -> None:
+        """Swap in another device model (a power cycle: a fresh device in its bootloader)."""
+        self.device = device
+        self._stats = device.stats
+
     def service(self, t_ns: int) -> bool:
         """Answer whatever the flight computer sent; return True if bytes arrived."""
         data = self.link.read(_READ_CHUNK, timeout=0)

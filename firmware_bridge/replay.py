@@ -86,12 +86,21 @@ def record_session(scenario, path: str | Path, *, images: bool = False, pacing: 
     user_on_frame = kwargs.pop("on_frame", None)
 
     def on_frame(result, t_out_ns: int) -> None:
-        recorder.on_frame(result, t_out_ns)
+        if result.output is not None:  # a dropped frame is in /events ("frame_dropped"), not /truth
+            recorder.on_frame(result, t_out_ns)
         if user_on_frame is not None:
             user_on_frame(result, t_out_ns)
 
+    user_on_event = kwargs.pop("on_event", None)
+
+    def on_event(name: str, t_ns: int, fields: dict) -> None:
+        recorder.on_event(name, t_ns, fields)
+        if user_on_event is not None:
+            user_on_event(name, t_ns, fields)
+
     try:
-        return run_session(scenario, None, pacing, listeners=[recorder, *extra], on_frame=on_frame, **kwargs)
+        return run_session(scenario, None, pacing, listeners=[recorder, *extra], on_frame=on_frame,
+                           on_event=on_event, keep_images=images, **kwargs)
     finally:
         recorder.close()
 
@@ -116,12 +125,15 @@ class _Script:
         self.tx: dict[str, list[_Chunk]] = {}
         self.expected: dict[str, bytes] = {}
         self.outputs: list[tuple[int, int]] = []   # (t_ns, frame) of each tracker output
+        self.dropped = 0                             # frames the timeline dropped (no output)
         sent: dict[str, int] = {}
         received_frames: dict[str, int] = {}
         order: list[_Chunk] = []
         for m in recording:
             if m.kind == "output":
                 self.outputs.append((m.t_ns, m.value.frame))
+            if m.kind == "event" and m.value[0] == "frame_dropped":
+                self.dropped += 1
             if m.kind != "bytes":
                 continue
             chunk = _Chunk(m.link, m.direction, m.value, m.t_ns, dict(sent), dict(received_frames))
@@ -298,6 +310,7 @@ def verify_recording(recording: Recording | str | Path, *, reply_timeout_s: floa
     from .endpoints import TrackerEndpoint, WheelEndpoint, emulated_wheels
     from .pacing import LockstepPacer
     from .session import _tracker_device, _wheel_links
+    from .timeline import fault_links
 
     if not isinstance(recording, Recording):
         recording = Recording(recording)
@@ -309,8 +322,14 @@ def verify_recording(recording: Recording | str | Path, *, reply_timeout_s: floa
     script = _Script(recording)
     result = VerifyResult(recording.path)
     sim = Simulation(scenario)
-    verifier = _Verifier(script, lambda: sim.spacecraft.t_ns)
-    links = {name: ReplayLink(name, verifier) for name in scenario.links}
+    loop_ref: list = []
+
+    def service_time_ns() -> int:  # the closed loop's service time, the clock the live spies used
+        return loop_ref[0].now_ns() if loop_ref else 0
+
+    verifier = _Verifier(script, service_time_ns)
+    replay_links = {name: ReplayLink(name, verifier) for name in scenario.links}
+    links = fault_links(scenario, replay_links, service_time_ns)
     tracker = TrackerEndpoint("tracker", links["tracker"], _tracker_device(scenario)) if "tracker" in links else None
     wheel_profile = recording.metadata.get("wheel_profile", "rw4-12")
     endpoints = [WheelEndpoint(name, links[name], emulated_wheels(wheel_profile, sim.spacecraft, indices))
@@ -318,8 +337,10 @@ def verify_recording(recording: Recording | str | Path, *, reply_timeout_s: floa
     kind = recording.metadata.get("obc", scenario.flight_computer.kind)
     loop = ClosedLoop(sim, tracker, endpoints, LockstepPacer(reply_timeout_s),
                       reply="none" if kind == "none" else None,
-                      on_frame=lambda r, t: setattr(result, "frames", result.frames + 1))
-    n_frames = len(script.outputs)
+                      on_frame=lambda r, t: setattr(result, "frames", result.frames + 1),
+                      device_factory=lambda: _tracker_device(scenario))
+    loop_ref.append(loop)
+    n_frames = len(script.outputs) + script.dropped
     try:
         summary = loop.run(n_frames)
     except _DivergedError as exc:

@@ -32,6 +32,7 @@ from .link import Link
 from .pacing import LockstepPacer, RealTimePacer
 from .registry import open_link
 from .spy_link import ByteListener, SpyLink
+from .timeline import fault_links, obc_schedule
 
 __all__ = ["SessionSummary", "cli_demo", "cli_devices", "cli_run", "run_session"]
 
@@ -72,10 +73,15 @@ def _unix_us(epoch_utc: str) -> int:
 
 
 def _tracker_device(scenario):
+    """A fresh tracker device model: in its bootloader, Camera parameter from the scenario."""
     if scenario.tracker.device == "sagitta":
         from protocol.sagitta_device import SagittaDevice
 
-        return SagittaDevice(epoch_unix_us=_unix_us(scenario.epoch_utc))
+        from .timeline import camera_from_scenario
+
+        device = SagittaDevice(epoch_unix_us=_unix_us(scenario.epoch_utc))
+        camera_from_scenario(device, scenario)
+        return device
     from protocol.st16_device import ST16Device
 
     return ST16Device()
@@ -98,7 +104,9 @@ def _wheel_links(links: dict[str, Link], n_wheels: int) -> list[tuple[str, list[
 
 def far_end_url(link: Link) -> str:
     """What a flight-computer process opens to reach ``link`` (pty slave, socket:// URL)."""
-    inner = getattr(link, "inner", link)
+    inner = link
+    while hasattr(inner, "inner"):  # fault link -> spy -> transport
+        inner = inner.inner
     if inner.scheme == "pty":
         return inner.device_path
     if inner.scheme == "tcp":
@@ -122,6 +130,7 @@ def obc_config(sim, addresses: list[int], profile: str, scenario) -> dict:
         "body_from_sensor_xyzw": xyzw_from_rotation(sc.body_from_sensor(scenario.tracker.sensor)).tolist(),
         "target_xyzw": list(fc.target_xyzw) if fc.target_xyzw is not None else None,
         "mode": "slew" if mode == "slew" and fc.target_xyzw is not None else mode,
+        "schedule": obc_schedule(scenario, _unix_us(scenario.epoch_utc)),
     }
 
 
@@ -141,8 +150,14 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
                 listeners: list[ByteListener] | None = None,
                 on_frame: Callable[[object, int], None] | None = None,
                 reply_timeout_s: float | None = None, obc_stderr=None, obc_overrides: dict | None = None,
-                print_links: Callable[[str], None] | None = print) -> SessionSummary:
-    """Run ``scenario`` against its flight computer; ``links`` overrides the scenario's URLs."""
+                print_links: Callable[[str], None] | None = print,
+                on_event: Callable[[str, int, dict], None] | None = None,
+                keep_images: bool = False) -> SessionSummary:
+    """Run ``scenario`` against its flight computer; ``links`` overrides the scenario's URLs.
+
+    ``on_event(name, t_ns, fields)`` gets every timeline event and fault effect (a recorder's
+    ``on_event``); ``keep_images`` keeps each frame's image in the ``FrameResult``.
+    """
     from emulator.loop import Simulation
 
     if pacing not in PACINGS:
@@ -151,14 +166,22 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         scenario = dataclasses.replace(scenario, duration_s=duration_s)
     urls = {**scenario.links, **(links or {})}
     kind = obc or scenario.flight_computer.kind
-    sim = Simulation(scenario)
+    sim = Simulation(scenario, keep_images=keep_images)
+    events = [on_event] if on_event is not None else []
+    sim.event_listeners.extend(events)
     opened: dict[str, Link] = {}
     proc: subprocess.Popen | None = None
     summary = SessionSummary(scenario.name, pacing)
+    loop_ref: list[ClosedLoop] = []
+
+    def service_time_ns() -> int:  # the closed loop's service time (0 before it exists)
+        return loop_ref[0].now_ns() if loop_ref else 0
+
     try:
         for name, url in urls.items():
             link = open_link(url, name=name)
-            opened[name] = SpyLink(link, listeners, sim_time_ns=lambda: sim.spacecraft.t_ns) if listeners else link
+            opened[name] = SpyLink(link, listeners, sim_time_ns=service_time_ns) if listeners else link
+        opened = fault_links(scenario, opened, service_time_ns, events)
         tracker = None
         if "tracker" in opened:
             tracker = TrackerEndpoint("tracker", opened["tracker"], _tracker_device(scenario))
@@ -168,6 +191,9 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
             wheels = emulated_wheels(wheel_profile, sim.spacecraft, indices)
             addresses.extend(w.device.address for w in wheels)
             endpoints.append(WheelEndpoint(name, opened[name], wheels))
+        if any(ev.event == "attitude_command" for ev in scenario.timeline) and kind != "reference":
+            log.warning("timeline attitude_command events go to the reference flight computer only; "
+                        "the %s flight computer does not get them", kind)
         for name, link in opened.items():
             summary.links[name] = link.description
             if print_links is not None:
@@ -190,7 +216,9 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         # The first step also waits for the flight computer to start (unless told otherwise).
         first = reply_timeout_s if reply_timeout_s is not None else max(30.0, timeout)
         loop = ClosedLoop(sim, tracker, endpoints, pacer, reply=reply, on_frame=on_frame,
-                          first_reply_timeout_s=first)
+                          first_reply_timeout_s=first, device_factory=lambda: _tracker_device(scenario),
+                          on_event=on_event)
+        loop_ref.append(loop)
         summary.loop = loop.run()
         target = scenario.flight_computer.target_xyzw
         if target is not None:
@@ -247,7 +275,17 @@ def cli_run(args) -> int:
     scenario = _load(args.scenario)
     pacing = args.pacing or ("lockstep" if (args.obc or scenario.flight_computer.kind) == "reference"
                              else "realtime")
-    summary = run_session(scenario, _parse_links(args.link), pacing, duration_s=args.duration, obc=args.obc)
+    record = getattr(args, "record", None)
+    if record:
+        from .replay import record_session
+
+        summary = record_session(scenario, record, images=bool(getattr(args, "images", False)), pacing=pacing,
+                                 links=_parse_links(args.link), duration_s=args.duration, obc=args.obc)
+        print(f"recorded to {record}" + (" (with images)" if getattr(args, "images", False) else ""))
+    else:
+        if getattr(args, "images", False):
+            log.warning("--images has no effect without --record FILE.mcap")
+        summary = run_session(scenario, _parse_links(args.link), pacing, duration_s=args.duration, obc=args.obc)
     for line in summary.lines():
         print(line)
     return 1 if summary.loop.timed_out else 0

@@ -86,6 +86,14 @@ class SagittaClient:
             return None
         return msg.value, msg.unix_time_us, msg.counter
 
+    def version_program(self, timeout_s: float = 1.0) -> int | None:
+        """The Version telemetry's ``program`` (1 bootloader, 2 application), or None."""
+        reply = self.command(sagitta.encode_request_telemetry(2, address=self.address),
+                             sagitta.TelemetryReply, timeout_s)
+        if reply is None or reply.tlm_id != 2:
+            return None
+        return getattr(reply.value, "program", None)
+
     def request_solution(self, timeout_s: float = 1.0):
         self.send(sagitta.encode_request_telemetry(24, address=self.address))
         return self.next_solution(timeout_s)

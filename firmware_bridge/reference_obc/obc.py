@@ -12,6 +12,15 @@ filter, run the controller (slew to ``target_xyzw``, or detumble then hold where
 and send a WRITE FILE torque to every wheel; the write to the last wheel is the cycle's last
 transmission, the emulator's lockstep "done" signal (see ``firmware_bridge.closed_loop``).
 One line per second goes to stderr.
+
+``"schedule"``: target changes (the scenario's ``attitude_command`` events), a list of
+``{"unix_us", "target_xyzw", "mode"}``; a change applies from the first Solution whose time
+stamp is at or after ``unix_us`` (tracker time, so every run switches at the same frame).
+
+Power cycles: after ``recover_after_s`` without a Solution the flight computer asks the tracker
+for its Version telemetry; a tracker back in its bootloader (program 1) is booted, given its
+mounting and subscribed again, and every wheel is commanded to zero torque (in lockstep that
+write completes the emulator's step, as at start-up).
 """
 
 from __future__ import annotations
@@ -47,6 +56,8 @@ DEFAULT_CONFIG: dict = {
     "tracker_baud": 115200,
     "wheel_baud": 115200,
     "detumble_rate_rad_s": math.radians(0.02),
+    "schedule": [],         # [{"unix_us": int, "target_xyzw": [x, y, z, w], "mode": "slew"}, ...]
+    "recover_after_s": 1.0,  # silence before checking whether the tracker was power-cycled
     "attitude_log": None,  # path: one line per decoded solution "unix_us valid qx qy qz qw"
 }
 
@@ -76,23 +87,50 @@ class FlightComputer:
         self.cycles = 0
         self._last_print = 0.0
         self._log = open(cfg["attitude_log"], "a", buffering=1) if cfg.get("attitude_log") else None  # noqa: SIM115
+        self.schedule = sorted(cfg.get("schedule") or [], key=lambda e: e["unix_us"])
+
+    def _apply_schedule(self, unix_us: int) -> None:
+        while self.schedule and unix_us >= self.schedule[0]["unix_us"]:
+            entry = self.schedule.pop(0)
+            self.target = matrix_from_xyzw(entry["target_xyzw"])
+            self.mode = entry.get("mode", "slew")
+            if self.mode == "detumble":
+                self.target = None
+            _say(f"new target at tracker time {entry['unix_us']} us: {entry['target_xyzw']} ({self.mode})")
 
     def start(self) -> None:
         for w in self.wheels:
             w.init()
             _say(f"wheel 0x{w.address:02X}: {w.ping()}")
+        self.start_tracker()
+        for w in self.wheels:
+            w.command("torque", 0.0)
+        _say("ready")
+
+    def start_tracker(self) -> None:
         if not self.tracker.boot():
             _say("tracker boot: no OK reply (already running?)")
         if not self.tracker.set_mounting(self.cfg["body_from_sensor_xyzw"]):
             _say("tracker refused the mounting parameter")
         if not self.cfg["poll"] and not self.tracker.subscribe(24):
             _say("tracker refused the subscription")
+
+    def recover(self) -> bool:
+        """After a silence: re-start a tracker that is back in its bootloader; True if it was."""
+        program = self.tracker.version_program()
+        if program != 1:
+            return False
+        _say("tracker is in its bootloader (power cycle?): booting it again")
+        self.start_tracker()
+        self.filter = AttitudeFilter(self.cfg["inertia_kg_m2"], **self.cfg["filter"])
+        self.torque = np.zeros(3)
         for w in self.wheels:
             w.command("torque", 0.0)
-        _say("ready")
+        return True
 
     def cycle(self, solution, unix_us: int, speeds: list[float]) -> None:
         t_s = unix_us * 1e-6
+        self._apply_schedule(unix_us)
         if self._log is not None:
             q = " ".join(f"{v:.9f}" for v in solution.quaternion_xyzw)
             self._log.write(f"{unix_us} {int(solution.valid)} {q}\n")
@@ -127,8 +165,15 @@ class FlightComputer:
 
     def run(self, max_cycles: int | None = None) -> int:
         timeout = self.cfg["solution_timeout_s"]
+        recover = min(float(self.cfg.get("recover_after_s") or timeout), timeout)
         while max_cycles is None or self.cycles < max_cycles:
-            got = self.tracker.request_solution(timeout) if self.cfg["poll"] else self.tracker.next_solution(timeout)
+            got, waited = None, 0.0
+            while got is None and waited < timeout:
+                got = (self.tracker.request_solution(recover) if self.cfg["poll"]
+                       else self.tracker.next_solution(recover))
+                waited += recover
+                if got is None and waited < timeout and self.recover():
+                    waited = 0.0
             if got is None:
                 _say(f"no solution from the tracker for {timeout} s; stopping")
                 return 0
