@@ -155,7 +155,8 @@ class FaultLink(Link):
         if skews:
             ev = skews[-1]
             baud = int(ev.params.get("baud", DEFAULT_BAUD)) * (1.0 + float(ev.params["percent"]) / 100.0)
-            due = max(due, self._last_due) + round(len(out) * 10 * 1e9 / baud)
+            start = max(due, self._last_due) if self._queue else due  # back to back while the line is busy
+            due = start + round(len(out) * 10 * 1e9 / baud)
         due = max(due, self._last_due) if self._queue else due
         if delay or skews:
             self._emit("bytes_held", t_ns, {"offset": self._offset - len(data), "length": len(data),

@@ -18,13 +18,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from emulator.cli import main as stemu
-from emulator.recording import Recording
+from emulator.recording import Recording, epoch_unix_ns
 from emulator.scenario import load_scenario
 from firmware_bridge.replay import record_session, verify_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
-SHIPPED = ("hold", "slew", "detumble", "sun-exclusion", "high-rate", "st16-poll")
+SHIPPED = ("hold", "slew", "detumble", "sun-exclusion", "high-rate", "st16-poll", "faults")
 
 
 def _deg(rotation: Rotation) -> float:
@@ -113,17 +113,38 @@ def check_st16_poll(scenario, frames, polled) -> None:
 
 
 def record_live(scenario, path, **kwargs):
-    """``record_session``, retried (up to 3 runs) when the flight computer's start-up was lost.
+    """``record_session`` once: the pty start-up race the old retry covered is fixed in
+    ``firmware_bridge/pty_link.py`` (reconnect flushes only output), so a timeout is a failure."""
+    return record_session(scenario, path, print_links=None, obc_stderr=subprocess.DEVNULL, **kwargs)
 
-    The retry covers one known race outside this feature (a pty's first-connect flush can eat
-    the reference OBC's first tracker command, so lockstep times out on frame 1 or 2); any
-    later timeout still fails the test.
-    """
-    for _ in range(3):
-        summary = record_session(scenario, path, print_links=None, obc_stderr=subprocess.DEVNULL, **kwargs)
-        if not (summary.loop.timed_out and summary.frames <= 2):
-            break
-    return summary
+
+def check_faults(scenario, frames, recording, decoded_t_ns) -> None:
+    events = [(m.t_ns, *m.value) for m in recording.messages("event")]
+    names = [n for _, n, _ in events]
+    by_t = {o.t_ns: (o, t) for o, t in frames}
+    sun = [o for o, _ in frames if 1.2e9 <= o.t_ns < 1.5e9]
+    assert len(sun) == 3 and all(not o.valid and o.reason == "sun_in_fov" for o in sun)
+    burst = [(o, t) for o, t in frames if 0.5e9 <= o.t_ns < 1.0e9]
+    assert len(burst) == 5 and all(o.valid and _error_deg(o, t) < 60 / 3600 for o, t in burst)
+    dropped = [t for t, n, _ in events if n == "frame_dropped"]
+    assert dropped == [1_800_000_000, 1_900_000_000] and not set(dropped) & set(by_t)
+    corrupted = [(t, f) for t, n, f in events if n == "bytes_corrupted"]
+    assert len(corrupted) == 2 and all(f["telemetry"] and len(f["bits"]) == 1 for _, f in corrupted)
+    half_and_latency = round((scenario.tracker.exposure_s / 2 + scenario.tracker.latency_s) * 1e9)
+    corrupted_frames = {t - half_and_latency for t, _ in corrupted}
+    held = [f for _, n, f in events if n == "bytes_held"]
+    assert len(held) == 6 and all(f["telemetry"] for f in held)
+    # before the power cycle the flight computer decoded every pushed frame except the corrupted ones
+    # (delayed and baud-skewed frames arrive late but intact)
+    before = {t for t in by_t if 0 < t < 3.5e9}  # the flight computer subscribes during frame 0
+    assert {t for t in decoded_t_ns if t < 3.5e9} == before - corrupted_frames
+    assert "tracker_power_cycle" in names
+    after = sorted(t for t in decoded_t_ns if t >= 3.5e9)
+    assert after and after[0] <= 4.5e9 and by_t[after[0]][0].valid
+    target = Rotation.from_quat(scenario.timeline[-1].params["target_xyzw"])
+    err = [(t.t_ns, _deg(Rotation.from_quat(t.body_from_icrf_xyzw) * target.inv())) for _, t in frames]
+    assert all(e > 0.29 for t, e in err if t <= 4.0e9)
+    assert err[-1][1] < 0.2
 
 
 CHECKS = {"hold": check_hold, "slew": check_slew, "detumble": check_detumble,
@@ -177,12 +198,15 @@ def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, tmp
     path = tmp_path / f"{name}.mcap"
     poller = None
     links = {k: "pty://" for k in scenario.links}
+    kwargs = {}
+    if name == "faults":
+        kwargs["obc_overrides"] = {"attitude_log": str(tmp_path / "decoded.txt")}
     if name == "st16-poll":
         links = {"tracker": f"mem://{name}-{id(tmp_path)}"}
         poller = _St16Poller(links["tracker"])
         poller.start()
     try:
-        summary = record_live(scenario.with_links(links), path)
+        summary = record_live(scenario.with_links(links), path, **kwargs)
     finally:
         if poller is not None:
             poller.stop.set()
@@ -190,14 +214,20 @@ def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, tmp
     assert summary.loop.timed_out is None
     recording = Recording(path)
     frames = _frames(recording)
-    assert len(frames) == summary.frames >= 0.9 * scenario.duration_s / scenario.tracker.interval_s
+    expected_frames = 0.9 * scenario.duration_s / scenario.tracker.interval_s
+    assert len(frames) + summary.loop.dropped == summary.frames >= expected_frames
     if poller is not None:
         check_st16_poll(scenario, frames, poller.results)
+    elif name == "faults":
+        epoch_us = round(epoch_unix_ns(scenario.epoch_utc) / 1000)
+        rows = (tmp_path / "decoded.txt").read_text().split("\n")
+        decoded = [(int(r.split()[0]) - epoch_us) * 1000 for r in rows if r.strip()]
+        check_faults(scenario, frames, recording, decoded)
     else:
         CHECKS[name](scenario, frames)
     result = verify_recording(recording)
     assert result.ok, "\n".join(result.lines())
-    assert result.frames == len(frames)
+    assert result.frames == len(frames) + summary.loop.dropped
     assert sum(result.bytes_compared.values()) > 0
 
 
