@@ -50,6 +50,11 @@ Catalogues, vol. 1, sect. 1.3)."""
 _ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
 
 
+# Body motion (rad, sensor frame) below which the stray-light maps are reused: glare goes as
+# angle^-3 with the angle floored at 10 deg, so 5e-4 rad changes it by at most 0.9 %.
+LIT_CACHE_RAD = 5e-4
+
+
 @dataclass(frozen=True)
 class SensorModel:
     """Optics photometry and detector of a star tracker (SI units; ``_e`` = electrons).
@@ -256,6 +261,7 @@ class Renderer:
         self._maps: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._noise = np.empty((h, w), np.float32)
         self._dark_e: dict[float, np.ndarray] = {}
+        self._lit_cache: tuple | None = None
         self._dirs: np.ndarray | None = None
 
     # -- background ---------------------------------------------------------------------
@@ -304,6 +310,26 @@ class Renderer:
         mean_adu = cv2.add(mean_e, self.dsnu_map)
         cv2.addWeighted(mean_adu, 1.0 / s.gain_e_per_adu, mean_adu, 0.0, float(s.bias_adu), dst=mean_adu)
         return mean_adu, sigma_adu, np.float32(s.bias_adu + s.full_well_e / s.gain_e_per_adu)
+
+    def _lit_maps(self, bodies: BodyStatus, exposure_s: float):
+        """Stray light and its noise maps, reused while the bodies stay put in the sensor frame.
+
+        The glare field is smooth and changes with the bodies' directions only; when every body
+        has moved by less than ``LIT_CACHE_RAD`` (and the exposure, disc and washout flags are
+        the same) since the maps were built, they are reused: the field then differs by less
+        than 1 % of itself, far below the shot noise it feeds.
+        """
+        key = (exposure_s, bodies.sun.excluded, bodies.earth.in_fov, bodies.moon.in_fov,
+               round(float(bodies.sunlit_fraction), 3))
+        dirs = np.concatenate([bodies.sun.v_sensor, bodies.earth.v_sensor, bodies.moon.v_sensor,
+                               [bodies.earth.radius_rad, bodies.moon.radius_rad]])
+        cached = self._lit_cache
+        if cached is not None and cached[0] == key and np.max(np.abs(cached[1] - dirs)) < LIT_CACHE_RAD:
+            return cached[2], cached[3]
+        light = self._body_light_e_s(bodies)
+        maps = self._noise_maps(exposure_s, light)
+        self._lit_cache = (key, dirs, light, maps)
+        return light, maps
 
     def _pixel_dirs(self) -> np.ndarray:
         if self._dirs is None:
@@ -468,8 +494,11 @@ class Renderer:
         if not np.all(np.isfinite(v)):
             raise ValueError("stars.v_sensor must be finite unit vectors")
         self._exposure = float(t_exp)
-        extra = self._body_light_e_s(bodies) if bodies is not None else None
-        mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp), extra)
+        if bodies is None:
+            extra = None
+            mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp), None)
+        else:
+            extra, (mean_adu, sigma_adu, sat_adu) = self._lit_maps(bodies, float(t_exp))
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
         frame = self._noise  # ADU above the mean background; the mean is added at digitisation
         cv2.randn(frame, 0.0, 1.0)

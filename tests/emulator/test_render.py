@@ -246,3 +246,20 @@ def test_presets_render_detectable_stars(name, rng):
     d = detect(res.image, gain_e_per_adu=r.sensor.gain_e_per_adu)
     for p in xy:
         assert np.min(np.hypot(*(d.xy - p).T)) < 0.3
+
+
+def test_stray_light_follows_the_sun_and_is_reused_only_while_it_stays_put():
+    from scipy.spatial.transform import Rotation
+
+    r = _renderer(**QUIET)
+    cam, st = r.camera, _stars(r.camera, [[500, 500]], [20.0])
+
+    def mean_level(angle_deg: float) -> float:
+        bodies = bright_body_check(Rotation.identity(), cam, _env_at(angle_deg), Exclusion(sun_rad=np.deg2rad(30)))
+        return float(r.render(st, rng=np.random.default_rng(0), bodies=bodies).image.mean())
+
+    far, near, far_again = mean_level(80.0), mean_level(45.0), mean_level(80.0)
+    assert near > far + 5.0            # the glare map was rebuilt when the Sun moved 35 deg closer
+    assert far_again == pytest.approx(far, abs=0.5)
+    tiny = mean_level(80.0 + np.degrees(1e-4))   # within the reuse tolerance: the same maps
+    assert r._lit_cache is not None and tiny == pytest.approx(far, abs=0.5)
