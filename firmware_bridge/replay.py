@@ -14,9 +14,10 @@ sent (``tx``) on each recorded link to a flight computer, with no simulation:
 ``stemu replay verify REC`` (:func:`verify_recording`) re-runs the recorded scenario (same seed)
 in lockstep, with the **recorded inbound bytes** as the flight computer, and compares every
 outbound byte with the recording. A :class:`ReplayLink` stands in for each link: it hands the
-closed loop an inbound chunk when (a) the simulation clock (the spies' clock,
-``spacecraft.t_ns``) has reached the chunk's recorded time and (b) the emulator has written at
-least as many bytes on every link as it had when the chunk arrived in the live run; it checks
+closed loop an inbound chunk when (a) the simulation clock (the closed loop's service time,
+``ClosedLoop.now_ns()``, the clock the live spies stamped with) has reached the chunk's
+recorded time and (b) the emulator has written at least as many bytes on every link as it had
+when the chunk arrived in the live run; it checks
 each outbound byte against the recording and stops the run at the first difference, which is
 reported with its link, byte offset, tracker frame and both wire frames.
 

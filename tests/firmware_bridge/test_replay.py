@@ -27,13 +27,8 @@ DURATION_S = 1.5
 
 
 def record_live(scenario, path):
-    """``record_session``, retried (up to 3 runs) if the OBC's start-up was lost (a pty first-connect
-    race outside this feature: lockstep then times out on frame 1 or 2)."""
-    for _ in range(3):
-        summary = record_session(scenario, path, print_links=None, obc_stderr=subprocess.DEVNULL)
-        if not (summary.loop.timed_out and summary.frames <= 2):
-            break
-    return summary
+    """``record_session`` once (the pty start-up race the old retry covered is fixed in pty_link)."""
+    return record_session(scenario, path, print_links=None, obc_stderr=subprocess.DEVNULL)
 
 
 @pytest.fixture(scope="module")
