@@ -63,7 +63,9 @@ class SessionSummary:
         if self.final_pointing_error_arcsec is not None:
             out.append(f"final pointing error (truth vs target): {self.final_pointing_error_arcsec:.1f} arcsec")
         if self.obc_returncode is not None:
-            out.append(f"reference flight computer exit code {self.obc_returncode}")
+            how = ("stopped by the emulator at the end of the run" if self.obc_returncode == -15
+                   else f"exit code {self.obc_returncode}")
+            out.append(f"reference flight computer: {how}")
         return out
 
 
@@ -291,6 +293,9 @@ def cli_run(args) -> int:
     return 1 if summary.loop.timed_out else 0
 
 
+DEMO_DURATION_S = 40.0  # long enough for the shipped slew to settle (the scenario file is short for tests)
+
+
 def cli_demo(args) -> int:
     """The README's main job: the shipped closed-loop scenario with the reference flight computer.
 
@@ -313,7 +318,7 @@ def cli_demo(args) -> int:
 
     with tempfile.TemporaryDirectory(prefix="stemu-demo-") as tmp:
         log = os.path.join(tmp, "attitudes.txt")
-        summary = run_session(scenario, None, "lockstep", duration_s=getattr(args, "duration", None),
+        summary = run_session(scenario, None, "lockstep", duration_s=getattr(args, "duration", None) or DEMO_DURATION_S,
                               on_frame=on_frame, obc_overrides={"attitude_log": log})
         for line in summary.lines():
             print(line)
