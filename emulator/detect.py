@@ -140,8 +140,10 @@ def _interp_tiles(bg_tiles: np.ndarray, shape: tuple[int, int], x: np.ndarray, y
     ix, wx = _stencil(bg_tiles.shape[1], shape[1], x)
     iy, wy = _stencil(bg_tiles.shape[0], shape[0], y)
     out = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(y)))
-    for a in range(3):
-        for c in range(3):
+    taps_y = 3 if np.any(wy[..., 2]) else 2   # the third tap is used only beyond the outer centres
+    taps_x = 3 if np.any(wx[..., 2]) else 2
+    for a in range(taps_y):
+        for c in range(taps_x):
             out += wy[..., a] * wx[..., c] * bg_tiles[iy[..., a], ix[..., c]]
     return out
 
