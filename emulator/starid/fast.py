@@ -92,6 +92,11 @@ class FastIdentifier:
             tolerance); None: 10x ``pair_tolerance_px``.
         quad_max_brighter: a catalogue star takes part in patterns only with fewer brighter
             stars than this within the pattern size (None: every star).
+        min_fraction: the verifier accepts only matches of at least this share of
+            ``min(observed, predicted)`` stars (0.7: a right attitude explains all the stars but
+            the false and the missing ones, while an attitude a few pixels off, from a pattern
+            with one wrong star, can match the half of the field near its pivot with a tiny
+            chance-match probability).
         verifier_options: further options of the shared verifier.
     """
 
@@ -116,6 +121,7 @@ class FastIdentifier:
         quad_max_separation_deg: float | None = None,
         quad_bin_px: float | None = None,
         quad_max_brighter: int | None = 25,
+        min_fraction: float = 0.7,
         verifier_options: dict | None = None,
     ) -> None:
         if not (np.isfinite(pair_tolerance_px) and 0 < pair_tolerance_px < 100):
@@ -129,7 +135,7 @@ class FastIdentifier:
         self.verifier = Verifier(
             catalog, camera, match_radius_px=match_radius_px,
             max_false_probability=max_false_probability, min_matches=min_matches,
-            centroid_sigma_px=centroid_sigma_px, **(verifier_options or {}),
+            centroid_sigma_px=centroid_sigma_px, **{"min_fraction": min_fraction, **(verifier_options or {})},
         )
         f = camera.focal_length_px
         self._f = f

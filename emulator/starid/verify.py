@@ -7,7 +7,10 @@ Given a hypothesis ``sensor_from_icrf`` (from any identifier), the verifier
    (one to one: a catalogue star keeps its closest observation),
 3. refines the attitude on all matches (a Gauss-Newton step of the Wahba problem,
    :func:`emulator.attitude.refine_small_angle`), drops matches whose residual then exceeds
-   the match radius, and refines once more,
+   the match radius, and refines once more; while the refined attitude brings further
+   observed stars within twice the match radius, they are added and the attitude refitted (a
+   hypothesis fitted to a few clustered stars can be off at the field's far side) as long as
+   more stars then match within the radius,
 4. scores the result with a false-match probability and accepts it below a strict threshold.
 
 The false-match probability is a look-elsewhere-corrected binomial tail. Under a wrong
@@ -23,7 +26,13 @@ lookup compared against), and capped at 1. A second, independent check uses the 
 ``min(n, m)`` (a wrong attitude in a rich region predicts many stars nobody sees). A third
 rejects weak geometry: the covariance's 1-sigma cross-boresight error must not exceed
 ``max_boresight_sigma_px`` (a fraction of a pixel at the focal length, so it scales with the
-camera): right stars in a tight cluster give an attitude too poor to report.
+camera): right stars in a tight cluster give an attitude too poor to report; and the geometry
+alone must not dilute the centroid noise by more than ``max_geometry_factor`` at the boresight. When the
+noise is estimated from the residuals (no ``centroid_sigma_px``), the estimate of a few stars is itself
+uncertain (``2k - 3`` degrees of freedom), so the limit grows with the number of matches as the
+99 % lower chi-square bound of that estimate tightens: ``limit(k) = limit * min(1.3,
+c(5) / c(2k - 3))`` with ``c(d) = sqrt(d / chi2.ppf(0.01, d))`` -- four stars keep the stated
+limit, six or more get 1.3x it.
 
 Catalogue stars near the boresight come from a cube-map sky grid (:mod:`emulator.starid.skygrid`),
 so a verification costs the same whatever the catalogue size.
@@ -36,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.special import bdtrc
+from scipy.stats import chi2
 
 from catalog import StarCatalog
 from emulator.attitude import refine_small_angle, rotation_from_matrix, wahba_matrix
@@ -103,6 +113,11 @@ class Verifier:
             right stars, weak attitude). The default 0.47 px is 20 arcsec on the paper camera.
         max_boresight_sigma_arcsec: the same limit as an angle; when given it replaces
             ``max_boresight_sigma_px``.
+        max_geometry_factor: reject a match whose geometry alone dilutes the centroid noise
+            into a larger boresight error than this factor (``sqrt(M^-1_xx + M^-1_yy)``, the
+            cross-boresight sigma per unit centroid sigma): a few stars bunched at the edge,
+            where a residual-based noise estimate that came out low by chance would let a
+            poor attitude through.
     """
 
     def __init__(
@@ -119,6 +134,7 @@ class Verifier:
         centroid_sigma_px: float | None = None,
         max_boresight_sigma_px: float = 0.47,
         max_boresight_sigma_arcsec: float | None = None,
+        max_geometry_factor: float = 1.2,
     ) -> None:
         for name, value, lo, hi in (
             ("match_radius_px", match_radius_px, 1e-3, 1e3),
@@ -126,6 +142,7 @@ class Verifier:
             ("min_fraction", min_fraction, 0.0, 1.0),
             ("evidence_floor_px", evidence_floor_px, 0.0, 1e3),
             ("max_boresight_sigma_px", max_boresight_sigma_px, 1e-6, 1e6),
+            ("max_geometry_factor", max_geometry_factor, 1e-3, 1e6),
         ):
             if not (np.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
@@ -150,6 +167,14 @@ class Verifier:
         sigma_b = (np.deg2rad(max_boresight_sigma_arcsec / 3600.0) if max_boresight_sigma_arcsec is not None
                    else max_boresight_sigma_px / f)
         self.max_boresight_var = float(sigma_b) ** 2
+        self.max_geometry_var = float(max_geometry_factor) ** 2
+        dof = np.arange(1, 64)
+        conf = np.sqrt(dof / chi2.ppf(0.01, dof))
+        growth = np.minimum(1.3, conf[4] / conf)  # conf[4]: 5 dof, four stars
+        growth[:4] = 1.0
+        #: per number of matches k: the boresight variance limit when sigma is estimated
+        self._var_limit_by_k = np.concatenate([[self.max_boresight_var] * 3,
+                                               self.max_boresight_var * growth[2::2] ** 2])
         self.fov_solid_angle_sr = camera.width * camera.height / f**2
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
         self._cos_half_diag = np.cos(camera.half_diagonal_rad)
@@ -243,6 +268,23 @@ class Verifier:
             matrix, minv = refine_small_angle(matrix, b, r)
         d = b - r @ matrix.T
         res = np.sqrt(np.einsum("ij,ij->i", d, d))
+        for _ in range(2):  # stars the first guess put outside the radius: match again, refit
+            if len(obs) < 3 or len(obs) >= min(len(v_obs), m):
+                break
+            obs2, rows2, _, _ = self._match(matrix, v_obs, self._cos_loose)
+            if len(obs2) <= len(obs):
+                break
+            b2, r2 = v_obs[obs2], self._unit[rows2]
+            matrix2, minv2 = refine_small_angle(matrix, b2, r2)
+            d2 = b2 - r2 @ matrix2.T
+            res2 = np.sqrt(np.einsum("ij,ij->i", d2, d2))
+            good = res2 <= self.match_radius_rad
+            if good.sum() <= len(obs):
+                break
+            obs, rows, b, r = obs2[good], rows2[good], b2[good], r2[good]
+            matrix, minv = refine_small_angle(matrix2, b, r)
+            d = b - r @ matrix.T
+            res = np.sqrt(np.einsum("ij,ij->i", d, d))
         k, n = len(obs), len(v_obs)
         radius = max(float(res.max()), self.evidence_floor_rad)
         prob = false_match_probability(k, n, m, radius, self.fov_solid_angle_sr,
@@ -260,6 +302,10 @@ class Verifier:
             s2 = float(np.dot(res, res) / dof) if dof > 0 else np.inf
             sigma = np.sqrt(max(s2, 1e-6 / self.focal_px**2))
         cov = minv * sigma**2
-        if accept and not cov[0, 0] + cov[1, 1] <= self.max_boresight_var:
+        if self.centroid_sigma_rad is None:
+            limit = float(self._var_limit_by_k[min(k, len(self._var_limit_by_k) - 1)])
+        else:
+            limit = self.max_boresight_var
+        if accept and not (cov[0, 0] + cov[1, 1] <= limit and minv[0, 0] + minv[1, 1] <= self.max_geometry_var):
             return None
         return Verification(rotation_from_matrix(matrix), matrix, obs, rows, res, cov, prob, m)
