@@ -106,9 +106,9 @@ def gauss_newton_step(
     matrix: np.ndarray, v_sensor: np.ndarray, v_icrf: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """:func:`refine_small_angle` plus the squared size of the correction (rad^2)."""
-    p = v_icrf @ matrix.T
-    (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = (v_sensor.T @ p).tolist()  # sum b p^T
-    (b00, b01, b02), (_, b11, b12), (_, _, b22) = (v_sensor.T @ v_sensor).tolist()
+    # sum b p^T and sum b b^T (p = A r) in one product
+    (s00, s01, s02, b00, b01, b02), (s10, s11, s12, _, b11, b12), (s20, s21, s22, _, _, b22) = (
+        v_sensor.T @ np.concatenate((v_icrf @ matrix.T, v_sensor), axis=1)).tolist()
     k = float(len(v_sensor))
     # M = k I - sum b b^T (symmetric) and its inverse by cofactors
     m00, m11, m22, m01, m02, m12 = k - b00, k - b11, k - b22, -b01, -b02, -b12

@@ -112,6 +112,7 @@ class TrackingIdentifier:
         self._inv_f = 1.0 / f
         self._pinhole = not camera.has_distortion
         self._tracked: np.ndarray | None = None
+        self._all = np.arange(256)
         self._floor_rad = 0.5 / f
         self._region_axis: list | None = None
         self._region_rows = np.zeros(0, dtype=np.intp)
@@ -225,21 +226,27 @@ class TrackingIdentifier:
             b = self.camera.unproject(xy)
         dots = b @ vp.T
         best = dots.argmax(axis=1)
-        obs = np.flatnonzero(dots.max(axis=1) > math.cos(gate * self._inv_f))
-        k = len(obs)
-        if k < self.min_matches:
-            return None
-        best = best[obs]
+        inside = dots.max(axis=1) > math.cos(gate * self._inv_f)
+        if inside.all():  # the usual case: every star in its gate, no gathers
+            obs = self._all[:len(b)] if len(b) <= len(self._all) else np.arange(len(b))
+            k = len(b)
+        else:
+            obs = inside.nonzero()[0]
+            k = len(obs)
+            if k < self.min_matches:
+                return None
+            best = best[obs]
+            b = b[obs]
         if len(set(best.tolist())) < k:
             return None  # ambiguous association: let lost-in-space decide
-        b = b[obs]
         r = unit[best]
         a, minv, t2 = gauss_newton_step(a, b, r)
-        if t2 > 1e-12:  # a correction above 1 urad: once more (quadratic convergence)
+        if t2 > 1e-6:  # a correction above 1 mrad: once more (a step leaves an error of order t2 / 2 rad)
             a, minv, _ = gauss_newton_step(a, b, r)
         d = b - r @ a.T
         res = np.sqrt(np.einsum("ij,ij->i", d, d))
-        if res.max() > self._match_rad:
+        worst = float(res.max())
+        if worst > self._match_rad:
             good = res <= self._match_rad
             obs, b, r, best = obs[good], b[good], r[good], best[good]
             k = len(obs)
@@ -248,9 +255,10 @@ class TrackingIdentifier:
             a, minv, _ = gauss_newton_step(a, b, r)
             d = b - r @ a.T
             res = np.sqrt(np.einsum("ij,ij->i", d, d))
+            worst = float(res.max())
         n = len(xy)
         m = max(int(np.count_nonzero(vp[:, 2] > self._cos_half_diag)), k)
-        radius = max(float(res.max()), self._floor_rad)
+        radius = max(worst, self._floor_rad)
         p = min(1.0, m * math.pi * radius * radius / self._omega_sr)
         prob = float(bdtrc(k - 3, n - 2, p)) if k > 2 and n > 2 else 1.0  # P(>= k-2 of n-2)
         if prob > self.max_false_probability or k < 0.5 * min(n, m):
@@ -260,7 +268,9 @@ class TrackingIdentifier:
         else:
             s2 = max(float(np.dot(res, res)) / max(2 * k - 3, 1), 1e-6 * self._inv_f**2)
         q = quaternion_from_matrix(a)
-        cat = self._ids[rows[best]]
+        matches = np.empty((k, 2), dtype=np.int64)
+        matches[:, 0] = obs if index is None else index[obs]
+        matches[:, 1] = self._ids[rows[best]]
         self._tracked = a
-        return Solution(rotation_from_quaternion(q), q, np.column_stack([obs if index is None else index[obs], cat]),
+        return Solution(rotation_from_quaternion(q), q, matches,
                         res, minv * s2, prob, self.name, 1)
