@@ -133,7 +133,8 @@ class Tracker:
         self.settings = settings or TrackerSettings()
         self._lis = make_identifier(self.settings.identifier, catalog, camera, **self.settings.identifier_options)
         self._tracking = (
-            make_identifier("tracking", catalog, camera) if self.settings.use_tracking else None
+            # No fallback inside: the firmware decides when to go lost-in-space (after lost_after misses).
+            make_identifier("tracking", catalog, camera, fallback=False) if self.settings.use_tracking else None
         )
         self._state = _State()
         self._zero_point: float | None = None
@@ -202,6 +203,10 @@ class Tracker:
             prior = Rotation.from_rotvec(-st.rate * dt) * st.last_rotation
             solution = self._tracking.identify(xy, flux, prior=prior)
             strategy = "tracking"
+            if solution is None and st.misses + 1 < cfg.lost_after:
+                # A tracking miss: coast on the prior and try tracking again next frame; the
+                # (expensive) lost-in-space search runs only once the lock is declared lost.
+                return self._fail(t_ns, "no_match", n_det, centroids)
         if solution is None:
             solution = self._lis.identify(xy, flux)
             strategy = "lisa"

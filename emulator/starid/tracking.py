@@ -238,7 +238,17 @@ class TrackingIdentifier:
             best = best[obs]
             b = b[obs]
         if len(set(best.tolist())) < k:
-            return None  # ambiguous association: let lost-in-space decide
+            # Two observations in one star's gate (a faint neighbour, a split blob): each catalogue
+            # star keeps its closest observation; the others are left unmatched.
+            closeness = dots[obs, best]
+            order = np.lexsort((-closeness, best))
+            first = np.ones(len(order), dtype=bool)
+            first[1:] = best[order][1:] != best[order][:-1]
+            keep = np.sort(order[first])
+            obs, b, best = np.asarray(obs)[keep], b[keep], best[keep]
+            k = len(obs)
+            if k < self.min_matches:
+                return None
         r = unit[best]
         a, minv, t2 = gauss_newton_step(a, b, r)
         if t2 > 1e-6:  # a correction above 1 mrad: once more (a step leaves an error of order t2 / 2 rad)

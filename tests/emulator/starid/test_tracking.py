@@ -82,3 +82,19 @@ def test_wrong_prior_never_gives_wrong_attitude(stars, camera, tmp_path_factory)
     scene = make_scene(stars, camera, rng, noise_px=0.5)
     assert no_fb.identify(scene.xy, prior=Rotation.random(random_state=rng)) is None
     assert no_fb.identify(np.full((8, 2), np.nan), prior=scene.sensor_from_icrf) is None
+
+
+def test_a_second_observation_in_one_gate_does_not_break_the_lock(stars, camera):
+    # A faint neighbour (or a split blob) 1.5 px from a tracked star lands in the same gate:
+    # the star keeps its closest observation and tracking carries on.
+    from emulator.starid import make_identifier, make_scene
+
+    tracker = make_identifier("tracking", stars, camera, fallback=False)
+    scene = make_scene(stars, camera, np.random.default_rng(4), noise_px=0.2, n_false=0, n_missing=0)
+    xy = np.vstack([scene.xy, scene.xy[:1] + [1.5, 0.0]])
+    brightness = np.append(scene.brightness, scene.brightness[0] * 0.1)
+    solution = tracker.identify(xy, brightness, prior=scene.sensor_from_icrf)
+    assert solution is not None
+    assert len(xy) - 1 not in set(solution.matches[:, 0].tolist()) or 0 not in set(solution.matches[:, 0].tolist())
+    cos = np.clip(solution.boresight_icrf() @ scene.boresight_icrf(), -1.0, 1.0)
+    assert np.degrees(np.arccos(cos)) * 3600.0 < 5.0     # the boresight is where it should be
