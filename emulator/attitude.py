@@ -35,6 +35,7 @@ __all__ = [
     "rotation_from_matrix",
     "rotation_from_quaternion",
     "solve_wahba",
+    "triad_matrix",
     "wahba_matrix",
     "wahba_matrix_batch",
 ]
@@ -67,6 +68,23 @@ def wahba_matrix(v_sensor: np.ndarray, v_icrf: np.ndarray, weights: np.ndarray |
         u[:, 2] = -u[:, 2]
         a = u @ vt
     return a
+
+
+def _triad_frame(a: list, b: list) -> tuple[list, list, list]:
+    """Orthonormal frame (a, a x b / |a x b|, a x that) of two non-parallel unit vectors."""
+    cx, cy, cz = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+    n = math.sqrt(cx * cx + cy * cy + cz * cz)
+    cx, cy, cz = cx / n, cy / n, cz / n
+    return a, [cx, cy, cz], [a[1] * cz - a[2] * cy, a[2] * cx - a[0] * cz, a[0] * cy - a[1] * cx]
+
+
+def triad_matrix(b1: np.ndarray, b2: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """TRIAD: the sensor_from_icrf that maps unit vector ``r1`` exactly onto ``b1`` and the
+    plane of (r1, r2) onto that of (b1, b2) (no checks; the vectors must not be parallel).
+    A cheap start for :func:`gauss_newton_step`."""
+    fb = _triad_frame(b1.tolist(), b2.tolist())
+    fr = _triad_frame(r1.tolist(), r2.tolist())
+    return np.array(fb).T @ np.array(fr)
 
 
 def wahba_matrix_batch(v_sensor: np.ndarray, v_icrf: np.ndarray) -> np.ndarray:

@@ -10,7 +10,8 @@ brightest stars, Mortari's k-vector and pyramid, astrometry.net's verification b
    separations, quantised; the focal length is known). Hits are checked exactly: the
    catalogue pattern's separations must agree with the observed ones within
    ``pair_tolerance_px`` under one of the 24 vertex correspondences. Each surviving
-   correspondence gives an attitude (batched SVD on four stars), which must reproduce the four
+   correspondence gives an attitude (TRIAD on the longest side, one Gauss-Newton step on the four
+   stars), which must reproduce the four
    stars, and then passes to the shared verifier (:mod:`emulator.starid.verify`).
 2. Frames the hash does not solve (few stars, or false stars among the brightest): the pair
    k-vector search of observed triangles (:mod:`catalog.patterns.pairs`): the two shortest
@@ -34,7 +35,7 @@ import numpy as np
 from catalog import StarCatalog
 from catalog.patterns.pairs import load_pair_database
 from catalog.patterns.quads import QUAD_EDGES, load_quad_database
-from emulator.attitude import wahba_matrix
+from emulator.attitude import gauss_newton_step, triad_matrix, wahba_matrix
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
 from emulator.starid.verify import Verification, Verifier
@@ -292,9 +293,13 @@ class FastIdentifier:
                 ok = ok[np.lexsort((bmis[ok], which[ok]))]           # brightest pattern, best fit first
             rows = cand[ok[:, None], _PERMS[best[ok]]]                # catalogue row of obs vertex a
             obs = self._quads[batch[which[ok]]]                       # (H, 4) observed indices
+            far = QUAD_EDGES[np.argmax(e[which[ok]], axis=1)].tolist()  # each pattern's longest side
             for h in range(len(ok)):
                 tried += 1
-                a = wahba_matrix(vt[obs[h]], self._unit[rows[h]])
+                b4, r4 = vt[obs[h]], self._unit[rows[h]]
+                # TRIAD on the pattern's longest side, then one Gauss-Newton step on all four
+                p, q = far[h]
+                a, _, _ = gauss_newton_step(triad_matrix(b4[p], b4[q], r4[p], r4[q]), b4, r4)
                 ver = self.verifier.verify(a, v, n_hypotheses=hypotheses)
                 if ver is not None:
                     return ver, tried

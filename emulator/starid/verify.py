@@ -8,7 +8,8 @@ Given a hypothesis ``sensor_from_icrf`` (from any identifier), the verifier
 3. refines the attitude on all matches (a Gauss-Newton step of the Wahba problem,
    :func:`emulator.attitude.refine_small_angle`), drops matches whose residual then exceeds
    the match radius, and refines once more; while the refined attitude brings further
-   observed stars within twice the match radius, they are added and the attitude refitted (a
+   observed stars within twice the match radius (of those the hypothesis put within four
+   times it), they are added and the attitude refitted (a
    hypothesis fitted to a few clustered stars can be off at the field's far side) as long as
    more stars then match within the radius,
 4. scores the result with a false-match probability and accepts it below a strict threshold.
@@ -48,7 +49,7 @@ from scipy.special import bdtrc
 from scipy.stats import chi2
 
 from catalog import StarCatalog
-from emulator.attitude import refine_small_angle, rotation_from_matrix, wahba_matrix
+from emulator.attitude import gauss_newton_step, refine_small_angle, rotation_from_matrix, wahba_matrix
 from emulator.camera import Camera
 from emulator.starid.skygrid import SkyGrid
 
@@ -180,6 +181,7 @@ class Verifier:
         self._cos_half_diag = np.cos(camera.half_diagonal_rad)
         self._cos_match = np.cos(self.match_radius_rad)
         self._cos_loose = np.cos(2.0 * self.match_radius_rad)
+        self._cos_near = np.cos(4.0 * self.match_radius_rad)
         self._lim = np.array([camera.cx + 0.5, camera.cy + 0.5,
                               camera.width - 0.5 - camera.cx, camera.height - 0.5 - camera.cy]) / f
         self._grid: SkyGrid | None = None
@@ -206,24 +208,29 @@ class Verifier:
         return rows[on], v[on]
 
     def _match(self, matrix: np.ndarray, v_obs: np.ndarray, cos_limit: float):
+        """(observed indices, catalogue rows) matched within ``cos_limit``, one to one; the
+        number of the other observations within ``_cos_near`` of a predicted star; and the
+        number of predicted stars."""
         rows, v_pred = self.predict(matrix)
         if len(rows) == 0:
-            return rows, rows, np.zeros(0), 0
+            return rows, rows, 0, 0
         dots = v_obs @ v_pred.T
         best = np.argmax(dots, axis=1)
         bd = np.take_along_axis(dots, best[:, None], axis=1)[:, 0]
-        obs = np.flatnonzero(bd > cos_limit)
+        inside = bd > cos_limit
+        obs = np.flatnonzero(inside)
+        near = int(np.count_nonzero(bd > self._cos_near)) - len(obs)
         if len(obs) == 0:
-            return obs, obs, np.zeros(0), len(rows)
+            return obs, obs, near, len(rows)
         best = best[obs]
-        bd = bd[obs]
         if len(np.unique(best)) < len(best):  # one to one: each star keeps its closest observation
+            bd = bd[obs]
             order = np.lexsort((-bd, best))
             first = np.ones(len(order), dtype=bool)
             first[1:] = best[order][1:] != best[order][:-1]
             keep = np.sort(order[first])
-            obs, best, bd = obs[keep], best[keep], bd[keep]
-        return obs, rows[best], bd, len(rows)
+            obs, best = obs[keep], best[keep]
+        return obs, rows[best], near, len(rows)
 
     def _fit(self, v_obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
         return wahba_matrix(v_obs, self._unit[rows])
@@ -245,15 +252,15 @@ class Verifier:
         refined again)."""
         need = self.min_matches if accept else 2
         matrix = np.asarray(matrix, dtype=float)
-        obs, rows, _, m = self._match(matrix, v_obs, self._cos_loose)
-        if len(obs) < need:
-            return None
+        obs, rows, near, m = self._match(matrix, v_obs, self._cos_loose)
+        if len(obs) < need or (accept and len(obs) + near < self.min_fraction * min(len(v_obs), m)):
+            return None  # too few stars even before the fit (it only removes matches, or adds near ones)
         b = v_obs[obs]
         r = self._unit[rows]
         if len(obs) < 3:
-            matrix = wahba_matrix(b, r)
+            matrix, t2 = wahba_matrix(b, r), np.inf
         else:
-            matrix, _ = refine_small_angle(matrix, b, r)
+            matrix, minv, t2 = gauss_newton_step(matrix, b, r)
         d = b - r @ matrix.T
         res = np.sqrt(np.einsum("ij,ij->i", d, d))  # chord = angle here
         good = res <= self.match_radius_rad
@@ -261,17 +268,19 @@ class Verifier:
             obs, rows, b, r = obs[good], rows[good], b[good], r[good]
             if len(obs) < need:
                 return None
+            t2 = np.inf
         if len(obs) < 3:
             matrix = wahba_matrix(b, r)
             minv = np.full((3, 3), np.inf)
-        else:
+        elif t2 > 1e-6:  # same stars and a correction below 1 mrad: the step is converged
             matrix, minv = refine_small_angle(matrix, b, r)
-        d = b - r @ matrix.T
-        res = np.sqrt(np.einsum("ij,ij->i", d, d))
+        if t2 > 1e-6 or len(obs) < 3:
+            d = b - r @ matrix.T
+            res = np.sqrt(np.einsum("ij,ij->i", d, d))
         for _ in range(2):  # stars the first guess put outside the radius: match again, refit
-            if len(obs) < 3 or len(obs) >= min(len(v_obs), m):
+            if near == 0 or len(obs) < 3 or len(obs) >= min(len(v_obs), m):
                 break
-            obs2, rows2, _, _ = self._match(matrix, v_obs, self._cos_loose)
+            obs2, rows2, near, _ = self._match(matrix, v_obs, self._cos_loose)
             if len(obs2) <= len(obs):
                 break
             b2, r2 = v_obs[obs2], self._unit[rows2]

@@ -67,3 +67,21 @@ def test_bad_input_raises(b, r):
 def test_bad_sigma_raises():
     with pytest.raises(ValueError, match="sigma_rad"):
         solve_wahba(np.eye(3), np.eye(3), -1.0)
+
+
+def test_triad_maps_the_first_vector_exactly():
+    from emulator.attitude import triad_matrix
+
+    rng = np.random.default_rng(11)
+    truth = Rotation.random(random_state=rng)
+    b = _field(rng, 2)
+    r = truth.inv().apply(b)
+    assert np.allclose(triad_matrix(b[0], b[1], r[0], r[1]), truth.as_matrix(), atol=1e-14)
+    noisy = b + rng.normal(0.0, 1e-4, b.shape)
+    noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
+    a = triad_matrix(noisy[0], noisy[1], r[0], r[1])
+    assert np.allclose(a @ a.T, np.eye(3), atol=1e-14) and np.linalg.det(a) > 0
+    assert np.allclose(a @ r[0], noisy[0], atol=1e-14)
+    # the second vector lies in the plane of (b1, b2) on b2's side
+    n = np.cross(noisy[0], noisy[1])
+    assert abs(n @ (a @ r[1])) < 1e-12 and np.cross(noisy[0], a @ r[1]) @ n > 0

@@ -69,3 +69,60 @@ def test_wrong_attitudes_rejected(stars, camera):
         scene = make_scene(stars, camera, rng, noise_px=0.5)
         wrong = Rotation.random(random_state=rng).as_matrix()
         assert ver.verify(wrong, camera.unproject(scene.xy), n_hypotheses=1e4) is None
+
+
+def test_far_stars_recovered_after_the_refit(stars, camera):
+    """A hypothesis off by a rotation about its brightest star puts the farthest stars beyond
+    twice the match radius; the refit on the others brings them back and they are matched."""
+    rng = np.random.default_rng(21)
+    while True:
+        scene = make_scene(stars, camera, rng, noise_px=0.2)
+        if len(scene.xy) >= 12:
+            break
+    v = camera.unproject(scene.xy)
+    dist = np.linalg.norm(scene.xy - scene.xy[0], axis=1)
+    theta = 5.0 / dist.max()  # the farthest star moves 5 px, outside the 4 px first match
+    off = Rotation.from_rotvec(theta * v[0]) * scene.sensor_from_icrf
+    far = dist * theta > 4.5
+    assert far.any()
+    out = Verifier(stars, camera).verify(off.as_matrix(), v)
+    assert out is not None
+    assert set(np.flatnonzero(far)) <= set(out.obs.tolist())
+    assert np.all(scene.ids[out.obs] == stars.ids[out.rows])
+    assert len(out.obs) == len(v)
+
+
+def test_weak_geometry_rejected_whatever_the_noise_estimate():
+    """Four stars bunched in a corner: right stars, but the geometry alone dilutes the noise
+    far beyond ``max_geometry_factor`` at the boresight."""
+    from catalog import StarCatalog
+
+    cam = Camera.preset("paper")
+    truth = Rotation.from_rotvec([0.3, -0.2, 0.1])
+    xy = np.array([[950.0, 950.0], [980.0, 960.0], [960.0, 990.0], [990.0, 995.0]])
+    v = cam.unproject(xy)
+    cat = StarCatalog(np.arange(4, dtype=np.int64), truth.inv().apply(v), np.full(4, 4.0), 2000.0, "corner")
+    rng = np.random.default_rng(0)
+    noisy = cam.unproject(xy + rng.normal(0.0, 0.05, xy.shape))
+    loose = Verifier(cat, cam, max_boresight_sigma_px=1e6, max_geometry_factor=1e6)
+    out = loose.verify(truth.as_matrix(), noisy)
+    assert out is not None and len(out.obs) == 4
+    assert np.sqrt(out.covariance_rad2[0, 0] + out.covariance_rad2[1, 1]) < 0.47 / cam.focal_length_px * 1e3
+    assert Verifier(cat, cam, max_boresight_sigma_px=1e6).verify(truth.as_matrix(), noisy) is None
+    with pytest.raises(ValueError, match="max_geometry_factor"):
+        Verifier(cat, cam, max_geometry_factor=0.0)
+
+
+def test_fast_requires_most_stars_explained(stars, camera, fast):
+    """Half the observed stars replaced by false ones at the true attitude: a right attitude
+    must explain most stars (``min_fraction`` 0.7 in ``fast``), the plain verifier takes half."""
+    rng = np.random.default_rng(5)
+    while True:
+        scene = make_scene(stars, camera, rng, noise_px=0.2)
+        if len(scene.xy) >= 16:
+            break
+    xy = scene.xy.copy()
+    xy[1::2] = rng.uniform(0, 1023, (len(xy[1::2]), 2))
+    v = camera.unproject(xy)
+    assert fast.verifier.verify(scene.sensor_from_icrf.as_matrix(), v) is None
+    assert Verifier(stars, camera).verify(scene.sensor_from_icrf.as_matrix(), v) is not None
