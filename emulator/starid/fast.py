@@ -86,7 +86,8 @@ class FastIdentifier:
         quads: use the four-star pattern hash (False: the pair search only).
         quad_stars: patterns are formed from this many brightest observed stars (4..12).
         quad_first: patterns looked up one at a time before the rest are looked up in batches
-            of 4, 16 and all the rest.
+            of 4, 8, 16, 32, 64 and all the rest (doubling batches bound the work of frames
+            whose brightest stars include false ones).
         quad_max_separation_deg: largest separation inside a pattern; None: 5/6 of the
             detector's shorter side's field of view.
         quad_bin_px: quantisation step of the pattern keys (px at the focal length; > 2x the
@@ -110,7 +111,7 @@ class FastIdentifier:
         *,
         pair_tolerance_px: float = 2.5,
         max_stars: int = 12,
-        max_triangles: int = 60,
+        max_triangles: int = 30,
         max_false_probability: float = 1e-5,
         match_radius_px: float = 2.0,
         min_matches: int = 4,
@@ -161,7 +162,7 @@ class FastIdentifier:
         self.quad_db = None
         self.quad_stars = int(quad_stars)
         self.quad_first = int(quad_first)
-        self._quad_batches = (1,) * self.quad_first + (4, 16, 1 << 30)
+        self._quad_batches = (1,) * self.quad_first + (4, 8, 16, 32, 64, 1 << 30)
         if quads and self._n >= 4:
             if quad_max_separation_deg is None:
                 side = min(camera.width, camera.height) / 2.0
