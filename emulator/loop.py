@@ -123,6 +123,8 @@ class Simulation:
                 detect_options={"gain_e_per_adu": self.sensor_model.gain_e_per_adu},
             ),
         )
+        self.tracker.warm_up()
+        self.renderer.prepare(tcfg.exposure_s)
         self.interval_ns = nanoseconds(tcfg.interval_s)
         self.exposure_s = tcfg.exposure_s
         self.frame_index = 0

@@ -311,6 +311,12 @@ class Renderer:
         cv2.addWeighted(mean_adu, 1.0 / s.gain_e_per_adu, mean_adu, 0.0, float(s.bias_adu), dst=mean_adu)
         return mean_adu, sigma_adu, np.float32(s.bias_adu + s.full_well_e / s.gain_e_per_adu)
 
+    def prepare(self, exposure_s: float) -> None:
+        """Build the per-exposure dark and noise maps now (they are cached), so the first frame of
+        a real-time run costs what every other frame costs."""
+        self._noise_maps(float(exposure_s), None)
+        self._dark_e = {float(exposure_s): self.background_e(float(exposure_s), 0.0).astype(np.float32)}
+
     def _lit_maps(self, bodies: BodyStatus, exposure_s: float):
         """Stray light and its noise maps, reused while the bodies stay put in the sensor frame.
 

@@ -140,6 +140,14 @@ class Tracker:
         self._zero_point: float | None = None
         self._velocity: np.ndarray | None = None
 
+    def warm_up(self) -> None:
+        """Build the identifiers' lazy tables now (one solve of a synthetic frame), so the first
+        real frame of a real-time run costs what every other frame costs."""
+        from emulator.starid import make_scene
+
+        scene = make_scene(self.catalog, self.camera, np.random.default_rng(0), noise_px=0.1, n_false=0, n_missing=0)
+        self._lis.identify(scene.xy, scene.brightness)
+
     # -- mode commands -------------------------------------------------------------------
     @property
     def mode(self) -> str:
