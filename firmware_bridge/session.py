@@ -32,6 +32,7 @@ from .link import Link
 from .pacing import LockstepPacer, RealTimePacer
 from .registry import open_link
 from .spy_link import ByteListener, SpyLink
+from .status import LiveStatus
 from .timeline import fault_links, obc_schedule
 
 __all__ = ["SessionSummary", "cli_demo", "cli_devices", "cli_run", "run_session"]
@@ -278,16 +279,22 @@ def cli_run(args) -> int:
     pacing = args.pacing or ("lockstep" if (args.obc or scenario.flight_computer.kind) == "reference"
                              else "realtime")
     record = getattr(args, "record", None)
-    if record:
-        from .replay import record_session
+    status = LiveStatus(args.duration or scenario.duration_s, pacing)
+    try:
+        if record:
+            from .replay import record_session
 
-        summary = record_session(scenario, record, images=bool(getattr(args, "images", False)), pacing=pacing,
-                                 links=_parse_links(args.link), duration_s=args.duration, obc=args.obc)
-        print(f"recorded to {record}" + (" (with images)" if getattr(args, "images", False) else ""))
-    else:
-        if getattr(args, "images", False):
-            log.warning("--images has no effect without --record FILE.mcap")
-        summary = run_session(scenario, _parse_links(args.link), pacing, duration_s=args.duration, obc=args.obc)
+            summary = record_session(scenario, record, images=bool(getattr(args, "images", False)), pacing=pacing,
+                                     links=_parse_links(args.link), duration_s=args.duration, obc=args.obc,
+                                     on_frame=status)
+            print(f"recorded to {record}" + (" (with images)" if getattr(args, "images", False) else ""))
+        else:
+            if getattr(args, "images", False):
+                log.warning("--images has no effect without --record FILE.mcap")
+            summary = run_session(scenario, _parse_links(args.link), pacing, duration_s=args.duration, obc=args.obc,
+                                  on_frame=status)
+    finally:
+        status.close()
     for line in summary.lines():
         print(line)
     return 1 if summary.loop.timed_out else 0
