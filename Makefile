@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(VENV)/bin/stemu demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q -p no:cacheprovider --cov=protocol --cov-report=term-missing:skip-covered
+	$(PY) -m pytest -q -p no:cacheprovider --cov=protocol --cov-report=term-missing:skip-covered --cov-fail-under=100
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
