@@ -74,7 +74,9 @@ def main() -> None:
         ts, cs = np.array(ts) * 1e3, np.array(cs) * 1e3
         times[name] = cs
         print(f"fast  {name:20s} correct {100 * ok / args.frames:6.2f} %  false+ {fp}  none {args.frames - ok - fp}"
-              f" (<4 stars: {few})  wall median {np.median(ts):.3f} p99 {np.percentile(ts, 99):.3f} ms"
+              f" (<4 stars: {few}; correct of the others"
+              f" {100 * ok / max(args.frames - few, 1):6.2f} %)"
+              f"  wall median {np.median(ts):.3f} p99 {np.percentile(ts, 99):.3f} ms"
               f"  cpu median {np.median(cs):.3f} p99 {np.percentile(cs, 99):.3f} max {cs.max():.2f} ms")
     print(f"attitude error / bound (RMS ratio, 'none' cell): cross-boresight "
           f"{np.sqrt(np.mean(ratios_xb)):.3f}  roll {np.sqrt(np.mean(ratios_roll)):.3f}")
