@@ -215,15 +215,14 @@ class Verifier:
         if len(rows) == 0:
             return rows, rows, 0, 0
         dots = v_obs @ v_pred.T
-        best = np.argmax(dots, axis=1)
-        bd = np.take_along_axis(dots, best[:, None], axis=1)[:, 0]
-        inside = bd > cos_limit
-        obs = np.flatnonzero(inside)
+        best = dots.argmax(axis=1)
+        bd = dots.max(axis=1)
+        obs = (bd > cos_limit).nonzero()[0]
         near = int(np.count_nonzero(bd > self._cos_near)) - len(obs)
         if len(obs) == 0:
             return obs, obs, near, len(rows)
         best = best[obs]
-        if len(np.unique(best)) < len(best):  # one to one: each star keeps its closest observation
+        if len(set(best.tolist())) < len(best):  # one to one: each star keeps its closest observation
             bd = bd[obs]
             order = np.lexsort((-bd, best))
             first = np.ones(len(order), dtype=bool)
