@@ -1,40 +1,10 @@
 """``tracking``: keeps lock through a 1 deg/s slew at 10 Hz, falls back, rejects bad priors."""
 
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
+from starid_helpers import boresight_error_arcsec, shared_cache
 
-import catalog
-from emulator.camera import Camera
 from emulator.starid import make_identifier, make_scene
-
-
-@pytest.fixture(scope="session")
-def stars():
-    return catalog.load(mag_limit=6.0, epoch=2026.0)
-
-
-@pytest.fixture(scope="session")
-def camera():
-    return Camera.preset("paper")
-
-
-@pytest.fixture(scope="session")
-def fast(stars, camera, tmp_path_factory):
-    from emulator.starid import make_identifier
-    return make_identifier("fast", stars, camera, cache=shared_cache(tmp_path_factory))
-
-
-def shared_cache(tmp_path_factory):
-    """One database cache for the whole session (the pattern hash takes seconds to build)."""
-    path = tmp_path_factory.getbasetemp() / "starid-cache"
-    path.mkdir(exist_ok=True)
-    return path
-
-
-def boresight_error_arcsec(solution, scene):
-    c = np.clip(solution.boresight_icrf() @ scene.boresight_icrf(), -1.0, 1.0)
-    return float(np.degrees(np.arccos(c)) * 3600.0)
 
 
 def test_slew_keeps_lock(stars, camera, tmp_path_factory):
