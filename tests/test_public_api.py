@@ -30,7 +30,8 @@ def test_all_is_exact(name):
     assert not missing, f"{name}.__all__ names that do not exist: {missing}"
     public = {
         n for n, v in vars(mod).items()
-        if not n.startswith(("_", "@")) and not (hasattr(v, "__spec__") and getattr(v, "__name__", "").startswith(name + "."))
+        if not n.startswith(("_", "@"))
+        and not (hasattr(v, "__spec__") and getattr(v, "__name__", "").startswith(name + "."))
         and getattr(v, "__module__", name).startswith(name.split(".")[0])
     }
     unlisted = sorted(public - set(mod.__all__) - {"annotations"})
