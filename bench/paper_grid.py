@@ -322,7 +322,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--quick", action="store_true", help="100 frames per cell")
     p.add_argument("--identifiers", default=",".join(VARIANTS), help=f"comma list of {list(VARIANTS)}")
     p.add_argument("--no-cedar", action="store_true", help="skip cedar-solve")
-    p.add_argument("--output", default=str(ROOT / "BENCHMARKS_paper_grid.md"))
+    p.add_argument("--output", default=str(ROOT / "bench" / "out" / "paper_grid.md"),
+                   help="markdown report (its tables are copied into BENCHMARKS.md by hand)")
     p.add_argument("--from-json", help="re-render the markdown and plots of a saved paper_grid.json")
     p.add_argument("--notes", help="a markdown file appended to the report (observations of the run)")
     args = p.parse_args(argv)
