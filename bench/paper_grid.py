@@ -15,7 +15,7 @@ main-star column (LPT identifiers) is the share of frames whose star nearest the
 its true catalogue id. Times are wall time per ``identify`` call (median, mean, p99, max).
 
 Usage: ``python bench/paper_grid.py [--frames N | --quick] [--identifiers a,b] [--no-cedar]``.
-Writes BENCHMARKS_paper_grid.md, bench/out/paper_grid.json and bench/out/paper_grid_*.png.
+Writes bench/out/paper_grid.md, bench/out/paper_grid.json and bench/out/paper_grid_*.png.
 """
 
 from __future__ import annotations
