@@ -56,7 +56,7 @@ import numpy as np
 
 from emulator.campaign_run import MetricSettings, RunResult, RunSpec, run_one
 from emulator.errors import EmulatorError
-from emulator.scenario import Scenario, ScenarioError, scenario_from_dict
+from emulator.scenario import Scenario, ScenarioError, read_toml, scenario_from_dict
 
 __all__ = [
     "Campaign",
@@ -351,15 +351,7 @@ _DISP_KEYS = {"parameter", "distribution", "apply", "mean", "std", "low", "high"
 def load_campaign(path: str | Path) -> Campaign:
     """Read a campaign file; the base scenario path is relative to the campaign file."""
     path = Path(path)
-    try:
-        with path.open("rb") as fobj:
-            data = tomllib.load(fobj)
-    except FileNotFoundError:
-        raise CampaignError(f"{path}: no such campaign file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(f"{path}: not valid TOML: {exc}") from exc
-    data.setdefault("name", path.stem)
-    return campaign_from_dict(data, source=str(path), base_dir=path.parent)
+    return campaign_from_dict(read_toml(path, CampaignError, "campaign"), source=str(path), base_dir=path.parent)
 
 
 def _resolve_scenario(name: str, base_dir: Path) -> Path:

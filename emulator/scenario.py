@@ -38,6 +38,7 @@ __all__ = [
     "TimelineEvent",
     "TrackerConfig",
     "load_scenario",
+    "read_toml",
     "scenario_from_dict",
 ]
 
@@ -243,18 +244,24 @@ _SECTIONS = {
 }
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file."""
-    path = Path(path)
+def read_toml(path: Path, error: type[Exception], what: str) -> dict:
+    """A TOML file as a dict (its ``name`` defaulting to the file stem); ``error`` names the file
+    and says whether it is missing or not valid TOML."""
     try:
         with path.open("rb") as fobj:
             data = tomllib.load(fobj)
     except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
+        raise error(f"{path}: no such {what} file") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from exc
+        raise error(f"{path}: not valid TOML: {exc}") from exc
     data.setdefault("name", path.stem)
-    return scenario_from_dict(data, source=str(path))
+    return data
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file."""
+    path = Path(path)
+    return scenario_from_dict(read_toml(path, ScenarioError, "scenario"), source=str(path))
 
 
 def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
