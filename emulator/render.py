@@ -19,7 +19,8 @@ one Gaussian per pixel with the exact mean and variance (``read^2 + mean electro
 in the first two moments, and accurate as a distribution whenever the read noise or the
 background dominates (as in every preset: read noise >= 4 e-). The Gaussian field comes from
 OpenCV's ``randn`` seeded from ``rng`` for every frame (4x faster than NumPy's), so every frame's
-noise is fresh and the run is still fully determined by the generator.
+noise is fresh and the run is still fully determined by the generator; the next frame's field is
+drawn ahead on a worker thread (``emulator.noise``), with bit-identical results.
 
 Speed (``bench/sensor.py``): the star stamps of a frame are computed as one batch (common window
 size, one Poisson draw, one scatter-add), and the frame is held as ADU above the mean background
@@ -36,6 +37,7 @@ from scipy.spatial.transform import Rotation
 from scipy.special import erf
 
 from emulator.camera import Camera
+from emulator.noise import SEED_BOUND, NoiseField, peek_seed
 from emulator.sky import BodyStatus, StarsInView
 
 __all__ = ["RenderResult", "Renderer", "SENSOR_PRESETS", "SensorModel", "StarTruth", "pixel_psf"]
@@ -259,7 +261,8 @@ class Renderer:
         self.dead_pixels = fp.choice(n, size=int(round(sensor.dead_pixel_fraction * n)), replace=False)
         self.prnu_map.reshape(-1)[self.dead_pixels] = 0.0
         self._maps: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        self._noise = np.empty((h, w), np.float32)
+        self._field = NoiseField((h, w))
+        self._ceiling: tuple[np.ndarray, np.ndarray] | None = None
         self._dark_e: dict[float, np.ndarray] = {}
         self._lit_cache: tuple | None = None
         self._dirs: np.ndarray | None = None
@@ -372,6 +375,12 @@ class Renderer:
         if bodies.sun.excluded:
             light += np.float32(4.0 * s.full_well_e / min(self._exposure, 1.0))
         return light
+
+    def _full_well_ceiling(self, mean_adu: np.ndarray, sat_adu: np.float32) -> np.ndarray:
+        """``sat_adu - mean_adu``, the most a lit pixel's noise may add (cached with its maps)."""
+        if self._ceiling is None or self._ceiling[0] is not mean_adu:
+            self._ceiling = (mean_adu, cv2.subtract(np.full_like(mean_adu, sat_adu), mean_adu))
+        return self._ceiling[1]
 
     # -- stars ----------------------------------------------------------------------------
 
@@ -505,18 +514,17 @@ class Renderer:
             mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp), None)
         else:
             extra, (mean_adu, sigma_adu, sat_adu) = self._lit_maps(bodies, float(t_exp))
-        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-        frame = self._noise  # ADU above the mean background; the mean is added at digitisation
-        cv2.randn(frame, 0.0, 1.0)
-        np.multiply(frame, sigma_adu, out=frame)
-        if extra is not None:
-            np.minimum(frame, sat_adu - mean_adu, out=frame)
+        ceiling = self._full_well_ceiling(mean_adu, sat_adu) if extra is not None else None
+        # ADU above the mean background (the mean is added at digitisation); drawn ahead on a
+        # worker thread when the previous frame could foresee this one's seed (emulator.noise)
+        frame = self._field.take(int(rng.integers(0, SEED_BOUND)), sigma_adu, ceiling)
         truth_xy, electrons = self._add_stars(frame, stars, rate, float(t_exp), rng, mean_adu, sat_adu)
         cr_xy = (self._add_cosmic_rays(frame, float(t_exp), rng, mean_adu, sat_adu) if cosmic_rays
                  else np.zeros((0, 2)))
         # ADC: mean + signal, rounded to the nearest code and saturated at 0 in one OpenCV pass
         image = cv2.add(frame, mean_adu, dtype=cv2.CV_16U)
         cv2.min(image, self.sensor.adc_max, dst=image)
+        self._field.prefetch(peek_seed(rng), sigma_adu, ceiling)  # the next frame's, if it asks alike
         truth = StarTruth(np.asarray(stars.ids), truth_xy, electrons, np.asarray(stars.mag, float))
         washed = bool(bodies is not None and bodies.sun.excluded)
         return RenderResult(image, truth, float(t_exp), cr_xy, washed)

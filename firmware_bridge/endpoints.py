@@ -145,7 +145,7 @@ class EmulatedWheel:
         if self.silent:
             return []
         before = self.device.stats
-        replies = self.device.receive(data, t_ns, self.telemetry(t_ns))
+        replies = self.device.receive(data, t_ns, lambda: self.telemetry(t_ns))  # read only if asked
         after = self.device.stats
         command = self.device.command
         if command is not self._command:

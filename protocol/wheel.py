@@ -171,10 +171,13 @@ def encode_read(file: int, name: str = "rw4-12", *, address: int | None = None) 
 
 
 def encode_write_mode(mode: str, value: float = 0.0, name: str = "rw4-12", *,
-                      address: int | None = None) -> bytes:
-    """WRITE FILE / APP-COMMAND (code 0x08) to file 0: ``[00][mode][f32 value]``."""
+                      address: int | None = None, poll: bool | None = None) -> bytes:
+    """WRITE FILE / APP-COMMAND (code 0x08) to file 0: ``[00][mode][f32 value]``.
+
+    ``poll=False`` asks for no reply (the wheel executes it silently, as C2A's cyclic commands
+    do); ``None`` is the profile's usual choice (a reply on serial, none on I2C)."""
     p = profile(name)
-    return _encode(p, NspCode.WRITE_FILE, struct.pack("<BBf", 0, p.mode_code(mode), value), address, None)
+    return _encode(p, NspCode.WRITE_FILE, struct.pack("<BBf", 0, p.mode_code(mode), value), address, poll)
 
 
 def encode_write_param(param: int, value: float, name: str = "classic", *,

@@ -1,7 +1,8 @@
 """A Sinclair / Rocket Lab reaction wheel as a pure state machine (``nsp-wheels.md`` §11).
 
 ``receive(bytes, t_ns, telemetry) -> [wire frames]``: the physics side passes the current
-:class:`~protocol.wheel.WheelTelemetry`; :attr:`WheelDevice.command` is the commanded
+:class:`~protocol.wheel.WheelTelemetry` (or a function returning it, called only when a command
+reads telemetry); :attr:`WheelDevice.command` is the commanded
 mode/setpoint (SI) for the physics. Invalid setpoints (NaN, inf, beyond the profile limits,
 modes not driven by this emulator) are NACKed and leave the command unchanged.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from . import nsp
@@ -83,15 +85,25 @@ class WheelDevice:
         return WheelStats(bad_escape=s.bad_escape, oversized=s.oversized, garbage_bytes=s.garbage_bytes,
                           **self._counts)
 
-    def receive(self, data: bytes, t_ns: int, telemetry: WheelTelemetry) -> list[bytes]:
-        """Feed raw wire bytes; return the reply frames (wire bytes)."""
+    def receive(self, data: bytes, t_ns: int,
+                telemetry: WheelTelemetry | Callable[[], WheelTelemetry]) -> list[bytes]:
+        """Feed raw wire bytes; return the reply frames (wire bytes).
+
+        ``telemetry`` may be a function: it is then called (once) only if a command reads it."""
         out: list[bytes] = []
+        cache: list[WheelTelemetry] = []
+
+        def current() -> WheelTelemetry:
+            if not cache:
+                cache.append(telemetry() if callable(telemetry) else telemetry)
+            return cache[0]
+
         for frame in self._slip.feed(data):
             cmd = self._decode(frame)
             if cmd is None:
                 continue
             self._counts["frames_ok"] += 1
-            reply = self._handle(cmd, telemetry)
+            reply = self._handle(cmd, current)
             if reply is not None and cmd.poll:
                 self._counts["replies"] += 1
                 out.append(nsp.encode_i2c_reply(reply) if self.profile.i2c else reply.encode())
@@ -135,7 +147,7 @@ class WheelDevice:
         self._counts["nacks"] += 1
         return reply_to(cmd, self.address, cmd.data if echo else b"", ack=False)
 
-    def _handle(self, cmd: NspMessage, telemetry: WheelTelemetry) -> NspMessage | None:
+    def _handle(self, cmd: NspMessage, telemetry: Callable[[], WheelTelemetry]) -> NspMessage | None:
         code = cmd.code
         if code == NspCode.PING:
             return reply_to(cmd, self.address, self.profile.identity)
@@ -150,10 +162,10 @@ class WheelDevice:
         if not self._initialised:
             return None if self.profile.i2c else self._nack(cmd)
         if code == NspCode.READ_FILE:
-            return self._read(cmd, telemetry)
+            return self._read(cmd, telemetry())
         if code == NspCode.WRITE_FILE:
             return self._write(cmd)
-        return self._diagnostic(cmd, telemetry)
+        return self._diagnostic(cmd, telemetry())
 
     def _read(self, cmd: NspMessage, tlm: WheelTelemetry) -> NspMessage:
         if len(cmd.data) != 1:

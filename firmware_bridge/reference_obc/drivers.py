@@ -150,9 +150,14 @@ class NspWheel:
         return self._transact(wheel.encode_ping(self.profile, address=self.address), "PING").data.decode(
             "ascii", "replace")
 
-    def command(self, mode: str, value: float = 0.0) -> None:
-        self._transact(wheel.encode_write_mode(mode, value, self.profile, address=self.address),
-                       f"WRITE FILE {mode} {value:.6g}")
+    def command(self, mode: str, value: float = 0.0, *, acknowledged: bool = True) -> None:
+        """WRITE FILE a mode; ``acknowledged=False`` sends it with Poll = 0 (no reply, nothing
+        to wait for: the cyclic torque command of a flight software's control loop)."""
+        frame = wheel.encode_write_mode(mode, value, self.profile, address=self.address, poll=acknowledged)
+        if not acknowledged:
+            self.bus.port.write(frame)
+            return
+        self._transact(frame, f"WRITE FILE {mode} {value:.6g}")
 
     def read(self, file: int) -> float:
         reply = self._transact(wheel.encode_read(file, self.profile, address=self.address), f"READ FILE 0x{file:02X}")

@@ -11,6 +11,10 @@ Each cycle, on a Solution frame: read every wheel's speed, propagate and correct
 filter, run the controller (slew to ``target_xyzw``, or detumble then hold where it stopped),
 and send a WRITE FILE torque to every wheel; the write to the last wheel is the cycle's last
 transmission, the emulator's lockstep "done" signal (see ``firmware_bridge.closed_loop``).
+The cyclic torque commands go out with Poll = 0, as C2A's wheel driver sends them: the wheel
+executes them without a reply, so a cycle costs one round trip per wheel (the speed read), not
+two (``"acknowledged_writes": true`` waits for every ACK instead). Start-up and recovery
+commands are always acknowledged.
 One line per second goes to stderr.
 
 ``"schedule"``: target changes (the scenario's ``attitude_command`` events), a list of
@@ -59,6 +63,7 @@ DEFAULT_CONFIG: dict = {
     "schedule": [],         # [{"unix_us": int, "target_xyzw": [x, y, z, w], "mode": "slew"}, ...]
     "recover_after_s": 1.0,  # silence before checking whether the tracker was power-cycled
     "attitude_log": None,  # path: one line per decoded solution "unix_us valid qx qy qz qw"
+    "acknowledged_writes": False,  # cyclic torque commands with Poll = 1 (wait for each ACK)
 }
 
 
@@ -153,8 +158,9 @@ class FlightComputer:
             tau = self.ctl.body_torque(self.filter.body_from_icrf, self.filter.rate, speeds, target)
             u = self.ctl.wheel_torques(tau, speeds)
         self.torque = -self.ctl.axes @ u
+        acknowledged = self.cfg["acknowledged_writes"]
         for w, value in zip(self.wheels, u, strict=True):
-            w.command("torque", float(value))
+            w.command("torque", float(value), acknowledged=acknowledged)
         self.cycles += 1
         now = time.monotonic()
         if now - self._last_print >= 1.0:

@@ -104,7 +104,8 @@ def test_serve_feeds_the_reference_obc_the_live_session(live):
                                cwd=ROOT, stderr=subprocess.DEVNULL)
         try:
             server.run()
-            server._drain(0.5)
+            while server._drain(0.5):  # the last cycle's unacknowledged writes come after the last reply
+                pass
         finally:
             obc.kill()
             obc.wait()

@@ -245,3 +245,26 @@ def test_limits_override_sets_the_momentum_read_back_of_the_simulated_rotor():
     assert wheel.decode_read_reply(wheel.decode_reply(r)) == (0x16, pytest.approx(-50.0 * inertia))
     (r,) = d.receive(wheel.encode_read(0x28), 0, TLM)
     assert wheel.decode_read_reply(wheel.decode_reply(r)) == (0x28, pytest.approx(inertia))
+
+
+def test_unpolled_write_executes_without_a_reply():
+    d = WheelDevice("rw4-12", initialised=True)
+    wire = wheel.encode_write_mode("torque", 0.004, address=0x20, poll=False)
+    assert nsp.decode(slip.decode(wire)).poll is False
+    assert d.receive(wire, 0, TLM) == []
+    assert d.command.mode == "torque" and d.command.setpoint == pytest.approx(0.004)
+    assert d.stats.replies == 0 and d.stats.frames_ok == 1
+
+
+def test_telemetry_function_is_called_once_and_only_when_read():
+    d = WheelDevice("rw4-12", initialised=True)
+    calls = []
+
+    def tlm() -> WheelTelemetry:
+        calls.append(1)
+        return WheelTelemetry(speed_rad_s=-12.5)
+
+    assert d.receive(wheel.encode_write_mode("torque", 0.001), 0, tlm) and calls == []
+    replies = d.receive(wheel.encode_read(0x15) + wheel.encode_read(0x15), 0, tlm)
+    assert len(calls) == 1
+    assert [wheel.decode_read_reply(wheel.decode_reply(r)) for r in replies] == [(0x15, -12.5)] * 2

@@ -1,0 +1,125 @@
+"""The per-frame background noise field, drawn one frame ahead on a worker thread.
+
+The renderer's background noise is one Gaussian per pixel, ``sigma_adu * N(0, 1)`` (clipped at
+the full well when stray light is on), from OpenCV's ``randn`` seeded with an integer the
+frame's ``numpy`` generator supplies. Drawing a megapixel of it costs ~2.5 ms, a quarter of a
+lockstep frame, yet it depends on nothing but that seed and the (cached) noise maps — not on
+the attitude. So :class:`NoiseField` draws frame ``k + 1``'s field while frame ``k`` is being
+detected and identified and while the flight computer takes its turn: the second core does it.
+
+Determinism does not depend on the thread. The seed of the next frame is *peeked* from the
+generator (a copy of its state: the generator itself does not move), and a prefetched field is
+used only if the frame asks for exactly that seed and those maps; anything else (a caller that
+drew from the generator in between, new stray-light maps) draws the field synchronously, with
+the same seed and the same arithmetic, so the bits are identical either way.
+``cv2.setRNGSeed`` and ``cv2.randn`` act on the calling thread's generator, so the worker's
+draws never disturb the caller's.
+"""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import cv2
+import numpy as np
+
+__all__ = ["NoiseField", "peek_seed", "SEED_BOUND"]
+
+SEED_BOUND = 2**31 - 1
+"""Frame noise seeds are drawn as ``rng.integers(0, SEED_BOUND)``."""
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stemu-noise")
+        return _POOL
+
+
+def peek_seed(rng: np.random.Generator) -> int:
+    """The seed ``rng.integers(0, SEED_BOUND)`` would return next, without advancing ``rng``."""
+    bitgen = rng.bit_generator
+    twin = type(bitgen)()
+    twin.state = bitgen.state
+    return int(np.random.Generator(twin).integers(0, SEED_BOUND))
+
+
+def _draw(raw: np.ndarray, seed: int) -> np.ndarray:
+    """``raw = N(0, 1)`` from OpenCV's generator (of this thread) seeded with ``seed``."""
+    cv2.setRNGSeed(seed)
+    cv2.randn(raw, 0.0, 1.0)
+    return raw
+
+
+def _scale(out: np.ndarray, raw: np.ndarray, sigma: np.ndarray, ceiling: np.ndarray | None) -> np.ndarray:
+    """``out = min(sigma * raw, ceiling)``."""
+    np.multiply(raw, sigma, out=out)
+    if ceiling is not None:
+        np.minimum(out, ceiling, out=out)
+    return out
+
+
+def _fill(raw: np.ndarray, out: np.ndarray, seed: int, sigma: np.ndarray, ceiling: np.ndarray | None) -> None:
+    _scale(out, _draw(raw, seed), sigma, ceiling)
+
+
+class NoiseField:
+    """Two slots of float32 buffers of one image shape (the unit field and the scaled one): the
+    frame in use and the next one being drawn.
+
+    The array :meth:`take` returns is the caller's until the next :meth:`prefetch` but one.
+    When the prefetched seed is right but the maps changed (stray light moved), only the
+    scaling is redone on the caller's thread; the unit draw, the expensive part, is kept.
+    """
+
+    def __init__(self, shape: tuple[int, int], *, background: bool = True) -> None:
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.background = background
+        self._slots = [(np.empty(self.shape, np.float32), np.empty(self.shape, np.float32)) for _ in range(2)]
+        self._next = 0  # the slot the next synchronous draw or prefetch fills
+        self._pending: tuple[tuple, Future] | None = None
+        self.prefetched = 0   # fields served from the worker as they were
+        self.rescaled = 0     # the worker's unit field, scaled again for new maps
+        self.synchronous = 0  # fields drawn on the caller's thread
+
+    def _settle(self) -> tuple | None:
+        """Wait for the pending prefetch (if any); its (seed, sigma, ceiling), or None."""
+        if self._pending is None:
+            return None
+        key, fut = self._pending
+        self._pending = None
+        fut.result()
+        return key
+
+    def take(self, seed: int, sigma: np.ndarray, ceiling: np.ndarray | None = None) -> np.ndarray:
+        """The field for ``seed``: the prefetched one if it matches, else drawn now."""
+        done = self._settle()
+        if done is not None and done[0] == seed:
+            raw, out = self._slots[1 - self._next]
+            # the pending job held the very map objects it used, so ``is`` cannot be fooled by
+            # a new map allocated where a freed one was
+            if done[1] is sigma and done[2] is ceiling:
+                self.prefetched += 1
+                return out
+            self.rescaled += 1
+            return _scale(out, raw, sigma, ceiling)
+        raw, out = self._slots[self._next]
+        self._next = 1 - self._next
+        self.synchronous += 1
+        _fill(raw, out, seed, sigma, ceiling)
+        return out
+
+    def prefetch(self, seed: int, sigma: np.ndarray, ceiling: np.ndarray | None = None) -> None:
+        """Start drawing the field for ``seed`` into the free slot (``sigma`` and ``ceiling`` must
+        not change in place afterwards: the renderer's maps are cached, never mutated)."""
+        if not self.background:
+            return
+        self._settle()
+        raw, out = self._slots[self._next]
+        self._next = 1 - self._next
+        self._pending = ((seed, sigma, ceiling), _pool().submit(_fill, raw, out, seed, sigma, ceiling))
