@@ -29,6 +29,8 @@
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -135,6 +137,19 @@ def _stencil(n_tiles: int, n_px: int, v: np.ndarray) -> tuple[np.ndarray, np.nda
     return idx, wts
 
 
+@functools.lru_cache(maxsize=32)
+def _axis_weights(n_tiles: int, n_px: int, b: int = 1, n_out: int | None = None) -> np.ndarray:
+    """Dense (n_out, n_tiles) :func:`_stencil` weights at the centres of the ``b``-px bins of an
+    axis of ``n_px`` pixels (every pixel for ``b = 1``); the same for every frame of a camera,
+    so cached (read-only)."""
+    n_out = n_px // b if n_out is None else n_out
+    idx, wts = _stencil(n_tiles, n_px, np.arange(n_out) * b + (b - 1) / 2.0)
+    dense = np.zeros((n_out, n_tiles))
+    np.add.at(dense, (np.repeat(np.arange(n_out), 3), idx.ravel()), wts.ravel())
+    dense.flags.writeable = False
+    return dense
+
+
 def _interp_tiles(bg_tiles: np.ndarray, shape: tuple[int, int], x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The smooth background map (tiles stretched over ``shape``) at pixels (x, y) (broadcastable)."""
     ix, wx = _stencil(bg_tiles.shape[1], shape[1], x)
@@ -149,19 +164,57 @@ def _interp_tiles(bg_tiles: np.ndarray, shape: tuple[int, int], x: np.ndarray, y
 
 
 def _tile_map(bg_tiles: np.ndarray, shape: tuple[int, int], b: int, out_shape: tuple[int, int]) -> np.ndarray:
-    """The smooth background map (same stencil as :func:`_interp_tiles`) on the binned pixel grid.
+    """The smooth background map (same stencil as :func:`_interp_tiles`) on the binned pixel grid,
+    float32, C order.
 
-    Separable: rows first (a small product), then three gathered columns per output column (a
-    BLAS product of this shape is pathologically slow on some OpenBLAS builds).
+    Between the outer tile centres the stencil is OpenCV's INTER_LINEAR mapping
+    (``src = (dst + 0.5) n / N - 0.5``) whenever the bins tile the image exactly, so
+    ``cv2.resize`` builds the map there; only the strips beyond the outer centres (the
+    extrapolated edges) are recomputed, separably: rows first (a small product), then three
+    gathered columns per output column (a BLAS product of this shape is pathologically slow on
+    some OpenBLAS builds).
     """
-    iy, wy = _stencil(bg_tiles.shape[0], shape[0], np.arange(out_shape[0]) * b + (b - 1) / 2.0)
-    ix, wx = _stencil(bg_tiles.shape[1], shape[1], np.arange(out_shape[1]) * b + (b - 1) / 2.0)
+    (nty, ntx), (hb, wb) = bg_tiles.shape, out_shape
+    iy, wy = _bin_stencil(nty, shape[0], b, hb)
+    ix, wx = _bin_stencil(ntx, shape[1], b, wb)
     tiles = bg_tiles.astype(np.float32)
     rows = tiles[iy[:, 0]] * wy[:, :1] + tiles[iy[:, 1]] * wy[:, 1:2] + tiles[iy[:, 2]] * wy[:, 2:3]
     rows = rows.astype(np.float32)
-    out = rows[:, ix[:, 0]] * wx[:, 0].astype(np.float32)
-    out += rows[:, ix[:, 1]] * wx[:, 1].astype(np.float32)
-    out += rows[:, ix[:, 2]] * wx[:, 2].astype(np.float32)
+    wx32 = wx.astype(np.float32)
+
+    def columns(r: np.ndarray, cols: slice | np.ndarray) -> np.ndarray:
+        ic, wc = ix[cols], wx32[cols]
+        out = r[:, ic[:, 0]] * wc[:, 0]
+        out += r[:, ic[:, 1]] * wc[:, 1]
+        out += r[:, ic[:, 2]] * wc[:, 2]
+        return out
+
+    if hb * b != shape[0] or wb * b != shape[1]:  # bins overhang the image: the stencil everywhere
+        return np.ascontiguousarray(columns(rows, slice(None)))
+    out = cv2.resize(tiles, (wb, hb), interpolation=cv2.INTER_LINEAR)
+    edge_y, edge_x = _beyond_centres(nty, hb), _beyond_centres(ntx, wb)
+    if edge_x.size:
+        out[:, edge_x] = columns(rows, edge_x)
+    if edge_y.size:
+        out[edge_y] = columns(rows[edge_y], slice(None))
+    return out
+
+
+@functools.lru_cache(maxsize=32)
+def _bin_stencil(n_tiles: int, n_px: int, b: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_stencil` at the centres of the ``n_out`` bins of ``b`` px along an axis (cached)."""
+    idx, wts = _stencil(n_tiles, n_px, np.arange(n_out) * b + (b - 1) / 2.0)
+    idx.flags.writeable = wts.flags.writeable = False
+    return idx, wts
+
+
+@functools.lru_cache(maxsize=32)
+def _beyond_centres(n_tiles: int, n_out: int) -> np.ndarray:
+    """Output indices of an ``n_out``-px axis resized from ``n_tiles`` that lie beyond the outer
+    tile centres (where :func:`_stencil` extrapolates and INTER_LINEAR clamps)."""
+    t = (np.arange(n_out) + 0.5) * (n_tiles / n_out) - 0.5
+    out = np.flatnonzero((t < 0) | (t > n_tiles - 1)) if n_tiles > 1 else np.zeros(0, np.int64)
+    out.flags.writeable = False
     return out
 
 
@@ -236,7 +289,7 @@ def detect(
         return empty
     cand = _Candidates(img, bg_tiles, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels, max_sigma_px)
     if saturation_adu is None:
-        saturation_adu = _auto_saturation(img, cand.peak_val)
+        saturation_adu = _auto_saturation(img, cand.peak_val, cand.box)
     cand.reject_sharp(max_peak_fraction)
     points = _fit_brightest(cand, max_stars, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations,
                             min_sigma_px, max_sigma_px)
@@ -267,11 +320,13 @@ def _unique_positions(xy: np.ndarray, min_separation_px: float = 1.0) -> np.ndar
     return keep
 
 
-def _auto_saturation(img: np.ndarray, peaks: np.ndarray) -> float:
+def _auto_saturation(img: np.ndarray, peaks: np.ndarray, boxes: np.ndarray | None = None) -> float:
     """The image maximum if it looks like a clipping level (an ADC full scale shared by >= 2 pixels).
 
     Every pixel at the image maximum is above the detection threshold, so the maximum is the
-    largest candidate peak (``peaks``); the whole image is scanned only when that is a full scale.
+    largest candidate peak (``peaks``); when that is a full scale, the candidates' boxes
+    (``boxes``, x0 y0 x1 y1, one per peak) are searched one at a time for two such pixels first, the
+    whole image only if none holds two.
     """
     if img.dtype.kind not in "ui" or peaks.size == 0:
         return np.inf
@@ -279,6 +334,10 @@ def _auto_saturation(img: np.ndarray, peaks: np.ndarray) -> float:
     full_scales = [(1 << bits) - 1 for bits in (8, 10, 12, 14, 16)]
     if vmax not in full_scales and vmax < 0.99 * np.iinfo(img.dtype).max:
         return np.inf
+    if boxes is not None:  # a saturated star usually clips >= 2 pixels of its own component's box
+        for x0, y0, x1, y1 in boxes[peaks == vmax]:
+            if np.count_nonzero(img[y0:y1, x0:x1] == vmax) >= 2:
+                return float(vmax)
     return float(vmax) if np.count_nonzero(img == vmax) >= 2 else np.inf
 
 
@@ -311,6 +370,10 @@ class _Candidates:
         self.img, self.bg_tiles, self.bg_med, self.noise = img, bg_tiles, bg_med, noise
         self.labels, self.b = labels, b
         h, w = img.shape
+        if bg_tiles is not None:  # the map is Wy @ tiles @ Wx.T with per-axis weights for every pixel
+            self._wy = _axis_weights(bg_tiles.shape[0], h)
+            self._wx = _axis_weights(bg_tiles.shape[1], w)
+            self._tiles = bg_tiles.astype(float)
         x0 = stats[:, cv2.CC_STAT_LEFT] * b
         y0 = stats[:, cv2.CC_STAT_TOP] * b
         x1 = np.minimum(x0 + stats[:, cv2.CC_STAT_WIDTH] * b, w)
@@ -324,18 +387,17 @@ class _Candidates:
         for i in big:  # streak length from the intensity-weighted second moments of the component
             ya, yb, xa, xb = max(y0[i] - 3, 0), min(y1[i] + 3, h), max(x0[i] - 3, 0), min(x1[i] + 3, w)
             sub = np.clip(img[ya:yb, xa:xb] - self.bg_window(xa, ya, xb, yb), 0, None)
-            tot = sub.sum()
+            mom = cv2.moments(sub)
+            tot = mom["m00"]
             if tot <= 0:
                 continue
-            yy, xx = np.mgrid[0:sub.shape[0], 0:sub.shape[1]]
-            mx, my = (sub * xx).sum() / tot, (sub * yy).sum() / tot
-            cxx = (sub * (xx - mx) ** 2).sum() / tot
-            cyy = (sub * (yy - my) ** 2).sum() / tot
-            cxy = (sub * (xx - mx) * (yy - my)).sum() / tot
-            lam = np.linalg.eigvalsh(np.array([[cxx, cxy], [cxy, cyy]]))
-            width = np.sqrt(max(lam[0], 0.0))
-            self.major[i] = np.sqrt(max(lam[1], 0.0))
-            self.is_streak[i] = np.sqrt(12.0 * max(lam[1] - lam[0], 0.0)) > streak_min_px and width <= 1.75
+            # eigenvalues of the covariance [[cxx, cxy], [cxy, cyy]]; the smaller as det / larger
+            cxx, cyy, cxy = mom["mu20"] / tot, mom["mu02"] / tot, mom["mu11"] / tot
+            lam1 = 0.5 * (cxx + cyy) + math.hypot(0.5 * (cxx - cyy), cxy)
+            lam0 = (cxx * cyy - cxy * cxy) / lam1 if lam1 > 0 else 0.0
+            width = math.sqrt(max(lam0, 0.0))
+            self.major[i] = math.sqrt(max(lam1, 0.0))
+            self.is_streak[i] = math.sqrt(12.0 * max(lam1 - lam0, 0.0)) > streak_min_px and width <= 1.75
             extended[i] = width > max_sigma_px  # glow, not a trail
         # full-resolution peak: the brightest pixel within b + 1 px of the component's centroid
         r = b + 1
@@ -352,16 +414,16 @@ class _Candidates:
         self._keep(~extended)
 
     def bg_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Background (ADU) at full-resolution pixels (x, y)."""
+        """Background (ADU) at full-resolution pixels (x, y) (1-D integer arrays, on the image)."""
         if self.bg_tiles is None:
             return np.full(np.shape(x), self.bg_med, dtype=float)
-        return _interp_tiles(self.bg_tiles, self.img.shape, x, y)
+        return ((self._wy[y] @ self._tiles) * self._wx[x]).sum(axis=1)
 
     def bg_window(self, xa: int, ya: int, xb: int, yb: int) -> np.ndarray | float:
         """Background over the full-resolution window [ya:yb, xa:xb] (a scalar on flat frames)."""
         if self.bg_tiles is None:
             return self.bg_med
-        return self.bg_at(np.arange(xa, xb)[None, :], np.arange(ya, yb)[:, None])
+        return self._wy[ya:yb] @ self._tiles @ self._wx[xa:xb].T
 
     def _keep(self, keep: np.ndarray) -> None:
         for name in ("box", "is_streak", "major", "peak", "peak_val", "flux3", "label_ids"):
