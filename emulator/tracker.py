@@ -119,7 +119,8 @@ class _State:
     rate: np.ndarray = field(default_factory=lambda: np.zeros(3))
     misses: int = 0
     stable: int = 0
-    history: list = field(default_factory=list)  # (t_ns, Rotation) of the last locked frames
+    history: list = field(default_factory=list)  # (t_ns, sensor_from_icrf matrix) of the last locked frames
+    last_matrix: np.ndarray | None = None
 
 
 class Tracker:
@@ -208,7 +209,7 @@ class Tracker:
         solution, strategy = None, "lisa"
         if st.mode == "TRACKING" and self._tracking is not None and st.last_rotation is not None:
             dt = (t_ns - st.last_t_ns) / NS_PER_S
-            prior = Rotation.from_rotvec(-st.rate * dt) * st.last_rotation
+            prior = Rotation.from_matrix(_matrix_from_rotvec(-st.rate * dt) @ st.last_matrix)
             solution = self._tracking.identify(xy, flux, prior=prior)
             strategy = "tracking"
             if solution is None and st.misses + 1 < cfg.lost_after:
@@ -228,18 +229,20 @@ class Tracker:
     def _accept(self, solution, strategy, t_ns, xy, flux, n_det, centroids) -> TrackerOutput:
         st, cfg = self._state, self.settings
         rot = solution.sensor_from_icrf
+        rows = self._id_order[np.searchsorted(self._sorted_ids, solution.matches[:, 1])]  # catalogue rows
         if self._velocity is not None:
-            rot = self._deaberrated(solution, xy)
+            rot = self._deaberrated(solution, xy, rows)
+        m = rot.as_matrix()
         if st.mode != "TRACKING" or st.last_rotation is None:
             st.history = []
-        st.history = [*st.history[-(cfg.rate_window - 1):], (t_ns, rot)]
+        st.history = [*st.history[-(cfg.rate_window - 1):], (t_ns, m)]
         st.rate = _rate_from_history(st.history)
-        st.last_rotation, st.last_t_ns = rot, t_ns
+        st.last_rotation, st.last_matrix, st.last_t_ns = rot, m, t_ns
         st.mode, st.misses = "TRACKING", 0
         st.stable += 1
         obs_idx = solution.matches[:, 0].astype(int)
-        self._calibrate(solution.matches, flux)
-        predicted = self._predicted_xy(rot, solution.matches[:, 1])
+        self._calibrate(rows, obs_idx, flux)
+        predicted = self.camera.project(self.catalog.unit_icrf[rows] @ m.T)
         matched = tuple(
             (int(cid), float(xy[i, 0]), float(xy[i, 1]), float(xy[i, 0] - p[0]), float(xy[i, 1] - p[1]))
             for i, cid, p in zip(obs_idx[:16], solution.matches[:16, 1], predicted[:16], strict=True)
@@ -275,34 +278,30 @@ class Tracker:
         return TrackerOutput(t_ns=t_ns, frame=self._state.frame, mode=self._state.mode, valid=False, reason=reason)
 
     # -- helpers ----------------------------------------------------------------------------
-    def _deaberrated(self, solution, xy: np.ndarray) -> Rotation:
+    def _deaberrated(self, solution, xy: np.ndarray, rows: np.ndarray) -> Rotation:
         """The attitude re-solved against the catalogue directions as the moving observer sees them."""
         from emulator.attitude import rotation_from_matrix, wahba_matrix
         from emulator.sky import aberrate
 
         obs = self.camera.unproject(xy[solution.matches[:, 0].astype(int)])
-        rows = self._id_order[np.searchsorted(self._sorted_ids, solution.matches[:, 1])]
         apparent = aberrate(self.catalog.unit_icrf[rows], np.asarray(self._velocity, dtype=float))
         return rotation_from_matrix(wahba_matrix(obs, apparent))
-
-    def _predicted_xy(self, rot: Rotation, ids: np.ndarray) -> np.ndarray:
-        rows = np.searchsorted(self._sorted_ids, ids)
-        v = rot.apply(self.catalog.unit_icrf[self._id_order[rows]])
-        return self.camera.project(v)
 
     @property
     def _id_order(self) -> np.ndarray:
         if not hasattr(self, "_order_cache"):
             self._order_cache = np.argsort(self.catalog.ids)
+            self._sorted_cache = self.catalog.ids[self._order_cache]
         return self._order_cache
 
     @property
     def _sorted_ids(self) -> np.ndarray:
-        return self.catalog.ids[self._id_order]
+        self._id_order  # noqa: B018 - builds both caches
+        return self._sorted_cache
 
-    def _calibrate(self, matches: np.ndarray, flux: np.ndarray) -> None:
-        rows = self._id_order[np.searchsorted(self._sorted_ids, matches[:, 1])]
-        f = flux[matches[:, 0].astype(int)]
+    def _calibrate(self, rows: np.ndarray, obs_idx: np.ndarray, flux: np.ndarray) -> None:
+        """The magnitude zero point from the matched stars' fluxes and catalogue magnitudes."""
+        f = flux[obs_idx]
         good = f > 0
         if np.any(good):
             zp = np.median(self.catalog.mag[rows][good] + 2.5 * np.log10(f[good]))
@@ -313,17 +312,40 @@ class Tracker:
         return zp - 2.5 * np.log10(np.maximum(flux, 1e-9))
 
 
+def _matrix_from_rotvec(v: np.ndarray) -> np.ndarray:
+    """The rotation matrix of rotation vector ``v`` (Rodrigues; series below 1e-4 rad)."""
+    theta = float(np.sqrt(v @ v))
+    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    if theta < 1e-4:
+        a, b = 1.0 - theta**2 / 6.0, 0.5 - theta**2 / 24.0
+    else:
+        a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta**2
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def _rotvecs_from_matrices(m: np.ndarray) -> np.ndarray:
+    """Rotation vectors (N, 3) of rotation matrices (N, 3, 3) turning less than pi."""
+    axis = np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], axis=1) * 0.5
+    sin = np.sqrt(np.einsum("ij,ij->i", axis, axis))
+    cos = (np.trace(m, axis1=1, axis2=2) - 1.0) * 0.5
+    theta = np.arctan2(sin, cos)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(sin > 1e-12, theta / sin, 1.0 + sin**2 / 6.0)
+    return axis * scale[:, None]
+
+
 def _rate_from_history(history: list) -> np.ndarray:
     """Sensor-frame inertial rate from attitudes over a short window: a least-squares slope.
 
     With ``sensor_from_icrf(t) ~= exp(-[w] (t - t0)) sensor_from_icrf(t0)``, the rotation vector
-    of ``R(t) R(t_last)^-1`` is linear in ``t`` with slope ``-w``.
+    of ``R(t) R(t_last)^-1`` is linear in ``t`` with slope ``-w``. ``history`` holds
+    ``(t_ns, sensor_from_icrf matrix)`` pairs.
     """
     if len(history) < 2:
         return np.zeros(3)
-    t_last, r_last = history[-1]
+    t_last, m_last = history[-1]
     t = np.array([(ti - t_last) / NS_PER_S for ti, _ in history])
-    v = np.array([(ri * r_last.inv()).as_rotvec() for _, ri in history])
+    v = _rotvecs_from_matrices(np.stack([mi for _, mi in history]) @ m_last.T)
     tc = t - t.mean()
     denom = float(tc @ tc)
     if denom <= 0:
