@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,6 +80,7 @@ class QuadDatabase:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_powers", self.levels ** np.arange(6, dtype=np.int64))
+        object.__setattr__(self, "_power_list", [self.levels**i for i in range(6)])
 
     def __len__(self) -> int:
         return len(self.quads)
@@ -86,6 +88,21 @@ class QuadDatabase:
     def key(self, sorted_edges_rad: np.ndarray) -> np.ndarray:
         """Keys (Q,) of observed patterns' ascending separations (Q, 6)."""
         return np.floor(sorted_edges_rad / self.bin_rad).astype(np.int64) @ self._powers
+
+    def lookup_one(self, sorted_edges_rad: list[float]) -> np.ndarray:
+        """Candidate patterns (C, 4) of one observed pattern's six ascending separations (a
+        list of floats): the same as :meth:`lookup` of a single row, in plain integers."""
+        if len(self.quads) == 0:
+            return self.quads[:0]
+        b = self.bin_rad
+        k = 0
+        for x, p in zip(sorted_edges_rad, self._power_list, strict=True):
+            k += math.floor(x / b) * p
+        h = ((k * 0x9E3779B97F4A7C15) & 0xFFFFFFFFFFFFFFFF) >> (64 - self.bits)
+        lo, hi = self.offsets[h:h + 2].tolist()
+        if hi - lo == 1:
+            return self.quads[lo:hi] if int(self.keys[lo]) == k else self.quads[:0]
+        return self.quads[lo:hi][self.keys[lo:hi] == k]
 
     def lookup(self, sorted_edges_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Candidate patterns of observed patterns.

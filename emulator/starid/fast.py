@@ -27,6 +27,7 @@ brightest stars, Mortari's k-vector and pyramid, astrometry.net's verification b
 
 from __future__ import annotations
 
+import math
 from itertools import combinations, permutations
 from typing import Any
 
@@ -35,7 +36,7 @@ import numpy as np
 from catalog import StarCatalog
 from catalog.patterns.pairs import load_pair_database
 from catalog.patterns.quads import QUAD_EDGES, load_quad_database
-from emulator.attitude import gauss_newton_step, triad_matrix, wahba_matrix
+from emulator.attitude import gauss_newton_step, wahba_matrix
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
 from emulator.starid.verify import Verification, Verifier
@@ -61,12 +62,34 @@ def quad_order(n: int) -> np.ndarray:
     return np.array(out, dtype=np.intp).reshape(-1, 4)
 
 
+def _triad(b: np.ndarray, r: np.ndarray, p: int, q: int) -> np.ndarray:
+    """TRIAD (:func:`emulator.attitude.triad_matrix`) on rows ``p``, ``q`` of the (4, 3)
+    observed and catalogue vectors, in plain floats: sum_k b_k r_k^T over the two frames."""
+    bl, rl = b.tolist(), r.tolist()
+    (b0, b1, b2), (c0, c1, c2) = _frame(bl[p], bl[q]), _frame(rl[p], rl[q])
+    return np.array([[b0[i] * c0[j] + b1[i] * c1[j] + b2[i] * c2[j] for j in range(3)] for i in range(3)])
+
+
+def _frame(a: list, b: list) -> tuple[list, list, list]:
+    """Orthonormal frame (a, a x b / |a x b|, a x that) of two non-parallel unit vectors."""
+    cx, cy, cz = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+    n = math.sqrt(cx * cx + cy * cy + cz * cz)
+    cx, cy, cz = cx / n, cy / n, cz / n
+    return a, [cx, cy, cz], [a[1] * cz - a[2] * cy, a[2] * cx - a[0] * cz, a[0] * cy - a[1] * cx]
+
+
 # vertex correspondences: _PERM_EDGES[p, e] is the catalogue edge matched to observed edge e
 # when observed vertex a is catalogue vertex _PERMS[p, a]
 _PERMS = np.array(list(permutations(range(4))), dtype=np.intp)
 _EDGE_INDEX = {(int(a), int(b)): e for e, (a, b) in enumerate(QUAD_EDGES)}
 _PERM_EDGES = np.array([[_EDGE_INDEX[tuple(sorted((int(p[a]), int(p[b]))))] for a, b in QUAD_EDGES]
                         for p in _PERMS], dtype=np.intp)
+_FLAT_EDGES = QUAD_EDGES[:, 0] * 4 + QUAD_EDGES[:, 1]   # the six edges in a flattened 4 x 4 Gram matrix
+# _PERM_SELECT[6 c + o, p] = 1 when correspondence p matches catalogue edge c to observed edge o
+_PERM_SELECT = np.zeros((36, len(_PERMS)))
+for _p, _row in enumerate(_PERM_EDGES):
+    _PERM_SELECT[6 * _row + np.arange(6), _p] = 1.0
+_EDGE_PAIRS = [tuple(x) for x in QUAD_EDGES.tolist()]
 
 
 class FastIdentifier:
@@ -185,8 +208,10 @@ class FastIdentifier:
                 + self._quads[: self._quad_count[n]][:, QUAD_EDGES[:, 1]]
                 for n in range(4, self.quad_stars + 1)
             }
+            self._quad_flat_lists = {n: x.tolist() for n, x in self._quad_flat.items()}
         w, h = camera.width, camera.height
         self._bounds = (-0.5, w - 0.5, -0.5, h - 0.5)
+        self._arange = np.arange(64)
         self._c = np.array([camera.cx, camera.cy])
         self._pinhole = not camera.has_distortion
 
@@ -203,11 +228,14 @@ class FastIdentifier:
         if result is None:
             return None
         ver, tried = result
-        return Solution(
-            ver.sensor_from_icrf, ver.sensor_from_icrf.as_quat(canonical=True),
-            np.column_stack([index[ver.obs] if index is not None else ver.obs, self._ids[ver.rows]]),
-            ver.residuals_rad, ver.covariance_rad2, float(ver.false_match_probability), self.name, int(tried),
-        )
+        q = ver.quaternion
+        if q is None or q[3] == 0.0:  # the verifier's quaternion has w >= 0; w == 0: scipy's canonical sign
+            q = ver.sensor_from_icrf.as_quat(canonical=True)
+        matches = np.empty((len(ver.obs), 2), dtype=np.int64)
+        matches[:, 0] = ver.obs if index is None else index[ver.obs]
+        matches[:, 1] = self._ids[ver.rows]
+        return Solution(ver.sensor_from_icrf, q, matches, ver.residuals_rad, ver.covariance_rad2,
+                        float(ver.false_match_probability), self.name, int(tried))
 
     def search(self, v: np.ndarray) -> tuple[Verification, int] | None:
         """Search observed sensor-frame unit vectors (brightest first) for a verified attitude.
@@ -232,18 +260,18 @@ class FastIdentifier:
             brightness is None or np.shape(brightness) == (len(arr),))
         if simple:
             x0, x1, y0, y1 = self._bounds
-            lo = arr.min(axis=0)
-            hi = arr.max(axis=0)
-            simple = bool(lo[0] >= x0 and lo[1] >= y0 and hi[0] <= x1 and hi[1] <= y1)  # False on NaN
+            lx, ly = arr.min(axis=0).tolist()
+            hx, hy = arr.max(axis=0).tolist()
+            simple = lx >= x0 and ly >= y0 and hx <= x1 and hy <= y1  # False on NaN
             if simple and len(arr) > 1:
                 sx = np.sort(arr[:, 0])
-                simple = not bool((np.diff(sx) < 0.1).any())  # no two centroids within 0.1 px
+                simple = float((sx[1:] - sx[:-1]).min()) >= 0.1  # no two centroids within 0.1 px
         if simple:
             pts = arr
             bright = None if brightness is None else np.asarray(brightness, dtype=float)
         else:
             index, pts, bright = sanitize_observations(xy, brightness, self.camera.width, self.camera.height)
-        if bright is not None and len(bright) > 1 and (np.diff(bright) > 0).any():
+        if bright is not None and len(bright) > 1 and bool((bright[1:] > bright[:-1]).any()):
             order = np.argsort(-bright, kind="stable")
             index = order if index is None else index[order]
             pts = pts[order]
@@ -263,15 +291,68 @@ class FastIdentifier:
         number tried, or (hypotheses so far, tried) when unsolved."""
         n = min(len(v), self.quad_stars)
         vt = v[:n]
-        ang = np.arccos(np.clip(vt @ vt.T, -1.0, 1.0)).ravel()
-        edges = ang[self._quad_flat[n]]                           # (Q, 6), QUAD_EDGES order
-        longest = edges.max(axis=1)
-        valid = np.flatnonzero(longest <= self._quad_limit)
+        cos = vt @ vt.T
+        ang = np.arccos(cos.clip(-1.0, 1.0, out=cos))
         hypotheses = 0.0
         tried = 0
         tol = self._tol
-        start = 0
-        for size in self._quad_batches:  # the first patterns one by one, then the rest at once
+        limit = self._quad_limit
+        # the first patterns one by one (the usual frame is solved by its first pattern), their
+        # separations gathered in plain floats; the same patterns as valid[:quad_first] below
+        angl = ang.ravel().tolist()
+        flat = self._quad_flat_lists[n]
+        singles = []
+        j = 0
+        while len(singles) < self.quad_first and j < len(flat) and j < 32:
+            el = [angl[x] for x in flat[j]]
+            if max(el) <= limit:
+                singles.append((j, el))
+            j += 1
+        edges = longest = valid = None
+        if len(singles) < self.quad_first and j < len(flat):  # many wide patterns: find them all at once
+            edges = ang.ravel()[self._quad_flat[n]]
+            longest = edges.max(axis=1)
+            valid = (longest <= limit).nonzero()[0]
+            singles = [(qi, edges[qi].tolist()) for qi in valid[: self.quad_first].tolist()]
+        for qi, el in singles:
+            top = max(el)
+            lo, hi = self._sep.searchsorted((top - tol, top + tol)).tolist()
+            hypotheses += float(hi - lo)
+            cand = self.quad_db.lookup_one(sorted(el))
+            if len(cand) == 0:
+                continue
+            e = np.array(el)
+            cu = self._unit[cand]                                    # (C, 4, 3)
+            cat_e = np.arccos(np.minimum((cu @ cu.transpose(0, 2, 1)).reshape(-1, 16)[:, _FLAT_EDGES], 1.0))
+            # which vertex correspondences fit all six separations within the tolerance
+            fit = np.abs(cat_e[:, :, None] - e) <= tol               # (C, catalogue edge, observed edge)
+            ci, pi = ((fit.reshape(-1, 36) @ _PERM_SELECT) == 6.0).nonzero()
+            if len(ci) == 0:
+                continue
+            if len(ci) == 1:  # one candidate, one correspondence: the best-fitting one
+                ok, best = ci, pi
+            else:
+                mis = np.abs(cat_e[:, _PERM_EDGES] - e).max(axis=2)   # (C, 24) worst separation error
+                best = mis.argmin(axis=1)
+                bmis = mis[np.arange(len(best)), best]
+                ok = (bmis <= tol).nonzero()[0]
+                ok = ok[np.argsort(bmis[ok], kind="stable")]          # best fit first
+                best = best[ok]
+            b4 = vt[self._quads[qi]]
+            p, q = _EDGE_PAIRS[el.index(top)]                         # the pattern's longest side
+            for c, perm in zip(ok.tolist(), best.tolist(), strict=True):
+                tried += 1
+                r4 = self._unit[cand[c, _PERMS[perm]]]                # catalogue star of each obs vertex
+                a, _, _ = gauss_newton_step(_triad(b4, r4, p, q), b4, r4)
+                ver = self.verifier.verify(a, v, n_hypotheses=hypotheses)
+                if ver is not None:
+                    return ver, tried
+        if edges is None:
+            edges = ang.ravel()[self._quad_flat[n]]                  # (Q, 6), QUAD_EDGES order
+            longest = edges.max(axis=1)
+            valid = (longest <= limit).nonzero()[0]
+        start = len(singles)
+        for size in self._quad_batches[self.quad_first:]:  # then batches of 4, 8, ..., the rest
             batch = valid[start:start + size]
             start += size
             if len(batch) == 0:
@@ -300,7 +381,7 @@ class FastIdentifier:
                 b4, r4 = vt[obs[h]], self._unit[rows[h]]
                 # TRIAD on the pattern's longest side, then one Gauss-Newton step on all four
                 p, q = far[h]
-                a, _, _ = gauss_newton_step(triad_matrix(b4[p], b4[q], r4[p], r4[q]), b4, r4)
+                a, _, _ = gauss_newton_step(_triad(b4, r4, p, q), b4, r4)
                 ver = self.verifier.verify(a, v, n_hypotheses=hypotheses)
                 if ver is not None:
                     return ver, tried

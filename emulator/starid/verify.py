@@ -41,6 +41,7 @@ so a verification costs the same whatever the catalogue size.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +50,14 @@ from scipy.special import bdtrc
 from scipy.stats import chi2
 
 from catalog import StarCatalog
-from emulator.attitude import gauss_newton_step, refine_small_angle, rotation_from_matrix, wahba_matrix
+from emulator.attitude import (
+    gauss_newton_step,
+    quaternion_from_matrix,
+    refine_small_angle,
+    rotation_from_matrix,
+    rotation_from_quaternion,
+    wahba_matrix,
+)
 from emulator.camera import Camera
 from emulator.starid.skygrid import SkyGrid
 
@@ -86,6 +94,8 @@ class Verification:
         covariance_rad2: QUEST covariance (sensor frame).
         false_match_probability: see the module docstring.
         n_predicted: catalogue stars predicted on the detector.
+        quaternion: ``sensor_from_icrf`` as a scalar-last unit quaternion with w >= 0 (None
+            when not computed).
     """
 
     sensor_from_icrf: Rotation
@@ -96,6 +106,7 @@ class Verification:
     covariance_rad2: np.ndarray
     false_match_probability: float
     n_predicted: int
+    quaternion: np.ndarray | None = None
 
 
 class Verifier:
@@ -176,6 +187,7 @@ class Verifier:
         #: per number of matches k: the boresight variance limit when sigma is estimated
         self._var_limit_by_k = np.concatenate([[self.max_boresight_var] * 3,
                                                self.max_boresight_var * growth[2::2] ** 2])
+        self._limit_by_k = self._var_limit_by_k.tolist()
         self.fov_solid_angle_sr = camera.width * camera.height / f**2
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
         self._cos_half_diag = np.cos(camera.half_diagonal_rad)
@@ -184,6 +196,16 @@ class Verifier:
         self._cos_near = np.cos(4.0 * self.match_radius_rad)
         self._lim = np.array([camera.cx + 0.5, camera.cy + 0.5,
                               camera.width - 0.5 - camera.cx, camera.height - 0.5 - camera.cy]) / f
+        # predict() in one product: unit @ (A^T L) gives the sensor vector v and, for v on the
+        # detector, four non-negative numbers (v_x + l0 v_z, v_y + l1 v_z, l2 v_z - v_x,
+        # l3 v_z - v_y: the tangent-plane rectangle times v_z > 0) and v_z (against the cone)
+        lim = self._lim
+        self._edge_map = np.array([[1.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0],
+                                   [0.0, 1.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0],
+                                   [0.0, 0.0, 1.0, lim[0], lim[1], lim[2], lim[3], 1.0]])
+        # v_z > cos(half diagonal) - 1e-9 written as v_z >= the next double above it
+        self._edge_min = np.array([0.0, 0.0, 0.0, 0.0, np.nextafter(self._cos_half_diag - 1e-9, 2.0)])
+        self._index = np.arange(1024)
         self._grid: SkyGrid | None = None
 
     @property
@@ -199,13 +221,9 @@ class Verifier:
         if len(self._unit) == 0:
             return np.zeros(0, dtype=np.intp), np.zeros((0, 3))
         rows, unit = self.grid.near(matrix[2])
-        v = unit @ matrix.T
-        z = v[:, 2]
-        tx = v[:, 0] / z
-        ty = v[:, 1] / z
-        lim = self._lim
-        on = (z > self._cos_half_diag - 1e-9) & (tx >= -lim[0]) & (ty >= -lim[1]) & (tx <= lim[2]) & (ty <= lim[3])
-        return rows[on], v[on]
+        w = unit @ (matrix.T @ self._edge_map)
+        on = (w[:, 3:] >= self._edge_min).all(axis=1)
+        return rows[on], w[on, :3]
 
     def _match(self, matrix: np.ndarray, v_obs: np.ndarray, cos_limit: float):
         """(observed indices, catalogue rows) matched within ``cos_limit``, one to one; the
@@ -216,7 +234,8 @@ class Verifier:
             return rows, rows, 0, 0
         dots = v_obs @ v_pred.T
         best = dots.argmax(axis=1)
-        bd = dots.max(axis=1)
+        n = len(v_obs)
+        bd = dots[self._index[:n] if n <= len(self._index) else np.arange(n), best]
         obs = (bd > cos_limit).nonzero()[0]
         near = int(np.count_nonzero(bd > self._cos_near)) - len(obs)
         if len(obs) == 0:
@@ -262,12 +281,13 @@ class Verifier:
             matrix, minv, t2 = gauss_newton_step(matrix, b, r)
         d = b - r @ matrix.T
         res = np.sqrt(np.einsum("ij,ij->i", d, d))  # chord = angle here
-        good = res <= self.match_radius_rad
-        if not good.all():
+        worst = float(res.max())
+        if worst > self.match_radius_rad:
+            good = res <= self.match_radius_rad
             obs, rows, b, r = obs[good], rows[good], b[good], r[good]
             if len(obs) < need:
                 return None
-            t2 = np.inf
+            t2 = math.inf
         if len(obs) < 3:
             matrix = wahba_matrix(b, r)
             minv = np.full((3, 3), np.inf)
@@ -276,6 +296,7 @@ class Verifier:
         if t2 > 1e-6 or len(obs) < 3:
             d = b - r @ matrix.T
             res = np.sqrt(np.einsum("ij,ij->i", d, d))
+            worst = float(res.max())
         for _ in range(2):  # stars the first guess put outside the radius: match again, refit
             if near == 0 or len(obs) < 3 or len(obs) >= min(len(v_obs), m):
                 break
@@ -293,8 +314,9 @@ class Verifier:
             matrix, minv = refine_small_angle(matrix2, b, r)
             d = b - r @ matrix.T
             res = np.sqrt(np.einsum("ij,ij->i", d, d))
+            worst = float(res.max())
         k, n = len(obs), len(v_obs)
-        radius = max(float(res.max()), self.evidence_floor_rad)
+        radius = max(worst, self.evidence_floor_rad)
         prob = false_match_probability(k, n, m, radius, self.fov_solid_angle_sr,
                                        n_hypotheses, self.n_fixed)
         if accept and (
@@ -304,16 +326,18 @@ class Verifier:
         ):
             return None
         if self.centroid_sigma_rad is not None:
-            sigma = self.centroid_sigma_rad
+            s2 = self.centroid_sigma_rad**2
         else:
             dof = 2 * k - 3
-            s2 = float(np.dot(res, res) / dof) if dof > 0 else np.inf
-            sigma = np.sqrt(max(s2, 1e-6 / self.focal_px**2))
-        cov = minv * sigma**2
+            s2 = float(res @ res) / dof if dof > 0 else math.inf
+            s2 = max(s2, 1e-6 / self.focal_px**2)
         if self.centroid_sigma_rad is None:
-            limit = float(self._var_limit_by_k[min(k, len(self._var_limit_by_k) - 1)])
+            limit = self._limit_by_k[min(k, len(self._limit_by_k) - 1)]
         else:
             limit = self.max_boresight_var
-        if accept and not (cov[0, 0] + cov[1, 1] <= limit and minv[0, 0] + minv[1, 1] <= self.max_geometry_var):
+        (m00, _, _), (_, m11, _), _ = minv.tolist()
+        if accept and not ((m00 + m11) * s2 <= limit and m00 + m11 <= self.max_geometry_var):
             return None
-        return Verification(rotation_from_matrix(matrix), matrix, obs, rows, res, cov, prob, m)
+        cov = minv * s2
+        q = quaternion_from_matrix(matrix)
+        return Verification(rotation_from_quaternion(q), matrix, obs, rows, res, cov, prob, m, q)
