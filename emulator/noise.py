@@ -18,7 +18,9 @@ draws never disturb the caller's.
 
 from __future__ import annotations
 
+import os
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import cv2
@@ -33,11 +35,21 @@ _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
+def _background_priority() -> None:
+    """Nice the worker thread (Linux: per-thread niceness): it only ever works ahead, so the
+    frame's own work and a flight computer on the same machine come first."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+    except (AttributeError, OSError):  # not Linux, or not allowed: run at the normal priority
+        pass
+
+
 def _pool() -> ThreadPoolExecutor:
     global _POOL
     with _POOL_LOCK:
         if _POOL is None:
-            _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stemu-noise")
+            _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stemu-noise",
+                                       initializer=_background_priority)
         return _POOL
 
 
@@ -68,41 +80,50 @@ def _fill(raw: np.ndarray, out: np.ndarray, seed: int, sigma: np.ndarray, ceilin
     _scale(out, _draw(raw, seed), sigma, ceiling)
 
 
+def _job(raw: np.ndarray, out: np.ndarray, seed: int, maps: Callable[[], tuple]) -> tuple:
+    sigma, ceiling, payload = maps()
+    _fill(raw, out, seed, sigma, ceiling)
+    return seed, sigma, ceiling, payload
+
+
 class NoiseField:
     """Two slots of float32 buffers of one image shape (the unit field and the scaled one): the
     frame in use and the next one being drawn.
 
-    The array :meth:`take` returns is the caller's until the next :meth:`prefetch` but one.
-    When the prefetched seed is right but the maps changed (stray light moved), only the
-    scaling is redone on the caller's thread; the unit draw, the expensive part, is kept.
+    The array :meth:`take` returns is the caller's until the next prefetch but one. When the
+    prefetched seed is right but the maps changed (stray light moved), only the scaling is
+    redone on the caller's thread; the unit draw, the expensive part, is kept.
     """
 
     def __init__(self, shape: tuple[int, int], *, background: bool = True) -> None:
+        """``background=False`` does the prefetch work on the caller's thread, at the same point."""
         self.shape = (int(shape[0]), int(shape[1]))
         self.background = background
         self._slots = [(np.empty(self.shape, np.float32), np.empty(self.shape, np.float32)) for _ in range(2)]
         self._next = 0  # the slot the next synchronous draw or prefetch fills
-        self._pending: tuple[tuple, Future] | None = None
+        self._pending: Future | None = None
+        self._ready: tuple | None = None  # (seed, sigma, ceiling) of the finished prefetch
         self.prefetched = 0   # fields served from the worker as they were
         self.rescaled = 0     # the worker's unit field, scaled again for new maps
         self.synchronous = 0  # fields drawn on the caller's thread
 
-    def _settle(self) -> tuple | None:
-        """Wait for the pending prefetch (if any); its (seed, sigma, ceiling), or None."""
+    def settle(self) -> object:
+        """Wait for the pending prefetch (if any); the payload its ``maps`` function returned."""
         if self._pending is None:
             return None
-        key, fut = self._pending
-        self._pending = None
-        fut.result()
-        return key
+        fut, self._pending = self._pending, None
+        seed, sigma, ceiling, payload = fut.result()
+        self._ready = (seed, sigma, ceiling)
+        return payload
 
     def take(self, seed: int, sigma: np.ndarray, ceiling: np.ndarray | None = None) -> np.ndarray:
         """The field for ``seed``: the prefetched one if it matches, else drawn now."""
-        done = self._settle()
+        self.settle()
+        done, self._ready = self._ready, None
         if done is not None and done[0] == seed:
             raw, out = self._slots[1 - self._next]
-            # the pending job held the very map objects it used, so ``is`` cannot be fooled by
-            # a new map allocated where a freed one was
+            # the finished job holds the very map objects it used, so ``is`` cannot be fooled
+            # by a new map allocated where a freed one was
             if done[1] is sigma and done[2] is ceiling:
                 self.prefetched += 1
                 return out
@@ -114,12 +135,22 @@ class NoiseField:
         _fill(raw, out, seed, sigma, ceiling)
         return out
 
-    def prefetch(self, seed: int, sigma: np.ndarray, ceiling: np.ndarray | None = None) -> None:
-        """Start drawing the field for ``seed`` into the free slot (``sigma`` and ``ceiling`` must
-        not change in place afterwards: the renderer's maps are cached, never mutated)."""
-        if not self.background:
-            return
-        self._settle()
+    def prefetch(self, seed: int, sigma: np.ndarray | None = None, ceiling: np.ndarray | None = None, *,
+                 maps: Callable[[], tuple] | None = None) -> None:
+        """Start drawing the field for ``seed`` into the free slot, scaled by ``sigma`` (clipped at
+        ``ceiling``), or by the maps ``maps()`` builds on the worker first: it returns
+        ``(sigma, ceiling, payload)`` and :meth:`settle` hands the payload back. Maps must not
+        change in place afterwards (the renderer's are cached, never mutated)."""
+        self.settle()
+        self._ready = None
         raw, out = self._slots[self._next]
         self._next = 1 - self._next
-        self._pending = ((seed, sigma, ceiling), _pool().submit(_fill, raw, out, seed, sigma, ceiling))
+        if maps is None:
+            fixed = (sigma, ceiling, None)
+            maps = lambda: fixed  # noqa: E731
+        if self.background:
+            self._pending = _pool().submit(_job, raw, out, seed, maps)
+        else:  # the same work on the caller's thread (a reference for the threaded path)
+            done: Future = Future()
+            done.set_result(_job(raw, out, seed, maps))
+            self._pending = done

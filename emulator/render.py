@@ -234,6 +234,18 @@ def _pixel_psf_batch(x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: fl
     return np.matmul(ey.transpose(0, 2, 1), ex) * (0.25 / k)
 
 
+def _lit_key(bodies: BodyStatus, exposure_s: float) -> tuple:
+    """What must be equal for stray-light maps to be reused (besides the body directions)."""
+    return (exposure_s, bodies.sun.excluded, bodies.earth.in_fov, bodies.moon.in_fov,
+            round(float(bodies.sunlit_fraction), 3))
+
+
+def _body_dirs(bodies: BodyStatus) -> np.ndarray:
+    """Sun, Earth, Moon directions (sensor frame) and the Earth and Moon radii, in one vector."""
+    return np.concatenate([bodies.sun.v_sensor, bodies.earth.v_sensor, bodies.moon.v_sensor,
+                           [bodies.earth.radius_rad, bodies.moon.radius_rad]])
+
+
 def _disc_offsets(radius_px: float) -> np.ndarray:
     """Points uniformly covering a disc (sunflower pattern) for the defocus blur."""
     if radius_px <= 0:
@@ -262,9 +274,12 @@ class Renderer:
         self.prnu_map.reshape(-1)[self.dead_pixels] = 0.0
         self._maps: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._field = NoiseField((h, w))
-        self._ceiling: tuple[np.ndarray, np.ndarray] | None = None
+        self._ceilings: list[tuple[np.ndarray, np.ndarray]] = []  # (mean_adu, sat - mean_adu), last two
         self._dark_e: dict[float, np.ndarray] = {}
-        self._lit_cache: tuple | None = None
+        self._lit_cache: tuple | None = None   # (key, body dirs, light, maps) in use
+        self._lit_ahead: tuple | None = None   # the same, built ahead by the worker
+        self._body_track: list[tuple] = []     # (key, body dirs) of the last two lit frames
+        self._last_bodies: BodyStatus | None = None
         self._dirs: np.ndarray | None = None
 
     # -- background ---------------------------------------------------------------------
@@ -297,14 +312,21 @@ class Renderer:
             self._maps[key] = maps
         return maps
 
-    def _lit_noise_maps(self, exposure_s: float, light_e_s: np.ndarray):
-        """Noise maps with a stray-light field: the same arithmetic as the dark case, but on the
-        cached dark frame and in float32 OpenCV passes (a frame lit by glare costs ~2 ms, not ~30)."""
-        s = self.sensor
+    def _dark_frame(self, exposure_s: float) -> np.ndarray:
+        """Dark + hot pixels + sky electrons of an exposure (cached; built on the caller's thread)."""
         dark = self._dark_e.get(exposure_s)
         if dark is None:
-            dark = self.background_e(exposure_s, 0.0).astype(np.float32)  # dark + hot + sky
+            dark = self.background_e(exposure_s, 0.0).astype(np.float32)
             self._dark_e = {exposure_s: dark}
+        return dark
+
+    def _lit_noise_maps(self, exposure_s: float, light_e_s: np.ndarray, dark: np.ndarray | None = None):
+        """Noise maps with a stray-light field: the same arithmetic as the dark case, but on the
+        cached dark frame and in float32 OpenCV passes (a frame lit by glare costs ~2 ms, not ~30).
+        Pure given ``dark`` (the worker thread calls it so)."""
+        s = self.sensor
+        if dark is None:
+            dark = self._dark_frame(exposure_s)
         mean_e = cv2.multiply(light_e_s, self.prnu_map, scale=float(exposure_s))
         cv2.add(mean_e, dark, dst=mean_e)
         cv2.min(mean_e, float(s.full_well_e), dst=mean_e)
@@ -326,19 +348,55 @@ class Renderer:
         The glare field is smooth and changes with the bodies' directions only; when every body
         has moved by less than ``LIT_CACHE_RAD`` (and the exposure, disc and washout flags are
         the same) since the maps were built, they are reused: the field then differs by less
-        than 1 % of itself, far below the shot noise it feeds.
+        than 1 % of itself, far below the shot noise it feeds. Maps the worker thread built
+        ahead for the bodies' extrapolated directions (:meth:`_predict_lit`) are taken under
+        the same rule, so moving bodies (orbit, slews) rarely cost a rebuild on this thread.
         """
-        key = (exposure_s, bodies.sun.excluded, bodies.earth.in_fov, bodies.moon.in_fov,
-               round(float(bodies.sunlit_fraction), 3))
-        dirs = np.concatenate([bodies.sun.v_sensor, bodies.earth.v_sensor, bodies.moon.v_sensor,
-                               [bodies.earth.radius_rad, bodies.moon.radius_rad]])
-        cached = self._lit_cache
-        if cached is not None and cached[0] == key and np.max(np.abs(cached[1] - dirs)) < LIT_CACHE_RAD:
-            return cached[2], cached[3]
-        light = self._body_light_e_s(bodies)
+        key = _lit_key(bodies, exposure_s)
+        dirs = _body_dirs(bodies)
+        self._body_track = (self._body_track[-1:] if self._body_track else []) + [(key, dirs)]
+        for cached in (self._lit_cache, self._lit_ahead):
+            if cached is not None and cached[0] == key and np.max(np.abs(cached[1] - dirs)) < LIT_CACHE_RAD:
+                self._lit_cache = cached
+                return cached[2], cached[3]
+        light = self._body_light_e_s(bodies, exposure_s)
         maps = self._noise_maps(exposure_s, light)
         self._lit_cache = (key, dirs, light, maps)
         return light, maps
+
+    def _predict_lit(self, exposure_s: float):
+        """A maps builder for the next frame's bodies (their directions extrapolated linearly from
+        the last two frames), or None when the current maps will probably do or there is no
+        history; run on the worker thread, it returns ``(sigma, ceiling, lit tuple)``."""
+        track, cached = self._body_track, self._lit_cache
+        if len(track) < 2 or cached is None or track[0][0] != track[1][0] or track[1][0] != cached[0]:
+            return None
+        (key, d0), (_, d1) = track
+        ahead = 2.0 * d1 - d0
+        if np.max(np.abs(ahead - cached[1])) < LIT_CACHE_RAD:
+            return None  # the cached maps will (most likely) still hold
+        bodies = self._bodies_at(ahead)
+        dark = self._dark_frame(exposure_s)
+        sat = np.float32(self.sensor.bias_adu + self.sensor.full_well_e / self.sensor.gain_e_per_adu)
+
+        def build():
+            light = self._body_light_e_s(bodies, exposure_s)
+            maps = self._lit_noise_maps(exposure_s, light, dark)
+            ceiling = cv2.subtract(np.full_like(maps[0], sat), maps[0])
+            return maps[1], ceiling, ((key, ahead, light, maps), ceiling)
+
+        return build
+
+    def _bodies_at(self, dirs: np.ndarray) -> BodyStatus:
+        """The last frame's bodies moved to directions ``dirs`` (as :func:`_body_dirs` packs them)."""
+        b = self._last_bodies
+        views = []
+        for i, view in enumerate((b.sun, b.earth, b.moon)):
+            v = dirs[3 * i: 3 * i + 3]
+            views.append(replace(view, v_sensor=v / np.linalg.norm(v)))
+        views[1] = replace(views[1], radius_rad=float(dirs[9]))
+        views[2] = replace(views[2], radius_rad=float(dirs[10]))
+        return replace(b, sun=views[0], earth=views[1], moon=views[2])
 
     def _pixel_dirs(self) -> np.ndarray:
         if self._dirs is None:
@@ -347,7 +405,7 @@ class Renderer:
             self._dirs = cam.unproject(np.stack([xx.ravel(), yy.ravel()], 1)).astype(np.float32)
         return self._dirs
 
-    def _body_light_e_s(self, bodies: BodyStatus) -> np.ndarray | None:
+    def _body_light_e_s(self, bodies: BodyStatus, exposure_s: float) -> np.ndarray | None:
         """Stray light and in-field discs (e-/s/px), or None when nothing reaches the detector."""
         s, cam = self.sensor, self.camera
         gx = np.linspace(-0.5, cam.width - 0.5, 17)
@@ -373,14 +431,17 @@ class Renderer:
                     disc = cv2.GaussianBlur(disc, (0, 0), s.psf_sigma_px)
                     light += disc * np.float32(s.surface_e_s_px(mag, cam))
         if bodies.sun.excluded:
-            light += np.float32(4.0 * s.full_well_e / min(self._exposure, 1.0))
+            light += np.float32(4.0 * s.full_well_e / min(exposure_s, 1.0))
         return light
 
     def _full_well_ceiling(self, mean_adu: np.ndarray, sat_adu: np.float32) -> np.ndarray:
         """``sat_adu - mean_adu``, the most a lit pixel's noise may add (cached with its maps)."""
-        if self._ceiling is None or self._ceiling[0] is not mean_adu:
-            self._ceiling = (mean_adu, cv2.subtract(np.full_like(mean_adu, sat_adu), mean_adu))
-        return self._ceiling[1]
+        for mean, ceiling in self._ceilings:
+            if mean is mean_adu:
+                return ceiling
+        ceiling = cv2.subtract(np.full_like(mean_adu, sat_adu), mean_adu)
+        self._ceilings = [*self._ceilings[-1:], (mean_adu, ceiling)]
+        return ceiling
 
     # -- stars ----------------------------------------------------------------------------
 
@@ -508,7 +569,10 @@ class Renderer:
         v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
         if not np.all(np.isfinite(v)):
             raise ValueError("stars.v_sensor must be finite unit vectors")
-        self._exposure = float(t_exp)
+        ahead = self._field.settle()  # maps the worker built ahead for this frame, if any
+        if ahead is not None:
+            self._lit_ahead, ceiling_ahead = ahead
+            self._ceilings = [*self._ceilings[-1:], (self._lit_ahead[3][0], ceiling_ahead)]
         if bodies is None:
             extra = None
             mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp), None)
@@ -524,7 +588,11 @@ class Renderer:
         # ADC: mean + signal, rounded to the nearest code and saturated at 0 in one OpenCV pass
         image = cv2.add(frame, mean_adu, dtype=cv2.CV_16U)
         cv2.min(image, self.sensor.adc_max, dst=image)
-        self._field.prefetch(peek_seed(rng), sigma_adu, ceiling)  # the next frame's, if it asks alike
+        # the next frame's field (and stray-light maps, if the bodies are moving), if it asks alike
+        if bodies is not None:
+            self._last_bodies = bodies
+        build = self._predict_lit(float(t_exp)) if bodies is not None else None
+        self._field.prefetch(peek_seed(rng), sigma_adu, ceiling, maps=build)
         truth = StarTruth(np.asarray(stars.ids), truth_xy, electrons, np.asarray(stars.mag, float))
         washed = bool(bodies is not None and bodies.sun.excluded)
         return RenderResult(image, truth, float(t_exp), cr_xy, washed)

@@ -65,8 +65,8 @@ def test_a_taken_field_is_not_overwritten_by_the_next_prefetch():
 
 
 @pytest.mark.parametrize("scenario", ["hold", "slew"])
-def test_simulated_frames_do_not_depend_on_the_prefetch(scenario):
-    """Frames of a scenario equal frames rendered with every field drawn synchronously."""
+def test_simulated_frames_do_not_depend_on_the_worker_thread(scenario):
+    """Frames of a scenario equal frames whose prefetch work ran on the caller's thread."""
     from pathlib import Path
 
     from emulator.loop import Simulation
@@ -74,9 +74,40 @@ def test_simulated_frames_do_not_depend_on_the_prefetch(scenario):
 
     sc = load_scenario(Path(__file__).resolve().parents[2] / "scenarios" / f"{scenario}.toml")
     a, b = Simulation(sc, keep_images=True), Simulation(sc, keep_images=True)
-    b.renderer._field.background = False  # never prefetch: every field is drawn on this thread
-    for _ in range(4):
+    b.renderer._field.background = False
+    for _ in range(6):
         fa, fb = a.step_frame(), b.step_frame()
         assert np.array_equal(fa.image, fb.image)
         assert fa.output == fb.output
-    assert a.renderer._field.prefetched + a.renderer._field.rescaled >= 3 and b.renderer._field.synchronous == 4
+    assert a.renderer._field.prefetched >= 5 and a.renderer._field.synchronous == 1
+
+
+def test_stray_light_maps_built_ahead_for_moving_bodies_stay_within_the_reuse_tolerance():
+    """The Sun sweeping past the field at 0.5 deg/frame: every frame after the first two uses
+    maps the worker built ahead, and they equal the exact maps within the reuse rule."""
+    from scipy.spatial.transform import Rotation
+
+    from emulator.camera import Camera
+    from emulator.render import LIT_CACHE_RAD, Renderer, SensorModel
+    from emulator.sky import BodyEnvironment, Exclusion, StarsInView, bright_body_check
+
+    cam = Camera.preset("paper")
+    r = Renderer(cam, SensorModel.preset("paper"), seed=1)
+    exact = Renderer(cam, SensorModel.preset("paper"), seed=1)
+    stars = StarsInView(np.array([1]), cam.unproject([[500.0, 500.0]]), np.array([4.0]), np.array([[500.0, 500.0]]))
+    rng = np.random.default_rng(0)
+    for k in range(8):
+        a = np.deg2rad(60.0 - 0.5 * k)
+        env = BodyEnvironment(np.array([np.sin(a), 0, np.cos(a)]), np.array([0, -1.0, 0]), np.array([0, 0, -1.0]),
+                              4.65e-3, 4.5e-3, 1.2)
+        bodies = bright_body_check(Rotation.identity(), cam, env, Exclusion(sun_rad=np.deg2rad(30)))
+        r.render(stars, rng=rng, bodies=bodies)
+        key, dirs, light, maps = r._lit_cache
+        assert np.max(np.abs(dirs - np.concatenate([bodies.sun.v_sensor, bodies.earth.v_sensor,
+                                                      bodies.moon.v_sensor, [bodies.earth.radius_rad,
+                                                                             bodies.moon.radius_rad]]))) < LIT_CACHE_RAD
+        if k >= 2:
+            assert r._lit_cache is r._lit_ahead  # built on the worker for this frame
+            true_light = exact._body_light_e_s(bodies, r.sensor.exposure_s)
+            assert np.max(np.abs(light / true_light - 1.0)) < 1e-4  # extrapolated, not stale
+    assert (r._field.prefetched, r._field.rescaled, r._field.synchronous) == (6, 1, 1)  # frame 1: no history yet

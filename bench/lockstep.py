@@ -1,0 +1,177 @@
+"""Lockstep speed of the closed loop: emulator + reference flight computer over ptys.
+
+    .venv/bin/python bench/lockstep.py [--runs 3] [--only demo|slew30|tumble]
+
+Each case runs ``firmware_bridge.session.run_session`` in lockstep with the full image
+pipeline (render, detect, identify) and the reference OBC in its own process, as ``make demo``
+does. Printed per case: the speed (simulated time / wall time of the paced loop, the figure the
+run summary prints), and per frame (median, p99): the simulation step (dynamics + render +
+detect + identify), the flight computer's turn (from the telemetry push until the step's last
+wheel write arrived) and the rest of the loop; the emulator's CPU per frame split into its
+main thread and the noise worker thread, and the OBC process's CPU per frame. In lockstep the
+two processes take turns, so on a quiet machine wall ~= emulator main thread + OBC turn.
+
+Cases: ``demo`` (the shipped slew scenario for 40 s, what ``make demo`` runs), ``slew30`` (the
+30 deg slew of ``tests/firmware_bridge/test_closed_loop.py``, 60 s) and ``tumble`` (1 deg/s
+detumble, 30 s). The plot goes to ``bench/out/lockstep.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+START_XYZW = (1.0, 0.0, 0.0, 0.0)
+
+
+def _closed_loop_scenario(name: str, duration_s: float, **fc):
+    from emulator.scenario import scenario_from_dict
+
+    spacecraft = fc.pop("spacecraft", {})
+    return scenario_from_dict({
+        "name": name, "seed": 5, "duration_s": duration_s,
+        "spacecraft": {"initial_attitude_xyzw": list(START_XYZW), "gravity_gradient": False, **spacecraft},
+        "links": {"tracker": "pty://", "wheels": "pty://"},
+        "flight_computer": {"kind": "reference", **fc},
+    })
+
+
+def _cases() -> dict:
+    from scipy.spatial.transform import Rotation
+
+    from emulator.scenario import load_scenario
+
+    r = Rotation.from_rotvec(np.radians(30.0) * np.array([0.0, 0.6, 0.8])) * Rotation.from_quat(START_XYZW)
+    q = r.as_quat()
+    target = [float(x) for x in (q if q[3] >= 0 else -q)]
+    rate = np.radians(1.0) * np.array([0.6, -0.48, 0.64])
+    return {
+        "demo": (load_scenario(ROOT / "scenarios" / "slew.toml"), 40.0),
+        "slew30": (_closed_loop_scenario("slew30", 60.0, controller="slew", target_xyzw=target), None),
+        "tumble": (_closed_loop_scenario("tumble", 30.0, controller="detumble",
+                                         spacecraft={"initial_rate_deg_s": np.degrees(rate).tolist()}), None),
+    }
+
+
+def run_case(scenario, duration_s: float | None) -> dict:
+    import emulator.loop as loop
+    import firmware_bridge.pacing as pacing
+    from firmware_bridge.session import run_session
+
+    step_wall, step_cpu, turn = [], [], []
+    orig_step, orig_wait = loop.Simulation.step_frame, pacing.LockstepPacer.wait_for_reply
+
+    def step(self):
+        w, c = time.perf_counter_ns(), time.thread_time_ns()
+        out = orig_step(self)
+        step_wall.append(time.perf_counter_ns() - w)
+        step_cpu.append(time.thread_time_ns() - c)
+        return out
+
+    def wait(self, *a, **k):
+        w = time.perf_counter_ns()
+        out = orig_wait(self, *a, **k)
+        turn.append(time.perf_counter_ns() - w)
+        return out
+
+    frame_wall: list[int] = []
+
+    def on_frame(_result, _t) -> None:
+        frame_wall.append(time.perf_counter_ns())
+
+    loop.Simulation.step_frame, pacing.LockstepPacer.wait_for_reply = step, wait
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    proc0 = time.process_time_ns()
+    main0 = time.thread_time_ns()
+    try:
+        with open(os.devnull, "w") as devnull:
+            summary = run_session(scenario, None, "lockstep", duration_s=duration_s, on_frame=on_frame,
+                                  obc_stderr=devnull, print_links=None)
+    finally:
+        loop.Simulation.step_frame, pacing.LockstepPacer.wait_for_reply = orig_step, orig_wait
+    main_ns = time.thread_time_ns() - main0
+    proc_ns = time.process_time_ns() - proc0
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    obc_s = (children.ru_utime - children0.ru_utime) + (children.ru_stime - children0.ru_stime)
+    p = summary.loop.pacing
+    n = max(summary.frames, 1)
+    return {
+        "speed": p.real_time_factor if p is not None else float("nan"),
+        "frames": summary.frames, "valid": summary.valid,
+        "step_ms": np.array(step_wall[2:]) / 1e6, "step_cpu_ms": np.array(step_cpu[2:]) / 1e6,
+        "turn_ms": np.array(turn[2:]) / 1e6,
+        "frame_ms": np.diff(np.array(frame_wall[2:])) / 1e6,
+        # the main thread's CPU includes start-up (catalogue, warm-up); the worker's is the rest
+        "main_cpu_ms": main_ns / 1e6 / n, "worker_cpu_ms": (proc_ns - main_ns) / 1e6 / n,
+        "obc_cpu_ms": obc_s * 1e3 / n,
+    }
+
+
+def _stats(a: np.ndarray) -> str:
+    return f"median {np.median(a):6.2f}  p99 {np.percentile(a, 99):6.2f}" if a.size else "n/a"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--only", choices=("demo", "slew30", "tumble"), action="append")
+    args = ap.parse_args()
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start; "
+          f"threads {threading.active_count()}")
+    cases = _cases()
+    results: dict[str, list[dict]] = {}
+    for name, (scenario, duration) in cases.items():
+        if args.only and name not in args.only:
+            continue
+        for k in range(args.runs):
+            r = run_case(scenario, duration)
+            results.setdefault(name, []).append(r)
+            print(f"{name:7s} run {k + 1}: {r['speed']:5.2f}x real time ({r['frames']} frames, {r['valid']} valid); "
+                  f"per frame ms: wall {_stats(r['frame_ms'])} | step {_stats(r['step_ms'])} "
+                  f"(CPU {np.median(r['step_cpu_ms']):.2f}) | OBC turn {_stats(r['turn_ms'])} | "
+                  f"CPU main {r['main_cpu_ms']:.2f}, noise worker {r['worker_cpu_ms']:.2f}, OBC {r['obc_cpu_ms']:.2f}",
+                  flush=True)
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
+    for name, rs in results.items():
+        speeds = [r["speed"] for r in rs]
+        print(f"{name}: speed median {np.median(speeds):.2f}x, best {max(speeds):.2f}x, worst {min(speeds):.2f}x "
+              f"over {len(rs)} runs")
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 3.5), squeeze=False)
+        for ax, (name, rs) in zip(axes[0], results.items(), strict=True):
+            r = rs[-1]
+            bins = np.linspace(0, max(30.0, float(np.percentile(r["frame_ms"], 99))), 60)
+            ax.hist(r["frame_ms"], bins=bins, alpha=0.6, label="frame (wall)")
+            ax.hist(r["step_ms"], bins=bins, alpha=0.6, label="simulation step")
+            ax.hist(r["turn_ms"], bins=bins, alpha=0.6, label="OBC turn")
+            ax.axvline(10.0, color="k", ls="--", lw=1, label="10x real time at 10 Hz")
+            ax.set_title(f"{name}: {np.median([x['speed'] for x in rs]):.1f}x real time")
+            ax.set_xlabel("ms per frame")
+            ax.legend(fontsize=7)
+        out = ROOT / "bench" / "out" / "lockstep.png"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout()
+        fig.savefig(out, dpi=110)
+        print(f"plot: {out.relative_to(ROOT)}")
+    except ImportError:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
