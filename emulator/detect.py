@@ -170,52 +170,44 @@ def _tile_map(bg_tiles: np.ndarray, shape: tuple[int, int], b: int, out_shape: t
     Between the outer tile centres the stencil is OpenCV's INTER_LINEAR mapping
     (``src = (dst + 0.5) n / N - 0.5``) whenever the bins tile the image exactly, so
     ``cv2.resize`` builds the map there; only the strips beyond the outer centres (the
-    extrapolated edges) are recomputed, separably: rows first (a small product), then three
-    gathered columns per output column (a BLAS product of this shape is pathologically slow on
-    some OpenBLAS builds).
+    extrapolated edges) are recomputed, as small products ``Wy @ tiles @ Wx.T`` of the per-axis
+    weights. (The whole map as one such product is pathologically slow on some OpenBLAS builds,
+    and so is left to the separable gather when the bins overhang the image.)
     """
     (nty, ntx), (hb, wb) = bg_tiles.shape, out_shape
-    iy, wy = _bin_stencil(nty, shape[0], b, hb)
-    ix, wx = _bin_stencil(ntx, shape[1], b, wb)
     tiles = bg_tiles.astype(np.float32)
-    rows = tiles[iy[:, 0]] * wy[:, :1] + tiles[iy[:, 1]] * wy[:, 1:2] + tiles[iy[:, 2]] * wy[:, 2:3]
-    rows = rows.astype(np.float32)
-    wx32 = wx.astype(np.float32)
-
-    def columns(r: np.ndarray, cols: slice | np.ndarray) -> np.ndarray:
-        ic, wc = ix[cols], wx32[cols]
-        out = r[:, ic[:, 0]] * wc[:, 0]
-        out += r[:, ic[:, 1]] * wc[:, 1]
-        out += r[:, ic[:, 2]] * wc[:, 2]
-        return out
-
-    if hb * b != shape[0] or wb * b != shape[1]:  # bins overhang the image: the stencil everywhere
-        return np.ascontiguousarray(columns(rows, slice(None)))
+    if hb * b != shape[0] or wb * b != shape[1]:  # rows first (a small product), three gathered columns
+        iy, wy = _stencil(nty, shape[0], np.arange(hb) * b + (b - 1) / 2.0)
+        ix, wx = _stencil(ntx, shape[1], np.arange(wb) * b + (b - 1) / 2.0)
+        rows = (tiles[iy[:, 0]] * wy[:, :1] + tiles[iy[:, 1]] * wy[:, 1:2] + tiles[iy[:, 2]] * wy[:, 2:3])
+        rows = rows.astype(np.float32)
+        wx = wx.astype(np.float32)
+        out = rows[:, ix[:, 0]] * wx[:, 0]
+        out += rows[:, ix[:, 1]] * wx[:, 1]
+        out += rows[:, ix[:, 2]] * wx[:, 2]
+        return np.ascontiguousarray(out)
     out = cv2.resize(tiles, (wb, hb), interpolation=cv2.INTER_LINEAR)
-    edge_y, edge_x = _beyond_centres(nty, hb), _beyond_centres(ntx, wb)
-    if edge_x.size:
-        out[:, edge_x] = columns(rows, edge_x)
-    if edge_y.size:
-        out[edge_y] = columns(rows[edge_y], slice(None))
+    wy, wx = _axis_weights(nty, shape[0], b, hb), _axis_weights(ntx, shape[1], b, wb)
+    (y_lo, y_hi), (x_lo, x_hi) = _inner_span(nty, hb), _inner_span(ntx, wb)
+    rows = wy @ bg_tiles.astype(float)  # (hb, ntx)
+    for cols in (slice(0, x_lo), slice(x_hi, wb)):
+        if cols.stop > cols.start:
+            out[:, cols] = rows @ wx[cols].T
+    for rr in (slice(0, y_lo), slice(y_hi, hb)):
+        if rr.stop > rr.start:
+            out[rr] = rows[rr] @ wx.T
     return out
 
 
 @functools.lru_cache(maxsize=32)
-def _bin_stencil(n_tiles: int, n_px: int, b: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_stencil` at the centres of the ``n_out`` bins of ``b`` px along an axis (cached)."""
-    idx, wts = _stencil(n_tiles, n_px, np.arange(n_out) * b + (b - 1) / 2.0)
-    idx.flags.writeable = wts.flags.writeable = False
-    return idx, wts
-
-
-@functools.lru_cache(maxsize=32)
-def _beyond_centres(n_tiles: int, n_out: int) -> np.ndarray:
-    """Output indices of an ``n_out``-px axis resized from ``n_tiles`` that lie beyond the outer
-    tile centres (where :func:`_stencil` extrapolates and INTER_LINEAR clamps)."""
+def _inner_span(n_tiles: int, n_out: int) -> tuple[int, int]:
+    """[lo, hi): the indices of an ``n_out``-px axis resized from ``n_tiles`` between the outer
+    tile centres (beyond them :func:`_stencil` extrapolates where INTER_LINEAR clamps)."""
+    if n_tiles == 1:
+        return 0, n_out
     t = (np.arange(n_out) + 0.5) * (n_tiles / n_out) - 0.5
-    out = np.flatnonzero((t < 0) | (t > n_tiles - 1)) if n_tiles > 1 else np.zeros(0, np.int64)
-    out.flags.writeable = False
-    return out
+    inside = np.flatnonzero((t >= 0) & (t <= n_tiles - 1))
+    return (int(inside[0]), int(inside[-1]) + 1) if inside.size else (0, 0)
 
 
 def detect(
@@ -480,12 +472,13 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
     while start < idx.size and n_ok < max_stars:
         sl = np.arange(start, min(start + batch, idx.size))
         wide = r_own[sl] > r0
-        for group, r in ((sl[~wide], r0), (sl[wide], int(r_own[sl].max()))):
-            if group.size:
-                row = _fit_points(cand, idx[group], bg0[group], s_est, r, psf_sigma is not None, gain, sat_adu,
-                                  iterations, min_sigma_px, max_sigma_px)
-                rows.append(row)
-                n_ok += len(row[0])
+        groups = [_fit_start(cand, idx[group], bg0[group], s_est, r, sat_adu)
+                  for group, r in ((sl[~wide], r0), (sl[wide], int(r_own[sl].max()))) if group.size]
+        fitted = _gauss_newton([(g[0], g[3], g[4]) for g in groups], cand.noise, gain, psf_sigma is None, iterations)
+        for (win, x0, y0, _, sat), p in zip(groups, fitted, strict=True):
+            row = _fit_finish(cand, win.shape[1], x0, y0, p, sat, gain, min_sigma_px, max_sigma_px)
+            rows.append(row)
+            n_ok += len(row[0])
         start += batch
     return tuple(np.concatenate([r[i] for r in rows]) for i in range(6)) + (sum(r[6] for r in rows),)
 
@@ -524,7 +517,9 @@ def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
     return float(np.clip(np.sqrt(max(np.median(var[good]) - 1.0 / 12.0, 0.0)), 0.4, 8.0))
 
 
-def _fit_points(cand, idx, bg0, s_est, r, fixed_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
+def _fit_start(cand, idx, bg0, s_est, r, sat_adu):
+    """Windows (M, n, n), their origins, start parameters (M, 5: x, y, flux, background, sigma;
+    window coordinates) and saturated-pixel masks for the candidates ``idx``."""
     win, x0, y0 = _windows(cand, idx, r)
     sat = win >= sat_adu
     # start: the intensity-weighted centre of the 3x3 pixels around the peak
@@ -539,10 +534,13 @@ def _fit_points(cand, idx, bg0, s_est, r, fixed_sigma, gain, sat_adu, iterations
     my = (s3.sum(axis=2) * yy).sum(axis=1) / t3
     p = np.column_stack([mx, my, np.clip((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0, None), bg0,
                          np.full(m, s_est)])
-    p = _gauss_newton(win, p, sat, cand.noise, gain, not fixed_sigma, iterations)
+    return win, x0, y0, p, sat
+
+
+def _fit_finish(cand, n, x0, y0, p, sat, gain, min_sigma_px, max_sigma_px):
+    """Accepted fits (in the window, width within limits) as detection rows, and the rejected count."""
     xy = np.column_stack([x0 + p[:, 0], y0 + p[:, 1]])
     flux, sig = p[:, 2], p[:, 4]
-    n = win.shape[1]
     ok = (np.isfinite(xy).all(axis=1) & (flux > 0) & (sig >= min_sigma_px) & (sig <= max_sigma_px)
           & (p[:, 0] > -0.5) & (p[:, 0] < n - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < n - 0.5))
     n_eff = 4.0 * np.pi * sig ** 2
@@ -551,55 +549,118 @@ def _fit_points(cand, idx, bg0, s_est, r, fixed_sigma, gain, sat_adu, iterations
             int(np.count_nonzero(~ok)))
 
 
-def _model(p: np.ndarray, n: int, fit_sigma: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel-integrated Gaussian model (M, n*n) and its Jacobian (M, P, n*n), P = 5 (or 4, sigma fixed).
+# Jacobian planes are outer products of a y (row) and an x (column) profile. Profiles per axis,
+# as indices into the differenced base of :func:`_model`: 0 erf(v), 1 exp(-v^2), 2 v exp(-v^2),
+# 3 ones (v = (pixel edge - centre) / (sqrt(2) sigma)). Planes: x0, y0, flux, background, then
+# (sigma fitted) the y and x halves of the sigma column. The constant factors of the profiles
+# (e = d erf / 2, de/dcentre = -d exp / (sqrt(2 pi) sigma), de/dsigma = -d (v exp) / (sqrt(pi) sigma))
+# and the flux are folded into one factor per plane: flux / sigma * _PLANE_A + _PLANE_C.
+_ROW_PROFILE = np.array([0, 1, 0, 3, 2, 0])
+_COL_PROFILE = np.array([1, 0, 0, 3, 0, 2])
+_PLANE_A = np.array([-0.5 * _INV_SQRT2PI, -0.5 * _INV_SQRT2PI, 0.0, 0.0, -0.5 / np.sqrt(np.pi), -0.5 / np.sqrt(np.pi)])
+_PLANE_C = np.array([0.0, 0.0, 0.25, 1.0, 0.0, 0.0])
 
-    Both axes in one pass: u = (pixel edge - centre) / sigma, e = diff(Phi(u)) per axis; every
-    Jacobian column is an outer product of per-axis profiles (the sigma column a sum of two),
-    so one broadcast product builds them all.
+
+def _model_base(m: int, n: int) -> np.ndarray:
+    """Work array (M, 2 axes, 4, n + 1) for :func:`_model`. Its last plane holds the pixel-edge
+    index, whose differences are the background plane's ones."""
+    base = np.zeros((m, 2, 4, n + 1))
+    base[:, :, 3] = np.arange(n + 1)
+    return base
+
+
+def _model(p: np.ndarray, n: int, fit_sigma: bool, base: np.ndarray | None = None
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel-integrated Gaussian model (M, n*n), its unit-flux profile (M, n*n) and Jacobian
+    (M, P, n*n), P = 5 (or 4, sigma fixed), for parameters ``p`` (M, 5: x, y, flux, background,
+    sigma; pixel (i, j) spans [j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]); ``base``
+    (:func:`_model_base`) is reused scratch.
+
+    Both axes in one pass: the antiderivatives (erf, Gaussian, v x Gaussian) at the pixel edges
+    are differenced in one operation, and every Jacobian column is an outer product of per-axis
+    profiles (the sigma column a sum of two), so one gather per axis and one broadcast product
+    build them all.
     """
     m = len(p)
-    edges = np.arange(n + 1, dtype=float) - 0.5
-    inv_s = (1.0 / p[:, 4])[:, None, None]
-    u = (edges - p[:, :2, None]) * inv_s  # (M, 2, n + 1): x then y
-    cdf = erf(u * (1.0 / _SQRT2))
-    pdf = np.exp(-0.5 * u * u) * _INV_SQRT2PI
-    a = p[:, 2, None]
-    k = 6 if fit_sigma else 4
-    rows = np.empty((m, k, n))  # y profiles
-    cols = np.empty((m, k, n))  # x profiles
-    e = np.subtract(cdf[:, :, 1:], cdf[:, :, :-1])
-    e *= 0.5
-    de_dc = np.subtract(pdf[:, :, :-1], pdf[:, :, 1:])
-    de_dc *= inv_s
-    ex, ey = e[:, 0], e[:, 1]
-    aey = a * ey
-    rows[:, 0] = aey
-    cols[:, 0] = de_dc[:, 0]
-    np.multiply(a, de_dc[:, 1], out=rows[:, 1])
-    rows[:, 2] = ey
-    cols[:, 1:3] = ex[:, None]
-    rows[:, 3] = 1.0
-    cols[:, 3] = 1.0
+    if base is None:
+        base = _model_base(m, n)
+    k = (1.0 / _SQRT2) / p[:, 4]
+    v = (_edges(n) - p[:, :2, None]) * k[:, None, None]  # (M, 2, n + 1): x then y
+    erf(v, out=base[:, :, 0])
+    g = base[:, :, 1]
+    np.multiply(v, v, out=g)
+    np.negative(g, out=g)
+    np.exp(g, out=g)
     if fit_sigma:
-        up = u * pdf
-        de_ds = np.subtract(up[:, :, :-1], up[:, :, 1:])
-        de_ds *= inv_s
-        np.multiply(a, de_ds[:, 1], out=rows[:, 4])
-        cols[:, 4] = ex
-        rows[:, 5] = aey
-        cols[:, 5] = de_ds[:, 0]
-    jac = (rows[:, :, :, None] * cols[:, :, None, :]).reshape(m, k, n * n)
-    model = a * jac[:, 2] + p[:, 3, None]
+        np.multiply(v, g, out=base[:, :, 2])
+    prof = base[..., 1:] - base[..., :-1]  # (M, 2, 4, n)
+    planes = 6 if fit_sigma else 4
+    rows = prof[:, 1][:, _ROW_PROFILE[:planes]]
+    rows *= ((p[:, 2] / p[:, 4])[:, None] * _PLANE_A[:planes] + _PLANE_C[:planes])[:, :, None]
+    jac = rows[:, :, :, None] * prof[:, 0][:, _COL_PROFILE[:planes], None, :]  # (M, planes, n, n)
+    psf = jac[:, 2].reshape(m, n * n)
+    model = psf * p[:, 2, None]
+    model += p[:, 3, None]
     if fit_sigma:
         jac[:, 4] += jac[:, 5]
-        jac = jac[:, :5]
-    return model, jac
+        return model, psf, jac[:, :5].reshape(m, 5, n * n)
+    return model, psf, jac.reshape(m, 4, n * n)
 
 
-def _gauss_newton(win, p, sat, noise, gain, fit_sigma, iterations):
+@functools.lru_cache(maxsize=32)
+def _edges(n: int) -> np.ndarray:
+    """Pixel edges -0.5 .. n - 0.5 (read-only)."""
+    e = np.arange(n + 1.0) - 0.5
+    e.flags.writeable = False
+    return e
+
+
+class _Batch:
+    """Gauss–Newton state of the stars of one window size that are still iterating."""
+
+    def __init__(self, win: np.ndarray, p: np.ndarray, sat: np.ndarray, ids: np.ndarray, group: int,
+                 npar: int) -> None:
+        m, self.n = win.shape[0], win.shape[1]
+        self.ids = ids                        # rows of the joint parameter array
+        self.group = np.full(m, group)        # the window group each star came from
+        self.data = win.reshape(m, -1)
+        self.unsat = (~sat.reshape(m, -1)).astype(float) if sat.any() else None
+        self.trial, self.kept = p.copy(), p.copy()   # next trial point, last kept point
+        self.nll = np.full(m, np.inf)
+        self.hess = np.zeros((m, npar, npar))
+        self.grad = np.zeros((m, npar))
+        self.lam = np.full(m, 1e-4)
+        self.base = _model_base(m, self.n)
+
+    _PER_STAR = ("ids", "group", "data", "unsat", "trial", "kept", "nll", "hess", "grad", "lam", "base")
+
+    def select(self, keep: np.ndarray) -> None:
+        for name in self._PER_STAR:
+            v = getattr(self, name)
+            if v is not None:
+                setattr(self, name, v[keep])
+
+    def absorb(self, other: _Batch) -> None:
+        """Take over the stars of a batch with windows no larger than these: their windows are
+        padded at the far sides with zero-weight pixels, which changes none of their sums."""
+        n, n0, k = self.n, other.n, len(other.ids)
+        data = np.zeros((k, n, n))
+        data[:, :n0, :n0] = other.data.reshape(k, n0, n0)
+        unsat = np.zeros((k, n, n))
+        unsat[:, :n0, :n0] = 1.0 if other.unsat is None else other.unsat.reshape(k, n0, n0)
+        if self.unsat is None:
+            self.unsat = np.ones_like(self.data)
+        self.data = np.concatenate([self.data, data.reshape(k, -1)])
+        self.unsat = np.concatenate([self.unsat, unsat.reshape(k, -1)])
+        self.base = np.concatenate([self.base, _model_base(k, n)])
+        for name in ("ids", "group", "trial", "kept", "nll", "hess", "grad", "lam"):
+            setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
+
+
+def _gauss_newton(groups, noise, gain, fit_sigma, iterations):
     """Iteratively reweighted Gauss–Newton with Levenberg–Marquardt damping; saturated pixels get
-    zero weight.
+    zero weight. ``groups``: (windows (M, n, n), start parameters (M, 5), saturated (M, n, n))
+    per window size; returns the fitted parameters per group.
 
     Each trial point is kept only if it lowers the negative log-likelihood
     ``sum(r^2 / v + ln v)`` (v = noise^2 + model / gain); otherwise the damping grows tenfold
@@ -608,75 +669,120 @@ def _gauss_newton(win, p, sat, noise, gain, fit_sigma, iterations):
     inverse of the damped normal matrix), or below 1e-5 px in position and 0.5 % in flux and
     sigma (noise-free images); the background is a nuisance parameter. From the 3x3 centre and
     a common sigma estimate that takes 2-4 iterations on Gaussian PSFs; on real, non-Gaussian
-    PSFs flux and background trade slowly, which the relative criterion stops.
+    PSFs flux and background trade slowly, which the relative criterion stops. A singular
+    normal matrix stops its star's whole group at the last kept points.
+
+    The state is kept for the stars still iterating only, and once a group of small windows is
+    down to a few stars it joins the group of larger windows (zero-weight padding), so the slow
+    stars of a frame share one loop of per-iteration overhead.
     """
-    m = win.shape[0]
-    n = win.shape[1]
     npar = 5 if fit_sigma else 4
-    data = win.reshape(m, -1)
-    unsat = (~sat.reshape(m, -1)).astype(float)
-    noise2 = noise ** 2
-    inv_gain = 1.0 / gain
-    eye = np.eye(npar)
-    rel = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3][:npar])
-    absolute = np.array([1e-5, 1e-5, 0.0, 0.0, 0.0][:npar])
-    trial = p.copy()
-    nll_kept = np.full(m, np.inf)
-    hess_kept = np.zeros((m, npar, npar))
-    grad_kept = np.zeros((m, npar))
-    lam = np.full(m, 1e-4)
-    active = np.arange(m)
+    params = np.concatenate([p for _, p, _ in groups])
+    sizes = np.cumsum([0] + [len(p) for _, p, _ in groups])
+    batches = [_Batch(win, p, sat, np.arange(sizes[g], sizes[g + 1]), g, npar)
+               for g, (win, p, sat) in enumerate(groups)]
+    stopped: set[int] = set()
     for _ in range(iterations):
-        pt = trial[active]
-        model, jac = _model(pt, n, fit_sigma)
-        var = model - pt[:, 3, None]
-        np.maximum(var, 0.0, out=var)
-        var *= inv_gain
-        var += noise2
-        u = unsat[active]
-        wts = u / var
-        resid = data[active] - model
-        nll = (wts * resid * resid).sum(axis=1) + (u * np.log(var)).sum(axis=1)
-        better = nll <= nll_kept[active]
-        kept = active[better]
-        if kept.size:
-            jw = jac[better] * wts[better, None, :]
-            hess = jw @ jac[better].transpose(0, 2, 1)
-            hess += 1e-9 * eye * hess.diagonal(axis1=1, axis2=2).max(axis=1)[:, None, None]
-            hess_kept[kept] = hess
-            grad_kept[kept] = (jw @ resid[better, :, None])[:, :, 0]
-            nll_kept[kept] = nll[better]
-            p[kept] = pt[better]
-            lam[kept] = np.maximum(lam[kept] * 0.3, 1e-7)
-        lam[active[~better]] *= 10.0
-        h = hess_kept[active]
-        damped = h + lam[active, None, None] * (h * eye)
+        if len(batches) > 1:  # join small leftovers to the largest windows (cheap when few)
+            batches.sort(key=lambda bt: bt.n)
+            big = batches[-1]
+            for bt in batches[:-1]:
+                if len(bt.ids) * big.n * big.n <= 2048:
+                    big.absorb(bt)
+                    bt.ids = bt.ids[:0]
+            batches = [bt for bt in batches if bt.ids.size]
+        for bt in batches:
+            _gn_iteration(bt, params, noise, gain, fit_sigma, npar, stopped)
+        batches = [bt for bt in batches if bt.ids.size]
+        if not batches:
+            break
+    for bt in batches:
+        params[bt.ids] = bt.kept
+    return [params[sizes[g]:sizes[g + 1]] for g in range(len(groups))]
+
+
+def _gn_iteration(bt: _Batch, params: np.ndarray, noise: float, gain: float, fit_sigma: bool, npar: int,
+                  stopped: set[int]) -> None:
+    """One damped Gauss–Newton iteration of a batch; stars that stop are written to ``params``
+    and leave the batch."""
+    diag = slice(None, None, npar + 1)  # the diagonal of a flattened (npar, npar) matrix
+    model, psf, jac = _model(bt.trial, bt.n, fit_sigma, bt.base)
+    var = psf * (bt.trial[:, 2, None] / gain)  # the model above its background, >= 0
+    var += noise * noise
+    resid = bt.data - model
+    wts = 1.0 / var if bt.unsat is None else bt.unsat / var
+    logv = np.log(var)
+    if bt.unsat is not None:
+        logv *= bt.unsat
+    nll = (wts * resid * resid).sum(axis=1) + logv.sum(axis=1)
+    better = nll <= bt.nll
+    if better.all():
+        jw = jac * wts[:, None, :]
+        bt.hess = jw @ jac.transpose(0, 2, 1)
+        hd = bt.hess.reshape(-1, npar * npar)[:, diag]
+        hd += 1e-9 * hd.max(axis=1, keepdims=True)
+        bt.grad = (jw @ resid[:, :, None])[:, :, 0]
+        bt.nll, bt.kept = nll, bt.trial
+        bt.lam = np.maximum(bt.lam * 0.3, 1e-7)
+    else:
+        bi = np.flatnonzero(better)
+        if bi.size:
+            jb = jac[bi]
+            jw = jb * wts[bi, None, :]
+            hess = jw @ jb.transpose(0, 2, 1)
+            hd = hess.reshape(-1, npar * npar)[:, diag]
+            hd += 1e-9 * hd.max(axis=1, keepdims=True)
+            bt.hess[bi] = hess
+            bt.grad[bi] = (jw @ resid[bi, :, None])[:, :, 0]
+            bt.nll[bi], bt.kept[bi] = nll[bi], bt.trial[bi]
+            bt.lam[bi] = np.maximum(bt.lam[bi] * 0.3, 1e-7)
+        bt.lam[~better] *= 10.0
+    damped = bt.hess.copy()
+    dd = damped.reshape(-1, npar * npar)[:, diag]
+    dd += bt.lam[:, None] * dd
+    while True:
         try:
             cov = np.linalg.inv(damped)
-        except np.linalg.LinAlgError:
             break
-        step = (cov @ grad_kept[active, :, None])[:, :, 0]
-        pa = p[active]
-        ast = np.abs(step)
-        # converged: 0.3 standard errors, or the absolute / relative floors
-        tiny = (step * step <= 0.09 * np.abs(cov.diagonal(axis1=1, axis2=2))) | (ast <= absolute) \
-            | (ast <= rel * np.abs(pa[:, :npar]))
-        done = tiny.all(axis=1) | (lam[active] > 1e6)
-        # trust region: at most 1 px in position and 30 % in sigma, the whole step scaled alike
-        # (clipping one component would break the joint flux/background/sigma step)
-        scale = np.abs(step[:, :2]).max(axis=1)
-        if fit_sigma:
-            scale = np.maximum(scale, np.abs(step[:, 4]) / (0.3 * pa[:, 4]))
-        step /= np.maximum(scale, 1.0)[:, None]
-        pa[:, :npar] += step
-        np.maximum(pa[:, 2], 1e-3, out=pa[:, 2])
-        np.minimum(np.maximum(pa[:, 4], 0.2, out=pa[:, 4]), 8.0, out=pa[:, 4])
-        trial[active] = pa
-        p[active[done]] = pa[done]  # the last step is below the noise: take it unverified
-        active = active[~done]
-        if active.size == 0:
-            break
-    return p
+        except np.linalg.LinAlgError:  # stop the groups of the singular stars at their kept points
+            bad = set()
+            for i in range(len(damped)):
+                try:
+                    np.linalg.inv(damped[i])
+                except np.linalg.LinAlgError:
+                    bad.add(int(bt.group[i]))
+            stopped |= bad
+            off = np.isin(bt.group, list(stopped))
+            params[bt.ids[off]] = bt.kept[off]
+            bt.select(~off)
+            damped = damped[~off]
+            if not bt.ids.size:
+                return
+    step = (cov @ bt.grad[:, :, None])[:, :, 0]
+    ast = np.abs(step)
+    kept = bt.kept
+    # converged: 0.3 standard errors, or the absolute / relative floors (background: a nuisance)
+    tiny = (step * step <= 0.09 * np.abs(cov.reshape(-1, npar * npar)[:, diag])) \
+        | (ast <= _ABS_TOL[:npar]) | (ast <= _REL_TOL[:npar] * np.abs(kept[:, :npar]))
+    done = tiny.all(axis=1) | (bt.lam > 1e6)
+    # trust region: at most 1 px in position and 30 % in sigma, the whole step scaled alike
+    # (clipping one component would break the joint flux/background/sigma step)
+    scale = ast[:, :2].max(axis=1)
+    if fit_sigma:
+        scale = np.maximum(scale, ast[:, 4] / (0.3 * kept[:, 4]))
+    step /= np.maximum(scale, 1.0)[:, None]
+    trial = kept.copy()
+    trial[:, :npar] += step
+    np.maximum(trial[:, 2], 1e-3, out=trial[:, 2])
+    np.minimum(np.maximum(trial[:, 4], 0.2, out=trial[:, 4]), 8.0, out=trial[:, 4])
+    bt.trial = trial
+    if done.any():
+        params[bt.ids[done]] = trial[done]  # the last step is below the noise: take it unverified
+        bt.select(~done)
+
+
+_REL_TOL = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3])
+_ABS_TOL = np.array([1e-5, 1e-5, 0.0, 0.0, 0.0])
 
 
 def _streak_centroids(cand, gain):
