@@ -26,10 +26,11 @@ from scipy.spatial.transform import Rotation
 from scipy.special import bdtrc
 
 from catalog import StarCatalog
-from emulator.attitude import gauss_newton_step, quaternion_from_matrix, rotation_from_quaternion
+from emulator.attitude import quaternion_from_matrix, rotation_from_quaternion
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
 from emulator.starid.fast import FastIdentifier
+from emulator.starid.numeric import row_dot
 
 __all__ = ["TrackingIdentifier"]
 
@@ -47,6 +48,37 @@ def _rotvec_matrix(x: float, y: float, z: float) -> np.ndarray:
         [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
         [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
     ])
+
+
+def _gauss_newton(b: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, list | None, float]:
+    """One Gauss-Newton step of the Wahba problem for observed directions ``b`` and their
+    predicted directions ``p = r A^T`` under the current attitude ``A`` (the algebra of
+    :func:`emulator.attitude.gauss_newton_step`): the small rotation ``R`` of the update
+    ``A <- R A`` (so ``p <- p R^T``), M^-1 as nested lists (None when the geometry does not fix
+    the attitude; ``R`` is then the identity) and the squared size of the correction (rad^2)."""
+    (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = (b.T @ p).tolist()
+    (b00, b01, b02), (_, b11, b12), (_, _, b22) = (b.T @ b).tolist()
+    k = float(len(b))
+    m00, m11, m22, m01, m02, m12 = k - b00, k - b11, k - b22, -b01, -b02, -b12
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    if not (math.isfinite(det) and det > 1e-12 * k**3):
+        return _IDENTITY, None, math.inf
+    inv = 1.0 / det
+    c00, c01, c02 = c00 * inv, c01 * inv, c02 * inv
+    c11 = (m00 * m22 - m02 * m02) * inv
+    c12 = (m01 * m02 - m00 * m12) * inv
+    c22 = (m00 * m11 - m01 * m01) * inv
+    g0, g1, g2 = s21 - s12, s02 - s20, s10 - s01
+    x = c00 * g0 + c01 * g1 + c02 * g2
+    y = c01 * g0 + c11 * g1 + c12 * g2
+    z = c02 * g0 + c12 * g1 + c22 * g2
+    return _rotvec_matrix(x, y, z), [[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]], x * x + y * y + z * z
+
+
+_IDENTITY = np.eye(3)
 
 
 class TrackingIdentifier:
@@ -101,6 +133,7 @@ class TrackingIdentifier:
         self._f = f
         self._c = np.array([camera.cx, camera.cy])
         self._match_rad = match_radius_px / f
+        self._match_rad2 = self._match_rad**2
         self._sigma_rad = None if centroid_sigma_px is None else centroid_sigma_px / f
         self._omega_sr = camera.width * camera.height / f**2
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
@@ -117,6 +150,7 @@ class TrackingIdentifier:
         self._region_axis: list | None = None
         self._region_rows = np.zeros(0, dtype=np.intp)
         self._region_unit = np.zeros((0, 3))
+        self._region_ids = np.zeros(0, dtype=np.int64)
         self.last: Solution | None = None
         self._last_matrix: np.ndarray | None = None
         self._history: list[tuple[np.ndarray, float]] = []
@@ -152,7 +186,7 @@ class TrackingIdentifier:
         if arr.ndim != 2 or arr.shape[1] != 2 or (
                 brightness is not None and np.shape(brightness) != (len(arr),)):
             index, arr, _ = sanitize_observations(xy, brightness, self.camera.width, self.camera.height)
-        elif not np.isfinite(arr).all():
+        elif not math.isfinite(np.add.reduce(arr, None)):  # a NaN or inf centroid (or an overflowing sum)
             index, arr, _ = sanitize_observations(arr, None, self.camera.width, self.camera.height)
         else:
             index = None
@@ -185,10 +219,10 @@ class TrackingIdentifier:
     def _predict(self, base: np.ndarray, rate: np.ndarray | None, dt_s: float, own: bool):
         gate = self.gate_px
         if rate is not None:
-            step = np.asarray(rate, dtype=float).reshape(3) * dt_s
-            if not np.all(np.isfinite(step)):
+            wx, wy, wz = np.asarray(rate, dtype=float).reshape(3).tolist()
+            x, y, z = wx * dt_s, wy * dt_s, wz * dt_s
+            if not math.isfinite(x + y + z):
                 raise ValueError("rate_sensor_rad_s must be 3 finite numbers (rad/s)")
-            x, y, z = step.tolist()
         elif own and len(self._history) == 2 and self._history[1][1] > 0 and dt_s > 0:
             (m0, _), (m1, dt1) = self._history
             # m1 = exp(-[w dt1]x) m0  ->  exp(-[w dt1]x) = m1 m0^T
@@ -209,6 +243,7 @@ class TrackingIdentifier:
             self._region_axis = ax
             self._region_rows = np.flatnonzero(self._unit @ axis > self._cos_region)
             self._region_unit = np.ascontiguousarray(self._unit[self._region_rows])
+            self._region_ids = self._ids[self._region_rows]
         return self._region_rows, self._region_unit
 
     def _track(self, xy, index, base, rate, dt_s, own) -> Solution | None:
@@ -218,23 +253,26 @@ class TrackingIdentifier:
             return None
         vp = unit @ a.T                                     # predicted sensor-frame directions
         if self._pinhole:
-            b = np.empty((len(xy), 3))
-            b[:, :2] = (xy - self._c) * self._inv_f
-            b[:, 2] = 1.0
-            b /= np.sqrt(np.einsum("ij,ij->i", b, b))[:, None]
+            b = np.empty((len(xy), 3))                      # (x - cx, y - cy, f) / norm
+            np.subtract(xy, self._c, out=b[:, :2])
+            b[:, 2] = self._f
+            nb = row_dot(b, b)
+            np.sqrt(nb, out=nb)
+            b /= nb[:, None]
         else:
             b = self.camera.unproject(xy)
+        n = len(b)
         dots = b @ vp.T
         best = dots.argmax(axis=1)
-        inside = dots.max(axis=1) > math.cos(gate * self._inv_f)
-        if inside.all():  # the usual case: every star in its gate, no gathers
-            obs = self._all[:len(b)] if len(b) <= len(self._all) else np.arange(len(b))
-            k = len(b)
+        all_rows = self._all[:n] if n <= len(self._all) else np.arange(n)
+        inside = dots[all_rows, best] > math.cos(gate * self._inv_f)
+        k = int(np.count_nonzero(inside))
+        if k == n:  # the usual case: every star in its gate, no gathers
+            obs = all_rows
         else:
-            obs = inside.nonzero()[0]
-            k = len(obs)
             if k < self.min_matches:
                 return None
+            obs = inside.nonzero()[0]
             best = best[obs]
             b = b[obs]
         if len(set(best.tolist())) < k:
@@ -249,24 +287,31 @@ class TrackingIdentifier:
             k = len(obs)
             if k < self.min_matches:
                 return None
-        r = unit[best]
-        a, minv, t2 = gauss_newton_step(a, b, r)
+        p = vp.take(best, axis=0)                           # predicted directions of the matched stars
+        rot, info, t2 = _gauss_newton(b, p)
+        a, p = rot @ a, p @ rot.T
         if t2 > 1e-6:  # a correction above 1 mrad: once more (a step leaves an error of order t2 / 2 rad)
-            a, minv, _ = gauss_newton_step(a, b, r)
-        d = b - r @ a.T
-        res = np.sqrt(np.einsum("ij,ij->i", d, d))
-        worst = float(res.max())
-        if worst > self._match_rad:
-            good = res <= self._match_rad
-            obs, b, r, best = obs[good], b[good], r[good], best[good]
+            rot, info, _ = _gauss_newton(b, p)
+            a, p = rot @ a, p @ rot.T
+        d = b - p
+        res2 = row_dot(d, d)                                 # squared chords (= angles here)
+        sq = res2.tolist()
+        worst2 = max(sq)
+        if worst2 > self._match_rad2:
+            good = res2 <= self._match_rad2
+            obs, b, p, best = obs[good], b[good], p[good], best[good]
             k = len(obs)
             if k < self.min_matches:
                 return None
-            a, minv, _ = gauss_newton_step(a, b, r)
-            d = b - r @ a.T
-            res = np.sqrt(np.einsum("ij,ij->i", d, d))
-            worst = float(res.max())
-        n = len(xy)
+            rot, info, _ = _gauss_newton(b, p)
+            a, p = rot @ a, p @ rot.T
+            d = b - p
+            res2 = row_dot(d, d)
+            sq = res2.tolist()
+            worst2 = max(sq)
+        worst = math.sqrt(worst2)
+        if info is None:
+            return None  # the matched stars do not fix the attitude
         m = max(int(np.count_nonzero(vp[:, 2] > self._cos_half_diag)), k)
         radius = max(worst, self._floor_rad)
         p = min(1.0, m * math.pi * radius * radius / self._omega_sr)
@@ -276,11 +321,13 @@ class TrackingIdentifier:
         if self._sigma_rad is not None:
             s2 = self._sigma_rad**2
         else:
-            s2 = max(float(np.dot(res, res)) / max(2 * k - 3, 1), 1e-6 * self._inv_f**2)
+            s2 = max(sum(sq) / max(2 * k - 3, 1), 1e-6 * self._inv_f**2)
         q = quaternion_from_matrix(a)
         matches = np.empty((k, 2), dtype=np.int64)
         matches[:, 0] = obs if index is None else index[obs]
-        matches[:, 1] = self._ids[rows[best]]
+        matches[:, 1] = self._region_ids[best]
         self._tracked = a
-        return Solution(rotation_from_quaternion(q), q, matches,
-                        res, minv * s2, prob, self.name, 1)
+        cov = np.array(info)
+        cov *= s2
+        np.sqrt(res2, out=res2)
+        return Solution(rotation_from_quaternion(q), q, matches, res2, cov, prob, self.name, 1)
