@@ -18,7 +18,6 @@ draws never disturb the caller's.
 
 from __future__ import annotations
 
-import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -35,21 +34,14 @@ _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
-def _background_priority() -> None:
-    """Nice the worker thread (Linux: per-thread niceness): it only ever works ahead, so the
-    frame's own work and a flight computer on the same machine come first."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
-    except (AttributeError, OSError):  # not Linux, or not allowed: run at the normal priority
-        pass
-
-
 def _pool() -> ThreadPoolExecutor:
     global _POOL
     with _POOL_LOCK:
         if _POOL is None:
-            _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stemu-noise",
-                                       initializer=_background_priority)
+            # normal priority on purpose: a niced worker starves under outside load, and then
+            # the next frame waits for it (measured); in lockstep it overlaps detection, when
+            # the flight computer is idle
+            _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stemu-noise")
         return _POOL
 
 
