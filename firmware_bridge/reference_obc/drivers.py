@@ -107,6 +107,11 @@ class NspBus:
         self.slip = SlipDecoder()
         self.crc_errors = 0
 
+    def send(self, frames: list[bytes]) -> None:
+        """Unacknowledged commands, back to back in one write (as a UART driver's DMA queue
+        puts them on the wire); nothing comes back."""
+        self.port.write(b"".join(frames))
+
     def transact(self, frame: bytes, address: int, timeout_s: float) -> nsp.NspMessage | None:
         self.port.write(frame)
         deadline = time.monotonic() + timeout_s
@@ -150,14 +155,15 @@ class NspWheel:
         return self._transact(wheel.encode_ping(self.profile, address=self.address), "PING").data.decode(
             "ascii", "replace")
 
-    def command(self, mode: str, value: float = 0.0, *, acknowledged: bool = True) -> None:
-        """WRITE FILE a mode; ``acknowledged=False`` sends it with Poll = 0 (no reply, nothing
-        to wait for: the cyclic torque command of a flight software's control loop)."""
-        frame = wheel.encode_write_mode(mode, value, self.profile, address=self.address, poll=acknowledged)
-        if not acknowledged:
-            self.bus.port.write(frame)
-            return
-        self._transact(frame, f"WRITE FILE {mode} {value:.6g}")
+    def command(self, mode: str, value: float = 0.0) -> None:
+        """WRITE FILE a mode and wait for the wheel's ACK."""
+        self._transact(wheel.encode_write_mode(mode, value, self.profile, address=self.address),
+                       f"WRITE FILE {mode} {value:.6g}")
+
+    def command_frame(self, mode: str, value: float = 0.0) -> bytes:
+        """The WRITE FILE of a mode with Poll = 0 (the wheel executes it without a reply): the
+        cyclic torque command of a control loop, sent with :meth:`NspBus.send`."""
+        return wheel.encode_write_mode(mode, value, self.profile, address=self.address, poll=False)
 
     def read(self, file: int) -> float:
         reply = self._transact(wheel.encode_read(file, self.profile, address=self.address), f"READ FILE 0x{file:02X}")

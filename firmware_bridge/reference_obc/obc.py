@@ -13,8 +13,9 @@ and send a WRITE FILE torque to every wheel; the write to the last wheel is the 
 transmission, the emulator's lockstep "done" signal (see ``firmware_bridge.closed_loop``).
 The cyclic torque commands go out with Poll = 0, as C2A's wheel driver sends them: the wheel
 executes them without a reply, so a cycle costs one round trip per wheel (the speed read), not
-two (``"acknowledged_writes": true`` waits for every ACK instead). Start-up and recovery
-commands are always acknowledged.
+two, and the commands of one bus leave in one write (``"acknowledged_writes": true`` sends them
+one by one and waits for every ACK instead). Start-up and recovery commands are always
+acknowledged.
 One line per second goes to stderr.
 
 ``"schedule"``: target changes (the scenario's ``attitude_command`` events), a list of
@@ -158,9 +159,15 @@ class FlightComputer:
             tau = self.ctl.body_torque(self.filter.body_from_icrf, self.filter.rate, speeds, target)
             u = self.ctl.wheel_torques(tau, speeds)
         self.torque = -self.ctl.axes @ u
-        acknowledged = self.cfg["acknowledged_writes"]
-        for w, value in zip(self.wheels, u, strict=True):
-            w.command("torque", float(value), acknowledged=acknowledged)
+        if self.cfg["acknowledged_writes"]:
+            for w, value in zip(self.wheels, u, strict=True):
+                w.command("torque", float(value))
+        else:  # one burst per bus, in wheel order (the last wheel's write still comes last)
+            bursts: dict[int, tuple[NspBus, list[bytes]]] = {}
+            for w, value in zip(self.wheels, u, strict=True):
+                bursts.setdefault(id(w.bus), (w.bus, []))[1].append(w.command_frame("torque", float(value)))
+            for bus, frames in bursts.values():
+                bus.send(frames)
         self.cycles += 1
         now = time.monotonic()
         if now - self._last_print >= 1.0:
