@@ -39,6 +39,7 @@ from catalog.patterns.quads import QUAD_EDGES, load_quad_database
 from emulator.attitude import gauss_newton_step, wahba_matrix
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
+from emulator.starid.numeric import row_dot
 from emulator.starid.verify import Verification, Verifier
 
 __all__ = ["FastIdentifier", "quad_order", "triangle_order"]
@@ -283,7 +284,7 @@ class FastIdentifier:
         v = np.empty((len(pts), 3))
         v[:, :2] = (pts - self._c) / self._f
         v[:, 2] = 1.0
-        v /= np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+        v /= np.sqrt(row_dot(v, v))[:, None]
         return v
 
     def _quad_search(self, v: np.ndarray):
@@ -449,7 +450,7 @@ class FastIdentifier:
         sj = self._second[lo1:hi1][rep]
         uj = self._unit[sj]
         uk = self._unit[sk]
-        err = np.abs(np.einsum("ij,ij->i", uj, uk) - np.cos(dist[j, k]))
+        err = np.abs(row_dot(uj, uk) - np.cos(dist[j, k]))
         ok = np.flatnonzero(err <= np.sin(max(dist[j, k], tol)) * tol)
         if len(ok) == 0:
             return None

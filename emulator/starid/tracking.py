@@ -23,14 +23,13 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.special import bdtrc
 
 from catalog import StarCatalog
 from emulator.attitude import quaternion_from_matrix, rotation_from_quaternion
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
 from emulator.starid.fast import FastIdentifier
-from emulator.starid.numeric import row_dot
+from emulator.starid.numeric import binomial_tail, row_dot
 
 __all__ = ["TrackingIdentifier"]
 
@@ -134,6 +133,8 @@ class TrackingIdentifier:
         self._c = np.array([camera.cx, camera.cy])
         self._match_rad = match_radius_px / f
         self._match_rad2 = self._match_rad**2
+        self._plane = np.empty((256, 3))
+        self._plane[:, 2] = f
         self._sigma_rad = None if centroid_sigma_px is None else centroid_sigma_px / f
         self._omega_sr = camera.width * camera.height / f**2
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
@@ -252,13 +253,17 @@ class TrackingIdentifier:
         if len(rows) < self.min_matches:
             return None
         vp = unit @ a.T                                     # predicted sensor-frame directions
-        if self._pinhole:
-            b = np.empty((len(xy), 3))                      # (x - cx, y - cy, f) / norm
+        if self._pinhole and len(xy) <= len(self._plane):
+            h = self._plane[:len(xy)]                       # (x - cx, y - cy, f), z preset
+            np.subtract(xy, self._c, out=h[:, :2])
+            nb = row_dot(h, h)
+            np.sqrt(nb, out=nb)
+            b = h / nb[:, None]
+        elif self._pinhole:
+            b = np.empty((len(xy), 3))
             np.subtract(xy, self._c, out=b[:, :2])
             b[:, 2] = self._f
-            nb = row_dot(b, b)
-            np.sqrt(nb, out=nb)
-            b /= nb[:, None]
+            b /= np.sqrt(row_dot(b, b))[:, None]
         else:
             b = self.camera.unproject(xy)
         n = len(b)
@@ -315,7 +320,7 @@ class TrackingIdentifier:
         m = max(int(np.count_nonzero(vp[:, 2] > self._cos_half_diag)), k)
         radius = max(worst, self._floor_rad)
         p = min(1.0, m * math.pi * radius * radius / self._omega_sr)
-        prob = float(bdtrc(k - 3, n - 2, p)) if k > 2 and n > 2 else 1.0  # P(>= k-2 of n-2)
+        prob = binomial_tail(k - 2, n - 2, p) if k > 2 and n > 2 else 1.0  # P(>= k-2 of n-2)
         if prob > self.max_false_probability or k < 0.5 * min(n, m):
             return None
         if self._sigma_rad is not None:
@@ -327,7 +332,8 @@ class TrackingIdentifier:
         matches[:, 0] = obs if index is None else index[obs]
         matches[:, 1] = self._region_ids[best]
         self._tracked = a
-        cov = np.array(info)
-        cov *= s2
+        cov = np.array([[info[0][0] * s2, info[0][1] * s2, info[0][2] * s2],
+                        [info[1][0] * s2, info[1][1] * s2, info[1][2] * s2],
+                        [info[2][0] * s2, info[2][1] * s2, info[2][2] * s2]])
         np.sqrt(res2, out=res2)
         return Solution(rotation_from_quaternion(q), q, matches, res2, cov, prob, self.name, 1)

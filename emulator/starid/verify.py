@@ -46,7 +46,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.special import bdtrc
 from scipy.stats import chi2
 
 from catalog import StarCatalog
@@ -59,6 +58,7 @@ from emulator.attitude import (
     wahba_matrix,
 )
 from emulator.camera import Camera
+from emulator.starid.numeric import binomial_tail, row_dot
 from emulator.starid.skygrid import SkyGrid
 
 __all__ = ["Verification", "Verifier", "false_match_probability", "rotation_from_matrix"]
@@ -77,7 +77,7 @@ def false_match_probability(
     if need <= 0 or free <= 0:
         return 1.0
     p = min(1.0, m * np.pi * radius_rad**2 / fov_solid_angle_sr)
-    tail = float(bdtrc(need - 1, free, p))  # P(X > need - 1) = P(X >= need)
+    tail = binomial_tail(need, free, p)  # P(X >= need) = bdtrc(need - 1, free, p)
     return float(min(1.0, max(n_hypotheses, 1.0) * tail))
 
 
@@ -280,7 +280,7 @@ class Verifier:
         else:
             matrix, minv, t2 = gauss_newton_step(matrix, b, r)
         d = b - r @ matrix.T
-        res = np.sqrt(np.einsum("ij,ij->i", d, d))  # chord = angle here
+        res = np.sqrt(row_dot(d, d))  # chord = angle here
         worst = float(res.max())
         if worst > self.match_radius_rad:
             good = res <= self.match_radius_rad
@@ -295,7 +295,7 @@ class Verifier:
             matrix, minv = refine_small_angle(matrix, b, r)
         if t2 > 1e-6 or len(obs) < 3:
             d = b - r @ matrix.T
-            res = np.sqrt(np.einsum("ij,ij->i", d, d))
+            res = np.sqrt(row_dot(d, d))
             worst = float(res.max())
         for _ in range(2):  # stars the first guess put outside the radius: match again, refit
             if near == 0 or len(obs) < 3 or len(obs) >= min(len(v_obs), m):
@@ -306,14 +306,14 @@ class Verifier:
             b2, r2 = v_obs[obs2], self._unit[rows2]
             matrix2, minv2 = refine_small_angle(matrix, b2, r2)
             d2 = b2 - r2 @ matrix2.T
-            res2 = np.sqrt(np.einsum("ij,ij->i", d2, d2))
+            res2 = np.sqrt(row_dot(d2, d2))
             good = res2 <= self.match_radius_rad
             if good.sum() <= len(obs):
                 break
             obs, rows, b, r = obs2[good], rows2[good], b2[good], r2[good]
             matrix, minv = refine_small_angle(matrix2, b, r)
             d = b - r @ matrix.T
-            res = np.sqrt(np.einsum("ij,ij->i", d, d))
+            res = np.sqrt(row_dot(d, d))
             worst = float(res.max())
         k, n = len(obs), len(v_obs)
         radius = max(worst, self.evidence_floor_rad)
