@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -163,7 +164,8 @@ def _interp_tiles(bg_tiles: np.ndarray, shape: tuple[int, int], x: np.ndarray, y
     return out
 
 
-def _tile_map(bg_tiles: np.ndarray, shape: tuple[int, int], b: int, out_shape: tuple[int, int]) -> np.ndarray:
+def _tile_map(bg_tiles: np.ndarray, shape: tuple[int, int], b: int, out_shape: tuple[int, int],
+              out: np.ndarray | None = None) -> np.ndarray:
     """The smooth background map (same stencil as :func:`_interp_tiles`) on the binned pixel grid,
     float32, C order.
 
@@ -172,7 +174,8 @@ def _tile_map(bg_tiles: np.ndarray, shape: tuple[int, int], b: int, out_shape: t
     ``cv2.resize`` builds the map there; only the strips beyond the outer centres (the
     extrapolated edges) are recomputed, as small products ``Wy @ tiles @ Wx.T`` of the per-axis
     weights. (The whole map as one such product is pathologically slow on some OpenBLAS builds,
-    and so is left to the separable gather when the bins overhang the image.)
+    and so is left to the separable gather when the bins overhang the image.) ``out``: a float32
+    array of ``out_shape`` to write into (the fast path only).
     """
     (nty, ntx), (hb, wb) = bg_tiles.shape, out_shape
     tiles = bg_tiles.astype(np.float32)
@@ -186,7 +189,7 @@ def _tile_map(bg_tiles: np.ndarray, shape: tuple[int, int], b: int, out_shape: t
         out += rows[:, ix[:, 1]] * wx[:, 1]
         out += rows[:, ix[:, 2]] * wx[:, 2]
         return np.ascontiguousarray(out)
-    out = cv2.resize(tiles, (wb, hb), interpolation=cv2.INTER_LINEAR)
+    out = cv2.resize(tiles, (wb, hb), dst=out, interpolation=cv2.INTER_LINEAR)
     wy, wx = _axis_weights(nty, shape[0], b, hb), _axis_weights(ntx, shape[1], b, wb)
     (y_lo, y_hi), (x_lo, x_hi) = _inner_span(nty, hb), _inner_span(ntx, wb)
     rows = wy @ bg_tiles.astype(float)  # (hb, ntx)
@@ -258,22 +261,25 @@ def detect(
     base = img if img.dtype in (np.uint8, np.uint16) else img.astype(np.float32)
     binned = base[: hb * b, : wb * b]
     if b > 1:
-        binned = cv2.resize(binned, (wb, hb), interpolation=cv2.INTER_AREA)
+        binned = cv2.resize(binned, (wb, hb), dst=_scratch("binned", (hb, wb), binned.dtype),
+                            interpolation=cv2.INTER_AREA)
     thr = threshold_sigma * noise / b
     if flat:
-        mask = binned > bg_med + thr
+        mask = np.greater(binned, bg_med + thr, out=_scratch("mask", (hb, wb), bool))
         bg_tiles = None
     else:  # the smooth map at the binned resolution only (the full-resolution one is never built)
-        level = _tile_map(bg_tiles, (h, w), b, (hb, wb))
+        level = _tile_map(bg_tiles, (h, w), b, (hb, wb), out=_scratch("level", (hb, wb), np.float32))
         level += np.float32(thr)
-        mask = binned > level
+        mask = np.greater(binned, level, out=_scratch("mask", (hb, wb), bool))
     empty = Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
                        np.zeros(0, bool), bg_med, noise, 0)
     n_on = int(np.count_nonzero(mask))
     if n_on == 0:
         return empty
     ltype = cv2.CV_16U if n_on < 65000 else cv2.CV_32S
-    _, labels, stats, cents = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8, ltype=ltype)
+    labels = _scratch("labels", (hb, wb), np.uint16 if ltype == cv2.CV_16U else np.int32)
+    _, labels, stats, cents = cv2.connectedComponentsWithStats(mask.view(np.uint8), labels, connectivity=8,
+                                                               ltype=ltype)
     keep = stats[1:, cv2.CC_STAT_AREA] >= min_pixels
     label_ids = np.flatnonzero(keep) + 1
     stats, cents = stats[1:][keep], cents[1:][keep]
@@ -296,6 +302,24 @@ def detect(
     order = order[_unique_positions(xy[order])][:max_stars]
     return Detections(xy[order], flux[order], snr[order], sig[order], streak[order].astype(bool),
                       sat[order].astype(bool), bg_med, noise, cand.n_rejected + int(n_bad))
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+    """A per-thread work array kept from frame to frame (contents undefined): a fresh
+    megabyte-sized array per frame costs its page faults every frame."""
+    bufs = getattr(_SCRATCH, "bufs", None)
+    if bufs is None:
+        bufs = _SCRATCH.bufs = {}
+    key = (name, shape, np.dtype(dtype).str)
+    buf = bufs.get(key)
+    if buf is None:
+        if len(bufs) >= 16:  # many image sizes in one thread: start over
+            bufs.clear()
+        buf = bufs[key] = np.empty(shape, dtype)
+    return buf
 
 
 def _unique_positions(xy: np.ndarray, min_separation_px: float = 1.0) -> np.ndarray:
@@ -378,7 +402,7 @@ class _Candidates:
         big = np.flatnonzero(np.maximum(x1 - x0, y1 - y0) > max(streak_min_px, 6))
         for i in big:  # streak length from the intensity-weighted second moments of the component
             ya, yb, xa, xb = max(y0[i] - 3, 0), min(y1[i] + 3, h), max(x0[i] - 3, 0), min(x1[i] + 3, w)
-            sub = np.clip(img[ya:yb, xa:xb] - self.bg_window(xa, ya, xb, yb), 0, None)
+            sub = np.maximum(img[ya:yb, xa:xb] - self.bg_window(xa, ya, xb, yb), 0.0)
             mom = cv2.moments(sub)
             tot = mom["m00"]
             if tot <= 0:
@@ -396,8 +420,7 @@ class _Candidates:
         n = 2 * r + 1
         cx = np.clip(np.rint((cents[:, 0] + 0.5) * b - 0.5).astype(np.int64) - r, 0, w - n)
         cy = np.clip(np.rint((cents[:, 1] + 0.5) * b - 0.5).astype(np.int64) - r, 0, h - n)
-        off = np.arange(n)
-        win = img[cy[:, None, None] + off[None, :, None], cx[:, None, None] + off[None, None, :]]
+        win = _gather(img, cy, cx, n)
         k = np.argmax(win.reshape(len(cx), -1), axis=1)
         self.peak = np.stack([cx + k % n, cy + k // n], axis=1)
         self.peak_val = win.reshape(len(cx), -1)[np.arange(len(cx)), k].astype(float)
@@ -427,8 +450,7 @@ class _Candidates:
         px = np.clip(self.peak[:, 0], 1, w - 2)
         py = np.clip(self.peak[:, 1], 1, h - 2)
         bg = self.bg_at(px, py)
-        off = np.arange(-1, 2)
-        s3 = self.img[py[:, None, None] + off[None, :, None], px[:, None, None] + off[None, None, :]]
+        s3 = _gather(self.img, py - 1, px - 1, 3)
         s3 = s3.reshape(len(px), 9).sum(axis=1, dtype=float) - 9.0 * bg
         peak = self.peak_val - bg
         sharp = (peak > max_peak_fraction * np.maximum(s3, 1e-9)) & ~self.is_streak
@@ -443,9 +465,24 @@ def _windows(cand: _Candidates, idx: np.ndarray, r: int):
     n = 2 * r + 1
     x0 = np.clip(cand.peak[idx, 0] - r, 0, w - n)
     y0 = np.clip(cand.peak[idx, 1] - r, 0, h - n)
-    off = np.arange(n)
-    win = cand.img[(y0[:, None, None] + off[None, :, None]), (x0[:, None, None] + off[None, None, :])]
-    return win.astype(float), x0, y0
+    return _gather(cand.img, y0, x0, n).astype(float), x0, y0
+
+
+def _gather(img: np.ndarray, y0: np.ndarray, x0: np.ndarray, n: int) -> np.ndarray:
+    """Stacked (M, n, n) windows img[y0:y0 + n, x0:x0 + n] (origins on the image), by one flat take."""
+    if not img.flags.c_contiguous:
+        off = np.arange(n)
+        return img[y0[:, None, None] + off[None, :, None], x0[:, None, None] + off[None, None, :]]
+    w = img.shape[1]
+    return img.ravel().take((y0 * w + x0)[:, None, None] + _window_offsets(n, w))
+
+
+@functools.lru_cache(maxsize=32)
+def _window_offsets(n: int, w: int) -> np.ndarray:
+    """Flat offsets (n, n) of an n x n window in a C-order image ``w`` pixels wide (read-only)."""
+    off = np.arange(n)[:, None] * w + np.arange(n)[None, :]
+    off.flags.writeable = False
+    return off
 
 
 def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_sigma_px, max_sigma_px):
@@ -528,11 +565,11 @@ def _fit_start(cand, idx, bg0, s_est, r, sat_adu):
     off = np.arange(-1, 2)
     yy = np.clip(py[:, None] + off, 0, 2 * r)
     xx = np.clip(px[:, None] + off, 0, 2 * r)
-    s3 = np.clip(win[np.arange(m)[:, None, None], yy[:, :, None], xx[:, None, :]] - bg0[:, None, None], 0, None)
+    s3 = np.maximum(win[np.arange(m)[:, None, None], yy[:, :, None], xx[:, None, :]] - bg0[:, None, None], 0.0)
     t3 = s3.sum(axis=(1, 2)) + 1e-9
     mx = (s3.sum(axis=1) * xx).sum(axis=1) / t3
     my = (s3.sum(axis=2) * yy).sum(axis=1) / t3
-    p = np.column_stack([mx, my, np.clip((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0, None), bg0,
+    p = np.column_stack([mx, my, np.maximum((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0), bg0,
                          np.full(m, s_est)])
     return win, x0, y0, p, sat
 
@@ -544,7 +581,7 @@ def _fit_finish(cand, n, x0, y0, p, sat, gain, min_sigma_px, max_sigma_px):
     ok = (np.isfinite(xy).all(axis=1) & (flux > 0) & (sig >= min_sigma_px) & (sig <= max_sigma_px)
           & (p[:, 0] > -0.5) & (p[:, 0] < n - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < n - 0.5))
     n_eff = 4.0 * np.pi * sig ** 2
-    snr = flux / np.sqrt(np.clip(flux, 0, None) / gain + n_eff * cand.noise ** 2)
+    snr = flux / np.sqrt(np.maximum(flux, 0.0) / gain + n_eff * cand.noise ** 2)
     return (xy[ok], flux[ok], snr[ok], sig[ok], np.zeros(ok.sum(), bool), sat.any(axis=(1, 2))[ok],
             int(np.count_nonzero(~ok)))
 
@@ -706,35 +743,37 @@ def _gn_iteration(bt: _Batch, params: np.ndarray, noise: float, gain: float, fit
     """One damped Gauss–Newton iteration of a batch; stars that stop are written to ``params``
     and leave the batch."""
     diag = slice(None, None, npar + 1)  # the diagonal of a flattened (npar, npar) matrix
-    model, psf, jac = _model(bt.trial, bt.n, fit_sigma, bt.base)
-    var = psf * (bt.trial[:, 2, None] / gain)  # the model above its background, >= 0
+    trial = bt.trial
+    model, psf, jac = _model(trial, bt.n, fit_sigma, bt.base)
+    var = psf * (trial[:, 2, None] / gain)  # the model above its background, >= 0
     var += noise * noise
     resid = bt.data - model
     wts = 1.0 / var if bt.unsat is None else bt.unsat / var
+    wr = wts * resid
     logv = np.log(var)
     if bt.unsat is not None:
         logv *= bt.unsat
-    nll = (wts * resid * resid).sum(axis=1) + logv.sum(axis=1)
+    logv += wr * resid
+    nll = logv.sum(axis=1)  # sum(w r^2 + ln v) over the unsaturated pixels
     better = nll <= bt.nll
     if better.all():
-        jw = jac * wts[:, None, :]
-        bt.hess = jw @ jac.transpose(0, 2, 1)
-        hd = bt.hess.reshape(-1, npar * npar)[:, diag]
+        hess = (jac * wts[:, None, :]) @ jac.transpose(0, 2, 1)
+        hd = hess.reshape(-1, npar * npar)[:, diag]
         hd += 1e-9 * hd.max(axis=1, keepdims=True)
-        bt.grad = (jw @ resid[:, :, None])[:, :, 0]
-        bt.nll, bt.kept = nll, bt.trial
-        bt.lam = np.maximum(bt.lam * 0.3, 1e-7)
+        bt.hess, bt.grad = hess, (jac @ wr[:, :, None])[:, :, 0]
+        bt.nll, bt.kept = nll, trial
+        bt.lam *= 0.3
+        np.maximum(bt.lam, 1e-7, out=bt.lam)
     else:
         bi = np.flatnonzero(better)
         if bi.size:
             jb = jac[bi]
-            jw = jb * wts[bi, None, :]
-            hess = jw @ jb.transpose(0, 2, 1)
+            hess = (jb * wts[bi, None, :]) @ jb.transpose(0, 2, 1)
             hd = hess.reshape(-1, npar * npar)[:, diag]
             hd += 1e-9 * hd.max(axis=1, keepdims=True)
             bt.hess[bi] = hess
-            bt.grad[bi] = (jw @ resid[bi, :, None])[:, :, 0]
-            bt.nll[bi], bt.kept[bi] = nll[bi], bt.trial[bi]
+            bt.grad[bi] = (jb @ wr[bi, :, None])[:, :, 0]
+            bt.nll[bi], bt.kept[bi] = nll[bi], trial[bi]
             bt.lam[bi] = np.maximum(bt.lam[bi] * 0.3, 1e-7)
         bt.lam[~better] *= 10.0
     damped = bt.hess.copy()
@@ -759,22 +798,29 @@ def _gn_iteration(bt: _Batch, params: np.ndarray, noise: float, gain: float, fit
             if not bt.ids.size:
                 return
     step = (cov @ bt.grad[:, :, None])[:, :, 0]
-    ast = np.abs(step)
     kept = bt.kept
-    # converged: 0.3 standard errors, or the absolute / relative floors (background: a nuisance)
-    tiny = (step * step <= 0.09 * np.abs(cov.reshape(-1, npar * npar)[:, diag])) \
-        | (ast <= _ABS_TOL[:npar]) | (ast <= _REL_TOL[:npar] * np.abs(kept[:, :npar]))
-    done = tiny.all(axis=1) | (bt.lam > 1e6)
+    ast = np.abs(step)
+    # converged: 0.3 standard errors, or the absolute / relative floors (background: a nuisance,
+    # its relative floor is infinite)
+    tiny = step * step <= 0.09 * np.abs(cov.reshape(-1, npar * npar)[:, diag])
+    tiny |= ast <= np.fmax(_ABS_TOL[:npar], _REL_TOL[:npar] * np.abs(kept[:, :npar]))
+    done = tiny.all(axis=1)
+    done |= bt.lam > 1e6
     # trust region: at most 1 px in position and 30 % in sigma, the whole step scaled alike
     # (clipping one component would break the joint flux/background/sigma step)
-    scale = ast[:, :2].max(axis=1)
     if fit_sigma:
-        scale = np.maximum(scale, ast[:, 4] / (0.3 * kept[:, 4]))
-    step /= np.maximum(scale, 1.0)[:, None]
-    trial = kept.copy()
-    trial[:, :npar] += step
-    np.maximum(trial[:, 2], 1e-3, out=trial[:, 2])
-    np.minimum(np.maximum(trial[:, 4], 0.2, out=trial[:, 4]), 8.0, out=trial[:, 4])
+        ast[:, 4] /= 0.3 * kept[:, 4]
+        ast[:, 2:4] = 1.0
+    else:
+        ast[:, 2:] = 1.0
+    step /= ast.max(axis=1, keepdims=True)  # max(1, position step, sigma step / 0.3 sigma)
+    if fit_sigma:
+        trial = kept + step
+    else:
+        trial = kept.copy()
+        trial[:, :npar] += step
+    np.maximum(trial, _LOWER, out=trial)   # flux >= 1e-3, 0.2 <= sigma <= 8
+    np.minimum(trial, _UPPER, out=trial)
     bt.trial = trial
     if done.any():
         params[bt.ids[done]] = trial[done]  # the last step is below the noise: take it unverified
@@ -783,6 +829,8 @@ def _gn_iteration(bt: _Batch, params: np.ndarray, noise: float, gain: float, fit
 
 _REL_TOL = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3])
 _ABS_TOL = np.array([1e-5, 1e-5, 0.0, 0.0, 0.0])
+_LOWER = np.array([-np.inf, -np.inf, 1e-3, -np.inf, 0.2])
+_UPPER = np.array([np.inf, np.inf, np.inf, np.inf, 8.0])
 
 
 def _streak_centroids(cand, gain):
