@@ -273,16 +273,13 @@ def detect(
         mask = np.greater(binned, level, out=_scratch("mask", (hb, wb), bool))
     empty = Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
                        np.zeros(0, bool), bg_med, noise, 0)
-    n_on = int(np.count_nonzero(mask))
+    n_on = cv2.countNonZero(mask.view(np.uint8))
     if n_on == 0:
         return empty
-    ltype = cv2.CV_16U if n_on < 65000 else cv2.CV_32S
-    labels = _scratch("labels", (hb, wb), np.uint16 if ltype == cv2.CV_16U else np.int32)
-    _, labels, stats, cents = cv2.connectedComponentsWithStats(mask.view(np.uint8), labels, connectivity=8,
-                                                               ltype=ltype)
-    keep = stats[1:, cv2.CC_STAT_AREA] >= min_pixels
+    labels, stats, cents = _components(mask.view(np.uint8), n_on)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_pixels
     label_ids = np.flatnonzero(keep) + 1
-    stats, cents = stats[1:][keep], cents[1:][keep]
+    stats, cents = stats[keep], cents[keep]
     if len(stats) == 0:
         return empty
     cand = _Candidates(img, bg_tiles, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels, max_sigma_px)
@@ -302,6 +299,35 @@ def detect(
     order = order[_unique_positions(xy[order])][:max_stars]
     return Detections(xy[order], flux[order], snr[order], sig[order], streak[order].astype(bool),
                       sat[order].astype(bool), bg_med, noise, cand.n_rejected + int(n_bad))
+
+
+def _components(mask: np.ndarray, n_on: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """8-connected components of a uint8 mask with ``n_on`` set pixels: labels, and per label
+    1, 2, ... the ``connectedComponentsWithStats`` statistics (K, 5) and centroids (K, 2).
+
+    OpenCV labels the image (the same labels as ``connectedComponentsWithStats``); the
+    statistics come from the set pixels only (``findNonZero``), which on a sparse star mask is
+    several times cheaper than OpenCV's pass over every pixel.
+    """
+    ltype = cv2.CV_16U if n_on < 65000 else cv2.CV_32S
+    labels = _scratch("labels", mask.shape, np.uint16 if ltype == cv2.CV_16U else np.int32)
+    n_lab, labels = cv2.connectedComponents(mask, labels, 8, ltype)
+    xy = cv2.findNonZero(mask).reshape(-1, 2)  # row-major order
+    x, y = xy[:, 0], xy[:, 1]
+    lab = labels[y, x]
+    area = np.bincount(lab, minlength=n_lab)[1:]  # every label 1..n-1 has pixels
+    cents = np.column_stack([np.bincount(lab, x, n_lab)[1:], np.bincount(lab, y, n_lab)[1:]])
+    cents /= area[:, None]
+    order = np.argsort(lab, kind="stable")
+    x, y = x[order], y[order]
+    starts = np.concatenate(([0], np.cumsum(area[:-1])))
+    left, top = np.minimum.reduceat(x, starts), np.minimum.reduceat(y, starts)
+    width = np.maximum.reduceat(x, starts) - left + 1
+    height = np.maximum.reduceat(y, starts) - top + 1
+    stats = np.empty((n_lab - 1, 5), np.int32)
+    stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP] = left, top
+    stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT], stats[:, cv2.CC_STAT_AREA] = width, height, area
+    return labels, stats, cents
 
 
 _SCRATCH = threading.local()
@@ -325,13 +351,13 @@ def _scratch(name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
 def _unique_positions(xy: np.ndarray, min_separation_px: float = 1.0) -> np.ndarray:
     """Mask keeping each detection (brightest first) unless a brighter one lies within
     ``min_separation_px``: two fits that converged on the same star are one star."""
-    if len(xy) < 2:
-        return np.ones(len(xy), dtype=bool)
-    d2 = np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, axis=2)
-    close = np.triu(d2 < min_separation_px**2, k=1)   # close[i, j]: j (fainter) near i (brighter)
     keep = np.ones(len(xy), dtype=bool)
-    for j in np.flatnonzero(close.any(axis=0)):
-        if np.any(close[:j, j] & keep[:j]):
+    if len(xy) < 2:
+        return keep
+    x, y = xy[:, 0], xy[:, 1]
+    close = np.square(x[:, None] - x) + np.square(y[:, None] - y) < min_separation_px ** 2
+    for j in np.flatnonzero(np.count_nonzero(close, axis=0) > 1):  # near another detection
+        if np.any(close[:j, j] & keep[:j]):  # ... that is brighter and kept
             keep[j] = False
     return keep
 
@@ -418,8 +444,8 @@ class _Candidates:
         # full-resolution peak: the brightest pixel within b + 1 px of the component's centroid
         r = b + 1
         n = 2 * r + 1
-        cx = np.clip(np.rint((cents[:, 0] + 0.5) * b - 0.5).astype(np.int64) - r, 0, w - n)
-        cy = np.clip(np.rint((cents[:, 1] + 0.5) * b - 0.5).astype(np.int64) - r, 0, h - n)
+        cx = _clamp(np.rint((cents[:, 0] + 0.5) * b - 0.5).astype(np.int64) - r, 0, w - n)
+        cy = _clamp(np.rint((cents[:, 1] + 0.5) * b - 0.5).astype(np.int64) - r, 0, h - n)
         win = _gather(img, cy, cx, n)
         k = np.argmax(win.reshape(len(cx), -1), axis=1)
         self.peak = np.stack([cx + k % n, cy + k // n], axis=1)
@@ -447,8 +473,8 @@ class _Candidates:
     def reject_sharp(self, max_peak_fraction: float) -> None:
         """Drop single-pixel events: the peak holds most of the 3x3 flux (a PSF cannot)."""
         h, w = self.img.shape
-        px = np.clip(self.peak[:, 0], 1, w - 2)
-        py = np.clip(self.peak[:, 1], 1, h - 2)
+        px = _clamp(self.peak[:, 0], 1, w - 2)
+        py = _clamp(self.peak[:, 1], 1, h - 2)
         bg = self.bg_at(px, py)
         s3 = _gather(self.img, py - 1, px - 1, 3)
         s3 = s3.reshape(len(px), 9).sum(axis=1, dtype=float) - 9.0 * bg
@@ -459,12 +485,17 @@ class _Candidates:
         self._keep(~sharp)
 
 
+def _clamp(a: np.ndarray, lo, hi) -> np.ndarray:
+    """``np.clip(a, lo, hi)`` for lo <= hi, without its per-call overhead."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def _windows(cand: _Candidates, idx: np.ndarray, r: int):
     """Stacked (M, n, n) windows centred on the peaks (shifted to stay on the image)."""
     h, w = cand.img.shape
     n = 2 * r + 1
-    x0 = np.clip(cand.peak[idx, 0] - r, 0, w - n)
-    y0 = np.clip(cand.peak[idx, 1] - r, 0, h - n)
+    x0 = _clamp(cand.peak[idx, 0] - r, 0, w - n)
+    y0 = _clamp(cand.peak[idx, 1] - r, 0, h - n)
     return _gather(cand.img, y0, x0, n).astype(float), x0, y0
 
 
@@ -503,7 +534,7 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
     # trails) get windows of +-3.5 times their RMS major-axis extent, fitted as a second group
     r0 = int(np.clip(np.ceil(3.5 * s_est + 0.5), 3, 10))
     major = cand.major[idx]
-    r_own = np.where(major > 1.5 * s_est, np.clip(np.ceil(3.5 * major + 0.5), r0, 10), r0).astype(int)
+    r_own = np.where(major > 1.5 * s_est, _clamp(np.ceil(3.5 * major + 0.5), r0, 10), r0).astype(int)
     batch = max_stars + max(10, max_stars // 4)
     rows, n_ok, start = [], 0, 0
     while start < idx.size and n_ok < max_stars:
@@ -527,8 +558,8 @@ def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
     pixel width (var + 1/12); the median over the candidates."""
     img = cand.img
     h, w = img.shape
-    px = np.clip(cand.peak[idx, 0], 2, w - 3)
-    py = np.clip(cand.peak[idx, 1], 2, h - 3)
+    px = _clamp(cand.peak[idx, 0], 2, w - 3)
+    py = _clamp(cand.peak[idx, 1], 2, h - 3)
     # the cross through the peak: centre, x -1 +1 -2 +2, y -1 +1 -2 +2 (one gather)
     dx = np.array([0, -1, 1, -2, 2, 0, 0, 0, 0])
     dy = np.array([0, 0, 0, 0, 0, -1, 1, -2, 2])
@@ -563,8 +594,8 @@ def _fit_start(cand, idx, bg0, s_est, r, sat_adu):
     px, py = cand.peak[idx, 0] - x0, cand.peak[idx, 1] - y0
     m = len(idx)
     off = np.arange(-1, 2)
-    yy = np.clip(py[:, None] + off, 0, 2 * r)
-    xx = np.clip(px[:, None] + off, 0, 2 * r)
+    yy = _clamp(py[:, None] + off, 0, 2 * r)
+    xx = _clamp(px[:, None] + off, 0, 2 * r)
     s3 = np.maximum(win[np.arange(m)[:, None, None], yy[:, :, None], xx[:, None, :]] - bg0[:, None, None], 0.0)
     t3 = s3.sum(axis=(1, 2)) + 1e-9
     mx = (s3.sum(axis=1) * xx).sum(axis=1) / t3
