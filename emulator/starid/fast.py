@@ -36,10 +36,10 @@ import numpy as np
 from catalog import StarCatalog
 from catalog.patterns.pairs import load_pair_database
 from catalog.patterns.quads import QUAD_EDGES, load_quad_database
-from emulator.attitude import gauss_newton_step, wahba_matrix
+from emulator.attitude import wahba_matrix
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
-from emulator.starid.numeric import row_dot
+from emulator.starid.numeric import gauss_newton_update, row_dot
 from emulator.starid.verify import Verification, Verifier
 
 __all__ = ["FastIdentifier", "quad_order", "triangle_order"]
@@ -67,8 +67,19 @@ def _triad(b: np.ndarray, r: np.ndarray, p: int, q: int) -> np.ndarray:
     """TRIAD (:func:`emulator.attitude.triad_matrix`) on rows ``p``, ``q`` of the (4, 3)
     observed and catalogue vectors, in plain floats: sum_k b_k r_k^T over the two frames."""
     bl, rl = b.tolist(), r.tolist()
-    (b0, b1, b2), (c0, c1, c2) = _frame(bl[p], bl[q]), _frame(rl[p], rl[q])
-    return np.array([[b0[i] * c0[j] + b1[i] * c1[j] + b2[i] * c2[j] for j in range(3)] for i in range(3)])
+    (a0, a1, a2), (n0, n1, n2), (t0, t1, t2) = _frame(bl[p], bl[q])
+    (c0, c1, c2), (m0, m1, m2), (u0, u1, u2) = _frame(rl[p], rl[q])
+    return np.array([[a0 * c0 + n0 * m0 + t0 * u0, a0 * c1 + n0 * m1 + t0 * u1, a0 * c2 + n0 * m2 + t0 * u2],
+                     [a1 * c0 + n1 * m0 + t1 * u0, a1 * c1 + n1 * m1 + t1 * u1, a1 * c2 + n1 * m2 + t1 * u2],
+                     [a2 * c0 + n2 * m0 + t2 * u0, a2 * c1 + n2 * m1 + t2 * u1, a2 * c2 + n2 * m2 + t2 * u2]])
+
+
+def _hypothesis(b4: np.ndarray, r4: np.ndarray, p: int, q: int) -> np.ndarray:
+    """A pattern's attitude: TRIAD on its side (p, q), then one Gauss-Newton step on all four
+    stars (:func:`emulator.starid.numeric.gauss_newton_update`)."""
+    a = _triad(b4, r4, p, q)
+    rot, _, _ = gauss_newton_update(b4, r4 @ a.T)
+    return rot @ a
 
 
 def _frame(a: list, b: list) -> tuple[list, list, list]:
@@ -344,7 +355,7 @@ class FastIdentifier:
             for c, perm in zip(ok.tolist(), best.tolist(), strict=True):
                 tried += 1
                 r4 = self._unit[cand[c, _PERMS[perm]]]                # catalogue star of each obs vertex
-                a, _, _ = gauss_newton_step(_triad(b4, r4, p, q), b4, r4)
+                a = _hypothesis(b4, r4, p, q)
                 ver = self.verifier.verify(a, v, n_hypotheses=hypotheses)
                 if ver is not None:
                     return ver, tried
@@ -382,7 +393,7 @@ class FastIdentifier:
                 b4, r4 = vt[obs[h]], self._unit[rows[h]]
                 # TRIAD on the pattern's longest side, then one Gauss-Newton step on all four
                 p, q = far[h]
-                a, _, _ = gauss_newton_step(_triad(b4, r4, p, q), b4, r4)
+                a = _hypothesis(b4, r4, p, q)
                 ver = self.verifier.verify(a, v, n_hypotheses=hypotheses)
                 if ver is not None:
                     return ver, tried

@@ -50,7 +50,6 @@ from scipy.stats import chi2
 
 from catalog import StarCatalog
 from emulator.attitude import (
-    gauss_newton_step,
     quaternion_from_matrix,
     refine_small_angle,
     rotation_from_matrix,
@@ -58,10 +57,13 @@ from emulator.attitude import (
     wahba_matrix,
 )
 from emulator.camera import Camera
-from emulator.starid.numeric import binomial_tail, row_dot
+from emulator.starid.numeric import binomial_tail, gauss_newton_update, row_dot
 from emulator.starid.skygrid import SkyGrid
 
 __all__ = ["Verification", "Verifier", "false_match_probability", "rotation_from_matrix"]
+
+_ALL_TRUE = np.uint64(0x0101010101010101)  # eight numpy booleans, all True, as one word
+_NO_INFO = np.full((3, 3), np.inf)  # M^-1 when the stars do not fix the attitude
 
 
 def false_match_probability(
@@ -203,8 +205,10 @@ class Verifier:
         self._edge_map = np.array([[1.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0],
                                    [0.0, 1.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0],
                                    [0.0, 0.0, 1.0, lim[0], lim[1], lim[2], lim[3], 1.0]])
-        # v_z > cos(half diagonal) - 1e-9 written as v_z >= the next double above it
-        self._edge_min = np.array([0.0, 0.0, 0.0, 0.0, np.nextafter(self._cos_half_diag - 1e-9, 2.0)])
+        # v_z > cos(half diagonal) - 1e-9 written as v_z >= the next double above it; v itself
+        # is not tested (-inf)
+        self._edge_min = np.array([-np.inf, -np.inf, -np.inf, 0.0, 0.0, 0.0, 0.0,
+                                   np.nextafter(self._cos_half_diag - 1e-9, 2.0)])
         self._index = np.arange(1024)
         self._grid: SkyGrid | None = None
 
@@ -222,8 +226,9 @@ class Verifier:
             return np.zeros(0, dtype=np.intp), np.zeros((0, 3))
         rows, unit = self.grid.near(matrix[2])
         w = unit @ (matrix.T @ self._edge_map)
-        on = (w[:, 3:] >= self._edge_min).all(axis=1)
-        return rows[on], w[on, :3]
+        # all eight tests of a row at once: its eight booleans read as one 64-bit word
+        on = ((w >= self._edge_min).view(np.uint64).ravel() == _ALL_TRUE).nonzero()[0]
+        return rows.take(on), w.take(on, axis=0)[:, :3]
 
     def _match(self, matrix: np.ndarray, v_obs: np.ndarray, cos_limit: float):
         """(observed indices, catalogue rows) matched within ``cos_limit``, one to one; the
@@ -273,13 +278,16 @@ class Verifier:
         obs, rows, near, m = self._match(matrix, v_obs, self._cos_loose)
         if len(obs) < need or (accept and len(obs) + near < self.min_fraction * min(len(v_obs), m)):
             return None  # too few stars even before the fit (it only removes matches, or adds near ones)
-        b = v_obs[obs]
-        r = self._unit[rows]
+        b = v_obs.take(obs, axis=0)
+        r = self._unit.take(rows, axis=0)
         if len(obs) < 3:
             matrix, t2 = wahba_matrix(b, r), np.inf
+            d = b - r @ matrix.T
         else:
-            matrix, minv, t2 = gauss_newton_step(matrix, b, r)
-        d = b - r @ matrix.T
+            rot, info, t2 = gauss_newton_update(b, r @ matrix.T)
+            matrix = rot @ matrix
+            minv = _NO_INFO if info is None else np.array(info)
+            d = b - r @ matrix.T
         res = np.sqrt(row_dot(d, d))  # chord = angle here
         worst = float(res.max())
         if worst > self.match_radius_rad:
