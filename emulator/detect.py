@@ -683,46 +683,60 @@ def _edges(n: int) -> np.ndarray:
     return e
 
 
-class _Batch:
-    """Gauss–Newton state of the stars of one window size that are still iterating."""
+class _Pixels:
+    """The windows of one size of the stars still iterating (rows ``lo:lo + count`` of the
+    joint Gauss–Newton state)."""
 
-    def __init__(self, win: np.ndarray, p: np.ndarray, sat: np.ndarray, ids: np.ndarray, group: int,
-                 npar: int) -> None:
+    def __init__(self, win: np.ndarray, sat: np.ndarray) -> None:
         m, self.n = win.shape[0], win.shape[1]
-        self.ids = ids                        # rows of the joint parameter array
-        self.group = np.full(m, group)        # the window group each star came from
+        self.count = m
         self.data = win.reshape(m, -1)
         self.unsat = (~sat.reshape(m, -1)).astype(float) if sat.any() else None
-        self.trial, self.kept = p.copy(), p.copy()   # next trial point, last kept point
+        self.base = _model_base(m, self.n)
+
+    def select(self, keep: np.ndarray) -> None:
+        self.data, self.base = self.data[keep], self.base[keep]
+        if self.unsat is not None:
+            self.unsat = self.unsat[keep]
+        self.count = len(self.data)
+
+    def padded(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Data and weights mask in windows of ``n >= self.n`` px, padded at the far sides with
+        zero-weight pixels (which change none of the fit's sums)."""
+        k, n0 = self.count, self.n
+        data = np.zeros((k, n, n))
+        data[:, :n0, :n0] = self.data.reshape(k, n0, n0)
+        unsat = np.zeros((k, n, n))
+        unsat[:, :n0, :n0] = 1.0 if self.unsat is None else self.unsat.reshape(k, n0, n0)
+        return data.reshape(k, -1), unsat.reshape(k, -1)
+
+    def absorb(self, other: _Pixels) -> None:
+        """Append the stars of ``other`` (windows no larger), zero-weight padded."""
+        data, unsat = other.padded(self.n)
+        self.unsat = np.concatenate([np.ones_like(self.data) if self.unsat is None else self.unsat, unsat])
+        self.data = np.concatenate([self.data, data])
+        self.base = np.concatenate([self.base, _model_base(other.count, self.n)])
+        self.count += other.count
+
+
+class _State:
+    """Per-star Gauss–Newton state of the stars still iterating, all window sizes together."""
+
+    _PER_STAR = ("ids", "group", "trial", "kept", "nll", "hess", "grad", "lam")
+
+    def __init__(self, params: np.ndarray, group: np.ndarray, npar: int) -> None:
+        m = len(params)
+        self.ids = np.arange(m)             # rows of the joint parameter array
+        self.group = group                  # the window group each star came from
+        self.trial, self.kept = params.copy(), params.copy()   # next trial point, last kept point
         self.nll = np.full(m, np.inf)
         self.hess = np.zeros((m, npar, npar))
         self.grad = np.zeros((m, npar))
         self.lam = np.full(m, 1e-4)
-        self.base = _model_base(m, self.n)
-
-    _PER_STAR = ("ids", "group", "data", "unsat", "trial", "kept", "nll", "hess", "grad", "lam", "base")
 
     def select(self, keep: np.ndarray) -> None:
         for name in self._PER_STAR:
-            v = getattr(self, name)
-            if v is not None:
-                setattr(self, name, v[keep])
-
-    def absorb(self, other: _Batch) -> None:
-        """Take over the stars of a batch with windows no larger than these: their windows are
-        padded at the far sides with zero-weight pixels, which changes none of their sums."""
-        n, n0, k = self.n, other.n, len(other.ids)
-        data = np.zeros((k, n, n))
-        data[:, :n0, :n0] = other.data.reshape(k, n0, n0)
-        unsat = np.zeros((k, n, n))
-        unsat[:, :n0, :n0] = 1.0 if other.unsat is None else other.unsat.reshape(k, n0, n0)
-        if self.unsat is None:
-            self.unsat = np.ones_like(self.data)
-        self.data = np.concatenate([self.data, data.reshape(k, -1)])
-        self.unsat = np.concatenate([self.unsat, unsat.reshape(k, -1)])
-        self.base = np.concatenate([self.base, _model_base(k, n)])
-        for name in ("ids", "group", "trial", "kept", "nll", "hess", "grad", "lam"):
-            setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
+            setattr(self, name, getattr(self, name)[keep])
 
 
 def _gauss_newton(groups, noise, gain, fit_sigma, iterations):
@@ -740,103 +754,119 @@ def _gauss_newton(groups, noise, gain, fit_sigma, iterations):
     PSFs flux and background trade slowly, which the relative criterion stops. A singular
     normal matrix stops its star's whole group at the last kept points.
 
-    The state is kept for the stars still iterating only, and once a group of small windows is
-    down to a few stars it joins the group of larger windows (zero-weight padding), so the slow
-    stars of a frame share one loop of per-iteration overhead.
+    Only the stars still iterating are carried, the steps of all window sizes are taken
+    together, and once a group of small windows is down to a few stars it joins the larger
+    windows (zero-weight padding), so the slow stars of a frame share one loop of per-iteration
+    overhead.
     """
     npar = 5 if fit_sigma else 4
     params = np.concatenate([p for _, p, _ in groups])
-    sizes = np.cumsum([0] + [len(p) for _, p, _ in groups])
-    batches = [_Batch(win, p, sat, np.arange(sizes[g], sizes[g + 1]), g, npar)
-               for g, (win, p, sat) in enumerate(groups)]
+    sizes = [len(p) for _, p, _ in groups]
+    st = _State(params, np.repeat(np.arange(len(groups)), sizes), npar)
+    pixels = [_Pixels(win, sat) for win, _, sat in groups]
     stopped: set[int] = set()
     for _ in range(iterations):
-        if len(batches) > 1:  # join small leftovers to the largest windows (cheap when few)
-            batches.sort(key=lambda bt: bt.n)
-            big = batches[-1]
-            for bt in batches[:-1]:
-                if len(bt.ids) * big.n * big.n <= 2048:
-                    big.absorb(bt)
-                    bt.ids = bt.ids[:0]
-            batches = [bt for bt in batches if bt.ids.size]
-        for bt in batches:
-            _gn_iteration(bt, params, noise, gain, fit_sigma, npar, stopped)
-        batches = [bt for bt in batches if bt.ids.size]
-        if not batches:
+        if len(pixels) == 2:  # join a small leftover to the larger windows (cheap when few)
+            small, big = sorted(pixels, key=lambda px: px.n)
+            if small.count * big.n * big.n <= 2048:
+                if small is pixels[1]:  # keep the state's row order: pixels[0] rows come first
+                    big.absorb(small)
+                else:
+                    small.data, small.unsat = small.padded(big.n)
+                    small.base, small.n = _model_base(small.count, big.n), big.n
+                    small.absorb(big)
+                    big = small
+                pixels = [big]
+        better = [_gn_evaluate(st, px, lo, hi, noise, gain, fit_sigma, npar)
+                  for px, lo, hi in _row_ranges(pixels)]
+        better = better[0] if len(better) == 1 else np.concatenate(better)
+        if not _gn_step(st, better, params, fit_sigma, npar, stopped, pixels):
             break
-    for bt in batches:
-        params[bt.ids] = bt.kept
-    return [params[sizes[g]:sizes[g + 1]] for g in range(len(groups))]
+    params[st.ids] = st.kept
+    return np.split(params, np.cumsum(sizes)[:-1])
 
 
-def _gn_iteration(bt: _Batch, params: np.ndarray, noise: float, gain: float, fit_sigma: bool, npar: int,
-                  stopped: set[int]) -> None:
-    """One damped Gauss–Newton iteration of a batch; stars that stop are written to ``params``
-    and leave the batch."""
+def _row_ranges(pixels: list[_Pixels]):
+    """(window group, first row, end row) in the state's row order."""
+    lo = 0
+    for px in pixels:
+        yield px, lo, lo + px.count
+        lo += px.count
+
+
+def _gn_evaluate(st: _State, px: _Pixels, lo: int, hi: int, noise: float, gain: float, fit_sigma: bool,
+                 npar: int) -> np.ndarray:
+    """Model, likelihood and (where it improved) normal equations of rows lo:hi; returns ``better``."""
     diag = slice(None, None, npar + 1)  # the diagonal of a flattened (npar, npar) matrix
-    trial = bt.trial
-    model, psf, jac = _model(trial, bt.n, fit_sigma, bt.base)
+    trial = st.trial[lo:hi]
+    model, psf, jac = _model(trial, px.n, fit_sigma, px.base)
     var = psf * (trial[:, 2, None] / gain)  # the model above its background, >= 0
     var += noise * noise
-    resid = bt.data - model
-    wts = 1.0 / var if bt.unsat is None else bt.unsat / var
+    resid = px.data - model
+    wts = 1.0 / var if px.unsat is None else px.unsat / var
     wr = wts * resid
     logv = np.log(var)
-    if bt.unsat is not None:
-        logv *= bt.unsat
+    if px.unsat is not None:
+        logv *= px.unsat
     logv += wr * resid
     nll = logv.sum(axis=1)  # sum(w r^2 + ln v) over the unsaturated pixels
-    better = nll <= bt.nll
+    better = nll <= st.nll[lo:hi]
     if better.all():
         hess = (jac * wts[:, None, :]) @ jac.transpose(0, 2, 1)
-        hd = hess.reshape(-1, npar * npar)[:, diag]
-        hd += 1e-9 * hd.max(axis=1, keepdims=True)
-        bt.hess, bt.grad = hess, (jac @ wr[:, :, None])[:, :, 0]
-        bt.nll, bt.kept = nll, trial
-        bt.lam *= 0.3
-        np.maximum(bt.lam, 1e-7, out=bt.lam)
+        grad = (jac @ wr[:, :, None])[:, :, 0]
+        sel = slice(lo, hi)
     else:
         bi = np.flatnonzero(better)
-        if bi.size:
-            jb = jac[bi]
-            hess = (jb * wts[bi, None, :]) @ jb.transpose(0, 2, 1)
-            hd = hess.reshape(-1, npar * npar)[:, diag]
-            hd += 1e-9 * hd.max(axis=1, keepdims=True)
-            bt.hess[bi] = hess
-            bt.grad[bi] = (jb @ wr[bi, :, None])[:, :, 0]
-            bt.nll[bi], bt.kept[bi] = nll[bi], trial[bi]
-            bt.lam[bi] = np.maximum(bt.lam[bi] * 0.3, 1e-7)
-        bt.lam[~better] *= 10.0
-    damped = bt.hess.copy()
+        if not bi.size:
+            return better
+        jac, nll, trial = jac[bi], nll[bi], trial[bi]
+        hess = (jac * wts[bi, None, :]) @ jac.transpose(0, 2, 1)
+        grad = (jac @ wr[bi, :, None])[:, :, 0]
+        sel = bi + lo
+    hd = hess.reshape(-1, npar * npar)[:, diag]  # regularised: 1e-9 of the largest diagonal
+    hd += 1e-9 * hd.max(axis=1, keepdims=True)
+    st.hess[sel], st.grad[sel], st.nll[sel], st.kept[sel] = hess, grad, nll, trial
+    return better
+
+
+def _gn_step(st: _State, better: np.ndarray, params: np.ndarray, fit_sigma: bool, npar: int,
+             stopped: set[int], pixels: list[_Pixels]) -> bool:
+    """Damping update, step and stopping test for every star; stars that stop are written to
+    ``params`` and leave the state. False when none is left."""
+    diag = slice(None, None, npar + 1)
+    if better.all():
+        st.lam *= 0.3
+        np.maximum(st.lam, 1e-7, out=st.lam)
+    else:
+        st.lam[better] = np.maximum(st.lam[better] * 0.3, 1e-7)
+        st.lam[~better] *= 10.0
+    damped = st.hess.copy()
     dd = damped.reshape(-1, npar * npar)[:, diag]
-    dd += bt.lam[:, None] * dd
+    dd += st.lam[:, None] * dd
     while True:
         try:
             cov = np.linalg.inv(damped)
             break
         except np.linalg.LinAlgError:  # stop the groups of the singular stars at their kept points
-            bad = set()
             for i in range(len(damped)):
                 try:
                     np.linalg.inv(damped[i])
                 except np.linalg.LinAlgError:
-                    bad.add(int(bt.group[i]))
-            stopped |= bad
-            off = np.isin(bt.group, list(stopped))
-            params[bt.ids[off]] = bt.kept[off]
-            bt.select(~off)
+                    stopped.add(int(st.group[i]))
+            off = np.isin(st.group, list(stopped))
+            params[st.ids[off]] = st.kept[off]
+            if not _gn_select(st, ~off, pixels):
+                return False
             damped = damped[~off]
-            if not bt.ids.size:
-                return
-    step = (cov @ bt.grad[:, :, None])[:, :, 0]
-    kept = bt.kept
+    step = (cov @ st.grad[:, :, None])[:, :, 0]
+    kept = st.kept
     ast = np.abs(step)
     # converged: 0.3 standard errors, or the absolute / relative floors (background: a nuisance,
     # its relative floor is infinite)
     tiny = step * step <= 0.09 * np.abs(cov.reshape(-1, npar * npar)[:, diag])
     tiny |= ast <= np.fmax(_ABS_TOL[:npar], _REL_TOL[:npar] * np.abs(kept[:, :npar]))
     done = tiny.all(axis=1)
-    done |= bt.lam > 1e6
+    done |= st.lam > 1e6
     # trust region: at most 1 px in position and 30 % in sigma, the whole step scaled alike
     # (clipping one component would break the joint flux/background/sigma step)
     if fit_sigma:
@@ -852,10 +882,22 @@ def _gn_iteration(bt: _Batch, params: np.ndarray, noise: float, gain: float, fit
         trial[:, :npar] += step
     np.maximum(trial, _LOWER, out=trial)   # flux >= 1e-3, 0.2 <= sigma <= 8
     np.minimum(trial, _UPPER, out=trial)
-    bt.trial = trial
+    st.trial = trial
     if done.any():
-        params[bt.ids[done]] = trial[done]  # the last step is below the noise: take it unverified
-        bt.select(~done)
+        params[st.ids[done]] = trial[done]  # the last step is below the noise: take it unverified
+        return _gn_select(st, ~done, pixels)
+    return True
+
+
+def _gn_select(st: _State, keep: np.ndarray, pixels: list[_Pixels]) -> bool:
+    """Keep the rows ``keep`` of the state and of each window group; False when none is left."""
+    st.select(keep)
+    for px, lo, hi in list(_row_ranges(pixels)):
+        seg = keep[lo:hi]
+        if not seg.all():
+            px.select(seg)
+    pixels[:] = [px for px in pixels if px.count]
+    return bool(pixels)
 
 
 _REL_TOL = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3])
