@@ -268,8 +268,8 @@ def detect(
         mask = np.greater(binned, bg_med + thr, out=_scratch("mask", (hb, wb), bool))
         bg_tiles = None
     else:  # the smooth map at the binned resolution only (the full-resolution one is never built)
-        level = _tile_map(bg_tiles, (h, w), b, (hb, wb), out=_scratch("level", (hb, wb), np.float32))
-        level += np.float32(thr)
+        level = _tile_map(bg_tiles + np.float32(thr), (h, w), b, (hb, wb),
+                          out=_scratch("level", (hb, wb), np.float32))  # the weights sum to 1
         mask = np.greater(binned, level, out=_scratch("mask", (hb, wb), bool))
     empty = Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
                        np.zeros(0, bool), bg_med, noise, 0)
@@ -665,7 +665,11 @@ def _model(p: np.ndarray, n: int, fit_sigma: bool, base: np.ndarray | None = Non
     planes = 6 if fit_sigma else 4
     rows = prof[:, 1][:, _ROW_PROFILE[:planes]]
     rows *= ((p[:, 2] / p[:, 4])[:, None] * _PLANE_A[:planes] + _PLANE_C[:planes])[:, :, None]
-    jac = rows[:, :, :, None] * prof[:, 0][:, _COL_PROFILE[:planes], None, :]  # (M, planes, n, n)
+    cols = prof[:, 0][:, _COL_PROFILE[:planes]]
+    if m >= 8:  # the same products; einsum's loop is faster on many stars, broadcasting on few
+        jac = np.einsum("mki,mkj->mkij", rows, cols)  # (M, planes, n, n)
+    else:
+        jac = rows[:, :, :, None] * cols[:, :, None, :]
     psf = jac[:, 2].reshape(m, n * n)
     model = psf * p[:, 2, None]
     model += p[:, 3, None]
