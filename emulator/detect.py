@@ -543,10 +543,10 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
         groups = [_fit_start(cand, idx[group], bg0[group], s_est, r, sat_adu)
                   for group, r in ((sl[~wide], r0), (sl[wide], int(r_own[sl].max()))) if group.size]
         fitted = _gauss_newton([(g[0], g[3], g[4]) for g in groups], cand.noise, gain, psf_sigma is None, iterations)
-        for (win, x0, y0, _, sat), p in zip(groups, fitted, strict=True):
-            row = _fit_finish(cand, win.shape[1], x0, y0, p, sat, gain, min_sigma_px, max_sigma_px)
-            rows.append(row)
-            n_ok += len(row[0])
+        row = _fit_finish(cand, [g[0].shape[1] for g in groups], [g[1] for g in groups], [g[2] for g in groups],
+                          fitted, [g[4] for g in groups], gain, min_sigma_px, max_sigma_px)
+        rows.append(row)
+        n_ok += len(row[0])
         start += batch
     return tuple(np.concatenate([r[i] for r in rows]) for i in range(6)) + (sum(r[6] for r in rows),)
 
@@ -561,9 +561,8 @@ def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
     px = _clamp(cand.peak[idx, 0], 2, w - 3)
     py = _clamp(cand.peak[idx, 1], 2, h - 3)
     # the cross through the peak: centre, x -1 +1 -2 +2, y -1 +1 -2 +2 (one gather)
-    dx = np.array([0, -1, 1, -2, 2, 0, 0, 0, 0])
-    dy = np.array([0, 0, 0, 0, 0, -1, 1, -2, 2])
-    v = img[py[:, None] + dy, px[:, None] + dx] - bg[:, None]
+    v = img.ravel().take((py * w + px)[:, None] + (_CROSS_DY * w + _CROSS_DX)) - bg[:, None] \
+        if img.flags.c_contiguous else img[py[:, None] + _CROSS_DY, px[:, None] + _CROSS_DX] - bg[:, None]
     c = v[:, 0]
     with np.errstate(divide="ignore", invalid="ignore"):
         lv = np.log(np.maximum(v, 1e-30))
@@ -572,7 +571,7 @@ def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
         var2 = 2.0 * (1.0 / curv[:, 1] + 1.0 / curv[:, 3])
     pos = v > 0
     unsat = img[py, px] < sat_adu
-    ok1 = pos[:, [0, 1, 2, 5, 6]].all(axis=1) & unsat & np.isfinite(var1) & (var1 > 0)
+    ok1 = pos[:, _CROSS_INNER].all(axis=1) & unsat & np.isfinite(var1) & (var1 > 0)
     ok2 = pos.all(axis=1) & unsat & np.isfinite(var2) & (var2 > 0)
     broad = ~(ok1 & (var1 <= 1.0))  # failed or broad: the +-2 stencil where it works
     var = np.where(broad & ok2, var2, np.where(ok1, var1, np.nan))
@@ -582,7 +581,14 @@ def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
         good = bright
     if not np.any(good):
         return 1.0
-    return float(np.clip(np.sqrt(max(np.median(var[good]) - 1.0 / 12.0, 0.0)), 0.4, 8.0))
+    vs = np.sort(var[good])
+    median = 0.5 * (vs[(vs.size - 1) // 2] + vs[vs.size // 2])
+    return min(max(math.sqrt(max(median - 1.0 / 12.0, 0.0)), 0.4), 8.0)
+
+
+_CROSS_DX = np.array([0, -1, 1, -2, 2, 0, 0, 0, 0])
+_CROSS_DY = np.array([0, 0, 0, 0, 0, -1, 1, -2, 2])
+_CROSS_INNER = np.array([0, 1, 2, 5, 6])  # the centre and the +-1 pixels
 
 
 def _fit_start(cand, idx, bg0, s_est, r, sat_adu):
@@ -605,16 +611,22 @@ def _fit_start(cand, idx, bg0, s_est, r, sat_adu):
     return win, x0, y0, p, sat
 
 
-def _fit_finish(cand, n, x0, y0, p, sat, gain, min_sigma_px, max_sigma_px):
-    """Accepted fits (in the window, width within limits) as detection rows, and the rejected count."""
+def _fit_finish(cand, ns, x0s, y0s, ps, sats, gain, min_sigma_px, max_sigma_px):
+    """Accepted fits (in the window, width within limits) as detection rows, and the rejected
+    count, for the window groups (window sizes ``ns``, origins, fitted parameters, saturation
+    masks) together."""
+    n = np.concatenate([np.full(len(p), k) for k, p in zip(ns, ps, strict=True)]) if len(ps) > 1 else ns[0]
+    p = np.concatenate(ps) if len(ps) > 1 else ps[0]
+    x0 = np.concatenate(x0s) if len(ps) > 1 else x0s[0]
+    y0 = np.concatenate(y0s) if len(ps) > 1 else y0s[0]
+    sat = np.concatenate([s.any(axis=(1, 2)) for s in sats]) if len(ps) > 1 else sats[0].any(axis=(1, 2))
     xy = np.column_stack([x0 + p[:, 0], y0 + p[:, 1]])
     flux, sig = p[:, 2], p[:, 4]
     ok = (np.isfinite(xy).all(axis=1) & (flux > 0) & (sig >= min_sigma_px) & (sig <= max_sigma_px)
           & (p[:, 0] > -0.5) & (p[:, 0] < n - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < n - 0.5))
     n_eff = 4.0 * np.pi * sig ** 2
     snr = flux / np.sqrt(np.maximum(flux, 0.0) / gain + n_eff * cand.noise ** 2)
-    return (xy[ok], flux[ok], snr[ok], sig[ok], np.zeros(ok.sum(), bool), sat.any(axis=(1, 2))[ok],
-            int(np.count_nonzero(~ok)))
+    return (xy[ok], flux[ok], snr[ok], sig[ok], np.zeros(ok.sum(), bool), sat[ok], int(np.count_nonzero(~ok)))
 
 
 # Jacobian planes are outer products of a y (row) and an x (column) profile. Profiles per axis,
