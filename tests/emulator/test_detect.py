@@ -190,3 +190,128 @@ def test_no_two_detections_share_a_position():
     det = detect(np.clip(image, 0, 65535).astype(np.uint16))
     d = np.linalg.norm(det.xy[:, None, :] - det.xy[None, :, :], axis=2) + np.eye(len(det.xy)) * 99
     assert d.min() >= 1.0
+
+
+# --- internals of the fast paths, each against an independent (slower) reference ----------------
+
+from emulator import detect as _det  # noqa: E402
+
+
+@pytest.mark.parametrize("shape, b", [((1024, 1024), 2), ((768, 1024), 2), ((1023, 1001), 2), ((512, 1093), 4),
+                                      ((100, 130), 1), ((40, 64), 2), ((256, 256), 4)])
+def test_tile_map_matches_the_stencil_at_every_bin_centre(shape, b):
+    rng = np.random.default_rng(11)
+    h, w = shape
+    x = np.arange(w)
+    img = 100.0 + 80.0 * (300.0 / (x + 300.0)) ** 3 + rng.normal(0, 4, (h, w))  # glare: curved at the edge
+    tiles, _, _ = _det.estimate_background(img.astype(np.float32))
+    hb, wb = h // b, w // b
+    ref = _det._interp_tiles(tiles, shape, (np.arange(wb) * b + (b - 1) / 2.0)[None, :],
+                             (np.arange(hb) * b + (b - 1) / 2.0)[:, None])
+    out = _det._tile_map(tiles, shape, b, (hb, wb))
+    assert out.dtype == np.float32 and out.flags.c_contiguous
+    np.testing.assert_allclose(out, ref, rtol=3e-7, atol=0)
+
+
+def test_background_reads_match_the_stencil():
+    rng = np.random.default_rng(12)
+    h, w = 768, 1024
+    img = (100.0 + 0.05 * np.arange(w)[None, :] + 0.0001 * np.arange(h)[:, None] ** 2
+           + rng.normal(0, 3, (h, w))).astype(np.float32)
+    tiles, med, noise = _det.estimate_background(img)
+    stats = np.array([[3, 4, 2, 2, 4]], np.int32)
+    cand = _det._Candidates(img, tiles, med, noise, stats, np.array([[4.0, 5.0]]), np.array([1]), 2, 6.0,
+                            np.zeros((h // 2, w // 2), np.uint16), 3.0)
+    for xa, ya, xb, yb in ((0, 0, 17, 9), (1000, 700, 1024, 768), (300, 200, 341, 230)):
+        ref = _det._interp_tiles(tiles, (h, w), np.arange(xa, xb)[None, :], np.arange(ya, yb)[:, None])
+        np.testing.assert_allclose(cand.bg_window(xa, ya, xb, yb), ref, rtol=1e-12)
+    px, py = rng.integers(0, w, 50), rng.integers(0, h, 50)
+    np.testing.assert_allclose(cand.bg_at(px, py), _det._interp_tiles(tiles, (h, w), px, py), rtol=1e-12)
+
+
+def test_component_statistics_match_opencv():
+    rng = np.random.default_rng(13)
+    for _ in range(100):
+        h, w = rng.integers(1, 90, 2)
+        mask = (rng.random((h, w)) < rng.uniform(0.005, 0.7)).astype(np.uint8)
+        if not mask.any():
+            continue
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_16U)
+        lab2, stats2, cents2 = _det._components(mask, int(mask.sum()))
+        assert np.array_equal(lab2, labels)
+        assert np.array_equal(stats2, stats[1:])
+        np.testing.assert_allclose(cents2, cents[1:], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("fit_sigma", [True, False])
+def test_model_matches_pixel_psf_and_its_jacobian_finite_differences(fit_sigma):
+    n = 11
+    p = np.array([[4.3, 5.8, 2500.0, 110.0, 0.9], [6.1, 4.4, 800.0, 95.0, 1.7]])
+    model, psf, jac = _det._model(p, n, fit_sigma)
+    for k in range(len(p)):
+        ref = pixel_psf(np.array([p[k, 0]]), np.array([p[k, 1]]), p[k, 4], p[k, 4], 0, 0, n, n).ravel()
+        np.testing.assert_allclose(psf[k], ref, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(model[k], p[k, 2] * ref + p[k, 3], rtol=1e-12)
+    npar = 5 if fit_sigma else 4
+    assert jac.shape == (2, npar, n * n)
+    for i in range(npar):
+        dp = np.zeros_like(p)
+        dp[:, i] = 1e-5 * np.maximum(1.0, np.abs(p[:, i]))
+        fd = (_det._model(p + dp, n, fit_sigma)[0] - _det._model(p - dp, n, fit_sigma)[0]) / (2 * dp[:, i, None])
+        np.testing.assert_allclose(jac[:, i], fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+
+
+def _group(rng, m, n, sigma=1.0, flux=3000.0):
+    """Noisy stars centred near the middle of n x n windows, with start parameters."""
+    c = (n - 1) / 2.0 + rng.uniform(-0.4, 0.4, (m, 2))
+    win = np.stack([flux * pixel_psf(np.array([x]), np.array([y]), sigma, sigma, 0, 0, n, n)[0] + 100.0
+                    + rng.normal(0, 3, (n, n)) for x, y in c])
+    p = np.column_stack([np.round(c), np.full(m, flux * 0.7), np.full(m, 100.0), np.full(m, 1.3)])
+    return win, p, np.zeros(win.shape, bool)
+
+
+@pytest.mark.parametrize("m_small", [3, 12])
+def test_window_groups_fitted_together_equal_fitted_apart(m_small):
+    """Both window sizes share one loop, and the small windows join the large ones (zero-weight
+    padding) once few of them are left (3: from the start); neither may change a fit."""
+    rng = np.random.default_rng(14)
+    g_small, g_wide = _group(rng, m_small, 9), _group(rng, 2, 21, sigma=1.8)
+    together = _det._gauss_newton([g_small, g_wide], 3.0, 2.0, True, 8)
+    for g, p in zip((g_small, g_wide), together, strict=True):
+        apart = _det._gauss_newton([g], 3.0, 2.0, True, 8)[0]
+        np.testing.assert_allclose(p, apart, rtol=1e-9, atol=1e-9)
+
+
+def test_a_singular_star_stops_only_its_own_group():
+    rng = np.random.default_rng(15)
+    g_small, g_wide = _group(rng, 3, 9), _group(rng, 2, 21)
+    sat = g_wide[2].copy()
+    sat[0] = True  # every pixel saturated: zero weights, a singular normal matrix
+    g_wide = (g_wide[0], g_wide[1], sat)
+    together = _det._gauss_newton([g_small, g_wide], 3.0, 2.0, True, 8)
+    np.testing.assert_allclose(together[0], _det._gauss_newton([g_small], 3.0, 2.0, True, 8)[0], rtol=1e-9)
+    np.testing.assert_array_equal(together[1], g_wide[1])  # the whole group stopped at its start
+
+
+def test_saturation_level_found_in_a_box_or_by_the_full_scan():
+    img = np.full((64, 64), 100, np.uint16)
+    img[10, 10:12] = 4095  # a clipped star: two pixels in its box
+    boxes = np.array([[8, 8, 14, 14]])
+    assert _det._auto_saturation(img, np.array([4095.0]), boxes) == 4095.0
+    img[10, 11] = 100
+    img[50, 50] = 4095  # one clipped pixel in the box, the second elsewhere: the full scan finds it
+    assert _det._auto_saturation(img, np.array([4095.0]), boxes) == 4095.0
+    img[50, 50] = 100
+    assert _det._auto_saturation(img, np.array([4095.0]), boxes) == np.inf
+
+
+def test_work_arrays_reused_across_frames_do_not_leak_between_them():
+    rng = np.random.default_rng(16)
+    a = (_star_image(256, [(60.3, 80.6, 4000.0)], 1.0) + rng.normal(0, 3, (256, 256))).astype(np.uint16)
+    b = (_star_image(256, [(150.7, 40.2, 9000.0), (30.2, 200.9, 2500.0)], 1.3, bg=300.0)
+         + rng.normal(0, 5, (256, 256))).astype(np.uint16)
+    first = detect(a)
+    detect(b)
+    again = detect(a)
+    np.testing.assert_array_equal(first.xy, again.xy)
+    np.testing.assert_array_equal(first.flux, again.flux)
