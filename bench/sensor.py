@@ -5,6 +5,9 @@ Run: ``.venv/bin/python bench/sensor.py`` (prints the figures, writes bench/out/
 Times are wall (``perf_counter``) and CPU (``process_time``) medians and 99th percentiles, with
 OpenCV limited to one thread (one-core figures) and again with its default thread count; on a
 shared machine the CPU figures are the ones to compare, wall times include waiting for a core.
+``detect`` right after ``render`` overlaps the renderer's worker drawing the next frame's noise
+(``emulator.noise``), and ``process_time`` counts that thread too; ``detect idle`` times the
+detector again on the last frame with the worker idle.
 """
 
 from __future__ import annotations
@@ -206,6 +209,14 @@ def bench_timing(reps: int = 300, threads: int = 1) -> dict:
             for k, x in (("sky", t1 - t0), ("render", t2 - t1), ("detect", t3 - t2),
                          ("render cpu", c2 - c1), ("detect cpu", c3 - c2)):
                 t[k].append(x)
+        # "detect" above runs while the renderer's worker draws the next frame's noise field
+        # (emulator.noise); again on the last frame with that worker idle, for the detector alone
+        t["detect idle"], t["detect idle cpu"] = [], []
+        for _ in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            detect(res.image, gain_e_per_adu=sensor.gain_e_per_adu)
+            t["detect idle"].append(time.perf_counter() - t0)
+            t["detect idle cpu"].append(time.process_time() - c0)
     finally:
         cv2.setNumThreads(prev)
     out: dict = {k: 1e3 * np.array(x) for k, x in t.items()}
@@ -243,8 +254,8 @@ def main() -> None:
     print("time per frame, paper 1024x1024, 30 stars, full noise (median / p99, ms):")
     for label, tm in (("1 thread", timing), (f"{n_default} OpenCV threads", bench_timing(threads=n_default))):
         print(f"  {label}:")
-        for k in ("sky", "render", "render cpu", "detect", "detect cpu"):
-            print(f"    {k:10s} median {np.median(tm[k]):6.2f}  p99 {np.percentile(tm[k], 99):6.2f}")
+        for k in ("sky", "render", "render cpu", "detect", "detect cpu", "detect idle", "detect idle cpu"):
+            print(f"    {k:15s} median {np.median(tm[k]):6.2f}  p99 {np.percentile(tm[k], 99):6.2f}")
     print(f"  (detect found {timing['n_detected']} of 30)")
     syst = bench_systematic()
     for s, e in syst.items():
