@@ -109,7 +109,8 @@ class EmulatedWheel:
         self.temperature_c = physics.ambient_c
         self._t_thermal_ns: int | None = None
         self._command = device.command
-        self._rejected = device.stats.rejected_setpoint
+        self._seen = device.stats
+        self._rejected = self._seen.rejected_setpoint
         self.writes = 0
         self.clipped = 0
         self.silent = False
@@ -144,23 +145,28 @@ class EmulatedWheel:
     def receive(self, data: bytes, t_ns: int, link: Link) -> list[bytes]:
         if self.silent:
             return []
-        before = self.device.stats
+        problems = self.device.problems
         replies = self.device.receive(data, t_ns, lambda: self.telemetry(t_ns))  # read only if asked
-        after = self.device.stats
         command = self.device.command
         if command is not self._command:
             self._command = command
             self.writes += 1
             self._apply(command, link)
+        if self.device.problems != problems:  # the full counters only when something was dropped
+            self._report(link)
+        return replies
+
+    def _report(self, link: Link) -> None:
+        after = self.device.stats
         rejected = after.rejected_setpoint - self._rejected
         if rejected:
             self.writes += rejected
             log.warning("[%s] %s: NACKed %d command(s) with a setpoint that is NaN, infinite, beyond the "
                         "profile limits or in a mode this wheel does not drive", link.name, self.label, rejected)
         self._rejected = after.rejected_setpoint
-        _report_counters(link, f"{self.label} input dropped", before, after,
+        _report_counters(link, f"{self.label} input dropped", self._seen, after,
                          {"frames_ok", "replies", "rejected_setpoint", "foreign_address", "nacks", "garbage_bytes"})
-        return replies
+        self._seen = after
 
     def _apply(self, command, link: Link) -> None:
         cfg = self.config
@@ -224,10 +230,14 @@ class WheelEndpoint:
             return False
         if prepare is not None:
             prepare()
+        first = self.wheels[0].device
+        problems = first.problems
         for wheel in self.wheels:
             for reply in wheel.receive(data, t_ns, self.link):
                 self._write(reply)
-        garbage = self.wheels[0].device.stats.garbage_bytes
+        if first.problems == problems:
+            return True
+        garbage = first.stats.garbage_bytes
         if garbage > self._garbage:
             log.warning("[%s] %d byte(s) of garbage outside NSP frames ignored", self.link.name,
                         garbage - self._garbage)

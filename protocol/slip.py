@@ -111,6 +111,12 @@ class SlipDecoder:
         return SlipStats(self._frames, self._bad_escape, self._oversized, self._garbage, self._raw)
 
     @property
+    def dropped(self) -> int:
+        """Bad escapes + oversized frames + garbage bytes so far: one cheap number that grows
+        whenever input is dropped (watch it; read :attr:`stats` when it changed)."""
+        return self._bad_escape + self._oversized + self._garbage
+
+    @property
     def pending(self) -> int:
         """Escaped bytes buffered for the frame in progress."""
         return len(self._buf)

@@ -85,6 +85,15 @@ class WheelDevice:
         return WheelStats(bad_escape=s.bad_escape, oversized=s.oversized, garbage_bytes=s.garbage_bytes,
                           **self._counts)
 
+    @property
+    def problems(self) -> int:
+        """One cheap number that grows whenever input is dropped or refused: every counter of
+        :attr:`stats` but ``frames_ok``, ``replies``, ``nacks`` and ``foreign_address`` (frames
+        for the other wheels of a multi-drop bus are normal). Watch it; read :attr:`stats` when
+        it changed."""
+        c = self._counts
+        return self._slip.dropped + c["bad_crc"] + c["short_frame"] + c["unknown_command"] + c["rejected_setpoint"]
+
     def receive(self, data: bytes, t_ns: int,
                 telemetry: WheelTelemetry | Callable[[], WheelTelemetry]) -> list[bytes]:
         """Feed raw wire bytes; return the reply frames (wire bytes).

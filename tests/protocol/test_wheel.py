@@ -268,3 +268,22 @@ def test_telemetry_function_is_called_once_and_only_when_read():
     replies = d.receive(wheel.encode_read(0x15) + wheel.encode_read(0x15), 0, tlm)
     assert len(calls) == 1
     assert [wheel.decode_read_reply(wheel.decode_reply(r)) for r in replies] == [(0x15, -12.5)] * 2
+
+
+def test_problems_grow_with_dropped_input_but_not_with_other_wheels_frames():
+    d = WheelDevice("rw4-12", initialised=True)
+    assert d.problems == 0
+    d.receive(wheel.encode_read(0x15, address=0x21), 0, TLM)   # another wheel's frame on the bus
+    d.receive(wheel.encode_read(0x15), 0, TLM)
+    assert d.problems == 0 and d.stats.foreign_address == 1
+    bad = bytearray(wheel.encode_read(0x15))
+    bad[-2] ^= 0x01                                           # CRC damaged
+    d.receive(bytes(bad), 0, TLM)
+    assert d.problems == 1 and d.stats.bad_crc == 1
+    d.receive(wheel.encode_write_mode("torque", math.nan), 0, TLM)
+    assert d.problems == 2 and d.stats.rejected_setpoint == 1
+    d.receive(b"\x01\x02" + wheel.encode_read(0x15), 0, TLM)   # after the last FEND: a 2-byte frame
+    assert d.problems == 3 and d.stats.short_frame == 1
+    fresh = WheelDevice("rw4-12", initialised=True)
+    fresh.receive(b"\x01\x02" + wheel.encode_read(0x15), 0, TLM)   # before any FEND: garbage
+    assert fresh.problems == 2 and fresh.stats.garbage_bytes == 2
