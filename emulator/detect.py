@@ -108,7 +108,9 @@ def estimate_background(image: np.ndarray, tile_px: int = 64) -> tuple[np.ndarra
     if noise <= 0.0:  # quantised, very quiet images: fall back to the standard deviation of the core
         core = resid[np.abs(resid) < 3.0 * max(np.std(resid), 1e-3)]
         noise = float(np.std(core)) if core.size else 0.0
-    return bg, float(np.median(bg)), max(noise, 0.3)
+    bs = np.sort(bg, axis=None)  # the median of the tiles (as np.median, without its overhead)
+    med = bs[bs.size // 2] if bs.size % 2 else 0.5 * (bs[bs.size // 2 - 1] + bs[bs.size // 2])
+    return bg, float(med), max(noise, 0.3)
 
 
 def _stencil(n_tiles: int, n_px: int, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -606,8 +608,9 @@ def _fit_start(cand, idx, bg0, s_est, r, sat_adu):
     t3 = s3.sum(axis=(1, 2)) + 1e-9
     mx = (s3.sum(axis=1) * xx).sum(axis=1) / t3
     my = (s3.sum(axis=2) * yy).sum(axis=1) / t3
-    p = np.column_stack([mx, my, np.maximum((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0), bg0,
-                         np.full(m, s_est)])
+    p = np.empty((m, 5))
+    p[:, 0], p[:, 1], p[:, 3], p[:, 4] = mx, my, bg0, s_est
+    np.maximum((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0, out=p[:, 2])
     return win, x0, y0, p, sat
 
 
