@@ -925,6 +925,9 @@ _LOWER = np.array([-np.inf, -np.inf, 1e-3, -np.inf, 0.2])
 _UPPER = np.array([np.inf, np.inf, np.inf, np.inf, 8.0])
 
 
+_KERNEL3 = np.ones((3, 3), np.uint8)
+
+
 def _streak_centroids(cand, gain):
     idx = np.flatnonzero(cand.is_streak)
     if idx.size == 0:
@@ -938,20 +941,26 @@ def _streak_centroids(cand, gain):
         xa, ya, xb, yb = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
         lab_val = cand.label_ids[i]
         lab = (cand.labels[ya // b:(yb + b - 1) // b, xa // b:(xb + b - 1) // b] == lab_val).astype(np.uint8)
-        lab = cv2.dilate(lab, np.ones((3, 3), np.uint8), iterations=2)
-        lab = np.kron(lab, np.ones((b, b), np.uint8))[: yb - ya, : xb - xa] if b > 1 else lab[: yb - ya, : xb - xa]
+        lab = cv2.dilate(lab, _KERNEL3, iterations=2)
+        if b > 1:  # each binned pixel as its b x b full-resolution pixels
+            lab = cv2.resize(lab, (lab.shape[1] * b, lab.shape[0] * b), interpolation=cv2.INTER_NEAREST)
+        lab = lab[: yb - ya, : xb - xa]
         sub = img[ya:yb, xa:xb]
-        ring = sub[lab == 0]
-        bg = float(np.median(ring)) if ring.size > 8 else float(cand.bg_at(np.array([x0]), np.array([y0]))[0])
-        s = (sub - bg) * lab[: sub.shape[0], : sub.shape[1]]
-        tot = float(s.sum())
+        ring = np.sort(sub[lab == 0])
+        if ring.size > 8:  # the median of the ring around the dilated trail
+            k = ring.size // 2
+            bg = float(ring[k]) if ring.size % 2 else 0.5 * (float(ring[k - 1]) + float(ring[k]))
+        else:
+            bg = float(cand.bg_at(np.array([x0]), np.array([y0]))[0])
+        s = (sub - bg) * lab
+        mom = cv2.moments(s)  # intensity-weighted sums over the trail pixels
+        tot = mom["m00"]
         if tot <= 0:
             continue
-        yy, xx = np.mgrid[ya:yb, xa:xb]
-        cx, cy = float((s * xx).sum() / tot), float((s * yy).sum() / tot)
-        npx = int(lab.sum())
-        length = float(np.sqrt(max((s * ((xx - cx) ** 2 + (yy - cy) ** 2)).sum() / tot, 0.0)))
-        snr = tot / np.sqrt(tot / gain + npx * cand.noise ** 2)
+        cx, cy = xa + mom["m10"] / tot, ya + mom["m01"] / tot
+        npx = cv2.countNonZero(lab)
+        length = math.sqrt(max((mom["mu20"] + mom["mu02"]) / tot, 0.0))
+        snr = tot / math.sqrt(tot / gain + npx * cand.noise ** 2)
         out.append((cx, cy, tot, snr, length))
     if not out:
         return None
