@@ -273,17 +273,15 @@ def detect(
         level = _tile_map(bg_tiles + np.float32(thr), (h, w), b, (hb, wb),
                           out=_scratch("level", (hb, wb), np.float32))  # the weights sum to 1
         mask = np.greater(binned, level, out=_scratch("mask", (hb, wb), bool))
-    empty = Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
-                       np.zeros(0, bool), bg_med, noise, 0)
     n_on = cv2.countNonZero(mask.view(np.uint8))
     if n_on == 0:
-        return empty
+        return _no_detections(bg_med, noise, 0)
     labels, stats, cents = _components(mask.view(np.uint8), n_on)
     keep = stats[:, cv2.CC_STAT_AREA] >= min_pixels
     label_ids = np.flatnonzero(keep) + 1
     stats, cents = stats[keep], cents[keep]
     if len(stats) == 0:
-        return empty
+        return _no_detections(bg_med, noise, 0)
     cand = _Candidates(img, bg_tiles, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels, max_sigma_px)
     if saturation_adu is None:
         saturation_adu = _auto_saturation(img, cand.peak_val, cand.box)
@@ -293,14 +291,18 @@ def detect(
     streaks = _streak_centroids(cand, gain_e_per_adu)
     rows = [r for r in (points, streaks) if r is not None]
     if not rows:
-        return Detections(empty.xy, empty.flux, empty.snr, empty.sigma_px, empty.streak, empty.saturated,
-                          bg_med, noise, cand.n_rejected)
+        return _no_detections(bg_med, noise, cand.n_rejected)
     xy, flux, snr, sig, streak, sat, n_bad = (np.concatenate([r[i] for r in rows]) if i < 6 else
                                                sum(r[6] for r in rows) for i in range(7))
     order = np.argsort(-flux, kind="stable")
     order = order[_unique_positions(xy[order])][:max_stars]
     return Detections(xy[order], flux[order], snr[order], sig[order], streak[order].astype(bool),
                       sat[order].astype(bool), bg_med, noise, cand.n_rejected + int(n_bad))
+
+
+def _no_detections(background: float, noise: float, n_rejected: int) -> Detections:
+    return Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
+                      np.zeros(0, bool), background, noise, n_rejected)
 
 
 def _components(mask: np.ndarray, n_on: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -400,7 +402,7 @@ def _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma
     if psf_sigma_px is not None:
         checks.append(("psf_sigma_px", psf_sigma_px, 0.3, 20.0))
     for name, v, lo, hi in checks:
-        if not (np.isfinite(v) and lo <= v <= hi):
+        if not (math.isfinite(v) and lo <= v <= hi):
             raise ValueError(f"{name} must be in [{lo}, {hi}], got {v}")
     if bin_factor not in (1, 2, 4):
         raise ValueError(f"bin_factor must be 1, 2 or 4, got {bin_factor}")
