@@ -315,3 +315,17 @@ def test_work_arrays_reused_across_frames_do_not_leak_between_them():
     again = detect(a)
     np.testing.assert_array_equal(first.xy, again.xy)
     np.testing.assert_array_equal(first.flux, again.flux)
+
+
+def test_a_strided_view_gives_the_same_detections_as_its_copy():
+    """Windows are gathered by flat takes on C-order images and by fancy indexing otherwise."""
+    rng = np.random.default_rng(17)
+    stars = [(40.3, 50.6, 4000.0), (150.7, 140.2, 9000.0), (90.2, 200.9, 2500.0)]
+    big = np.zeros((256, 512), np.uint16)
+    big[:, ::2] = (_star_image(256, stars, 1.1) + rng.normal(0, 3, (256, 256))).astype(np.uint16)
+    view = big[:, ::2]
+    assert not view.flags.c_contiguous
+    d_view, d_copy = detect(view), detect(np.ascontiguousarray(view))
+    assert len(d_view) == 3
+    np.testing.assert_array_equal(d_view.xy, d_copy.xy)
+    np.testing.assert_array_equal(d_view.flux, d_copy.flux)
