@@ -25,6 +25,13 @@
    narrow (second-moment width <= 1.75 px), wider elongated blobs go to the point fit (in
    windows sized to the blob), which rejects them if wider than ``max_sigma_px``.
 5. Flux (ADU above background) and SNR ``flux / sqrt(flux / gain + n_eff noise^2)``, brightest first.
+
+Speed (the same results, ~1e-13 px): the threshold map is OpenCV's INTER_LINEAR resize of the
+tiles between the outer tile centres (the same mapping as the stencil) with only the extrapolated
+border strips recomputed; component statistics come from the set pixels; the Gauss–Newton state
+is carried for the stars still iterating only, both window sizes share one loop (a few leftover
+small windows join the large ones, zero-weight padded); megabyte work arrays are kept per thread
+from frame to frame.
 """
 
 from __future__ import annotations
