@@ -463,7 +463,8 @@ class _Candidates:
         self.peak_val = win.reshape(len(cx), -1)[np.arange(len(cx)), k].astype(float)
         self.flux3 = self.peak_val.copy()
         self.n_rejected = int(np.count_nonzero(extended))
-        self._keep(~extended)
+        if self.n_rejected:
+            self._keep(~extended)
 
     def bg_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Background (ADU) at full-resolution pixels (x, y) (1-D integer arrays, on the image)."""
