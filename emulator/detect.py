@@ -1,37 +1,29 @@
-"""Star detection: background, threshold, labelling, rejection and sub-pixel centroids.
+"""Star detection: threshold, labelling, rejection and sub-pixel centroids.
 
-1. Background and noise: medians of 128 px tiles of an 8x-subsampled image (a smooth map when the
-   tiles differ by more than a quarter of the noise, e.g. stray-light gradients, interpolated
-   bilinearly; it is only ever built at the binned resolution, and evaluated at single pixels
-   elsewhere) and the noise as 1.4826 x the median absolute deviation from it.
+1. Background and noise: ``emulator.background`` (tile medians of a subsampled image and the
+   noise from their median absolute deviation; a smooth map when the tiles differ by more than a
+   quarter of the noise, e.g. stray-light gradients, built only at the binned resolution).
 2. Candidates: the image binned ``bin_factor`` x ``bin_factor`` (a cheap matched filter),
    thresholded at ``threshold_sigma`` times the binned noise, labelled with OpenCV's
    ``connectedComponentsWithStats``.
 3. Rejection: single-pixel events (hot pixels, short cosmic-ray hits) whose peak holds more
    than ``max_peak_fraction`` of the 3x3 flux, fits narrower than ``min_sigma_px`` and
    extended blobs (clouds, glow) wider than ``max_sigma_px``.
-4. Centroids: point sources by a weighted least-squares fit (Gauss–Newton with
-   Levenberg–Marquardt damping, batched over all stars) of a pixel-integrated Gaussian plus a
-   flat background, weights ``1 / (noise^2 + signal / gain)`` — the maximum-likelihood
-   estimate for shot plus read noise, which reaches the Cramér–Rao bound and has no pixel-phase
-   bias on Gaussian PSFs (``bench/sensor.py``). The fit starts from the 3x3 intensity-weighted
-   centre and one PSF sigma for the frame (log-parabola curvature of the brightest peaks) and
-   takes 2-4 iterations; candidates are fitted brightest (3x3 flux) first, in batches of
+4. Centroids: point sources by the maximum-likelihood fit of a pixel-integrated Gaussian plus a
+   flat background (``emulator.psf_fit``, batched over all stars). The fit starts from the 3x3
+   intensity-weighted centre and one PSF sigma for the frame (log-parabola curvature of the
+   brightest peaks); candidates are fitted brightest (3x3 flux) first, in batches of
    ``max_stars`` plus a margin, so a frame with hundreds of candidates fits only as many as it
-   returns. Intensity-weighted centres were measured too and are biased toward the pixel centre
-   (~0.02-0.05 px at sigma 0.7 px) and far noisier at low SNR. Streaks (intensity-weighted length above
-   ``streak_min_px``) take the intensity-weighted centre of the background-subtracted pixels
-   of the dilated component, i.e. the star's mean position over the exposure; a streak must be
-   narrow (second-moment width <= 1.75 px), wider elongated blobs go to the point fit (in
-   windows sized to the blob), which rejects them if wider than ``max_sigma_px``.
+   returns. Streaks (intensity-weighted length above ``streak_min_px``) take the
+   intensity-weighted centre of the background-subtracted pixels of the dilated component, i.e.
+   the star's mean position over the exposure; a streak must be narrow (second-moment width
+   <= 1.75 px), wider elongated blobs go to the point fit (in windows sized to the blob), which
+   rejects them if wider than ``max_sigma_px``.
 5. Flux (ADU above background) and SNR ``flux / sqrt(flux / gain + n_eff noise^2)``, brightest first.
 
-Speed (the same results, ~1e-13 px): the threshold map is OpenCV's INTER_LINEAR resize of the
-tiles between the outer tile centres (the same mapping as the stencil) with only the extrapolated
-border strips recomputed; component statistics come from the set pixels; the Gauss–Newton state
-is carried for the stars still iterating only, both window sizes share one loop (a few leftover
-small windows join the large ones, zero-weight padded); megabyte work arrays are kept per thread
-from frame to frame.
+Speed (the same results, ~1e-13 px): the threshold map is the background module's binned map
+(``tile_map``); component statistics come from the set pixels; the fit windows are gathered by
+one flat take; megabyte work arrays are kept per thread from frame to frame (:func:`_scratch`).
 """
 
 from __future__ import annotations
@@ -43,12 +35,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.special import erf
+
+from emulator.background import axis_weights, estimate_background, tile_map
+from emulator.psf_fit import gauss_newton
 
 __all__ = ["Detections", "detect", "estimate_background"]
 
-_SQRT2 = np.sqrt(2.0)
-_INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
 _DTYPES = (np.uint8, np.uint16, np.int16, np.int32, np.float32, np.float64)
 
 
@@ -91,135 +83,6 @@ def _check_image(image: np.ndarray) -> np.ndarray:
     if image.dtype.kind == "f" and not np.all(np.isfinite(image)):
         raise ValueError("image must be finite (no NaN or inf)")
     return image
-
-
-def estimate_background(image: np.ndarray, tile_px: int = 64) -> tuple[np.ndarray, float, float]:
-    """Coarse background map (tiles), its median and the noise sigma, all in ADU.
-
-    The map is read between tile centres bilinearly and *extrapolated* linearly beyond the outer
-    centres, so a steep glare gradient at the image edge (Earth limb or Sun just outside the
-    field) is followed instead of flattened into a band of false detections.
-    """
-    step = 8 if min(image.shape) >= 512 else (4 if min(image.shape) >= 128 else 1)
-    sub = image[::step, ::step].astype(np.float32)
-    t = max(tile_px // step, 4)
-    th, tw = sub.shape[0] // t, sub.shape[1] // t
-    if th == 0 or tw == 0:
-        th, tw, t = 1, 1, min(sub.shape)
-    tiles = np.sort(sub[: th * t, : tw * t].reshape(th, t, tw, t).swapaxes(1, 2).reshape(th, tw, t * t), axis=2)
-    k = t * t // 2  # medians from sorted tiles (NumPy's vectorised sort beats its partition here)
-    bg = tiles[:, :, k] if t * t % 2 else 0.5 * (tiles[:, :, k - 1] + tiles[:, :, k])
-    resid = tiles - bg[:, :, None]
-    dev = np.sort(np.abs(resid).ravel())
-    noise = 1.4826 * float(0.5 * (dev[(dev.size - 1) // 2] + dev[dev.size // 2]))
-    if noise <= 0.0:  # quantised, very quiet images: fall back to the standard deviation of the core
-        core = resid[np.abs(resid) < 3.0 * max(np.std(resid), 1e-3)]
-        noise = float(np.std(core)) if core.size else 0.0
-    bs = np.sort(bg, axis=None)  # the median of the tiles (as np.median, without its overhead)
-    med = bs[bs.size // 2] if bs.size % 2 else 0.5 * (bs[bs.size // 2 - 1] + bs[bs.size // 2])
-    return bg, float(med), max(noise, 0.3)
-
-
-def _stencil(n_tiles: int, n_px: int, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Indices and weights (..., 3) reading a tile grid stretched over ``n_px`` pixels at ``v``.
-
-    Tile centres sit at the centres of their pixel spans (as cv2.INTER_LINEAR). Between centres
-    the reading is linear; beyond the outer centres it is the quadratic through the three outer
-    centres, which follows the curvature of a glare profile at the image edge.
-    """
-    t = (np.asarray(v, float) + 0.5) * (n_tiles / n_px) - 0.5
-    shape = np.shape(t) + (3,)
-    idx = np.zeros(shape, dtype=np.int64)
-    wts = np.zeros(shape)
-    if n_tiles == 1:
-        wts[..., 0] = 1.0
-        return idx, wts
-    i0 = np.clip(np.floor(t).astype(np.int64), 0, n_tiles - 2)
-    f = t - i0
-    idx[..., 0], idx[..., 1], idx[..., 2] = i0, i0 + 1, i0 + 1
-    wts[..., 0], wts[..., 1] = 1.0 - f, f
-    if n_tiles >= 3:
-        for outside, base, u in ((t < 0, 0, t), (t > n_tiles - 1, n_tiles - 3, t - (n_tiles - 3))):
-            if np.any(outside):  # Lagrange weights on centres base, base+1, base+2 at offset u
-                uu = u[outside]
-                idx[outside] = base + np.arange(3)
-                wts[outside] = np.stack([(uu - 1) * (uu - 2) / 2, -uu * (uu - 2), uu * (uu - 1) / 2], axis=-1)
-    return idx, wts
-
-
-@functools.lru_cache(maxsize=32)
-def _axis_weights(n_tiles: int, n_px: int, b: int = 1, n_out: int | None = None) -> np.ndarray:
-    """Dense (n_out, n_tiles) :func:`_stencil` weights at the centres of the ``b``-px bins of an
-    axis of ``n_px`` pixels (every pixel for ``b = 1``); the same for every frame of a camera,
-    so cached (read-only)."""
-    n_out = n_px // b if n_out is None else n_out
-    idx, wts = _stencil(n_tiles, n_px, np.arange(n_out) * b + (b - 1) / 2.0)
-    dense = np.zeros((n_out, n_tiles))
-    np.add.at(dense, (np.repeat(np.arange(n_out), 3), idx.ravel()), wts.ravel())
-    dense.flags.writeable = False
-    return dense
-
-
-def _interp_tiles(bg_tiles: np.ndarray, shape: tuple[int, int], x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """The smooth background map (tiles stretched over ``shape``) at pixels (x, y) (broadcastable)."""
-    ix, wx = _stencil(bg_tiles.shape[1], shape[1], x)
-    iy, wy = _stencil(bg_tiles.shape[0], shape[0], y)
-    out = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(y)))
-    taps_y = 3 if np.any(wy[..., 2]) else 2   # the third tap is used only beyond the outer centres
-    taps_x = 3 if np.any(wx[..., 2]) else 2
-    for a in range(taps_y):
-        for c in range(taps_x):
-            out += wy[..., a] * wx[..., c] * bg_tiles[iy[..., a], ix[..., c]]
-    return out
-
-
-def _tile_map(bg_tiles: np.ndarray, shape: tuple[int, int], b: int, out_shape: tuple[int, int],
-              out: np.ndarray | None = None) -> np.ndarray:
-    """The smooth background map (same stencil as :func:`_interp_tiles`) on the binned pixel grid,
-    float32, C order.
-
-    Between the outer tile centres the stencil is OpenCV's INTER_LINEAR mapping
-    (``src = (dst + 0.5) n / N - 0.5``) whenever the bins tile the image exactly, so
-    ``cv2.resize`` builds the map there; only the strips beyond the outer centres (the
-    extrapolated edges) are recomputed, as small products ``Wy @ tiles @ Wx.T`` of the per-axis
-    weights. (The whole map as one such product is pathologically slow on some OpenBLAS builds,
-    and so is left to the separable gather when the bins overhang the image.) ``out``: a float32
-    array of ``out_shape`` to write into (the fast path only).
-    """
-    (nty, ntx), (hb, wb) = bg_tiles.shape, out_shape
-    tiles = bg_tiles.astype(np.float32)
-    if hb * b != shape[0] or wb * b != shape[1]:  # rows first (a small product), three gathered columns
-        iy, wy = _stencil(nty, shape[0], np.arange(hb) * b + (b - 1) / 2.0)
-        ix, wx = _stencil(ntx, shape[1], np.arange(wb) * b + (b - 1) / 2.0)
-        rows = (tiles[iy[:, 0]] * wy[:, :1] + tiles[iy[:, 1]] * wy[:, 1:2] + tiles[iy[:, 2]] * wy[:, 2:3])
-        rows = rows.astype(np.float32)
-        wx = wx.astype(np.float32)
-        out = rows[:, ix[:, 0]] * wx[:, 0]
-        out += rows[:, ix[:, 1]] * wx[:, 1]
-        out += rows[:, ix[:, 2]] * wx[:, 2]
-        return np.ascontiguousarray(out)
-    out = cv2.resize(tiles, (wb, hb), dst=out, interpolation=cv2.INTER_LINEAR)
-    wy, wx = _axis_weights(nty, shape[0], b, hb), _axis_weights(ntx, shape[1], b, wb)
-    (y_lo, y_hi), (x_lo, x_hi) = _inner_span(nty, hb), _inner_span(ntx, wb)
-    rows = wy @ bg_tiles.astype(float)  # (hb, ntx)
-    for cols in (slice(0, x_lo), slice(x_hi, wb)):
-        if cols.stop > cols.start:
-            out[:, cols] = rows @ wx[cols].T
-    for rr in (slice(0, y_lo), slice(y_hi, hb)):
-        if rr.stop > rr.start:
-            out[rr] = rows[rr] @ wx.T
-    return out
-
-
-@functools.lru_cache(maxsize=32)
-def _inner_span(n_tiles: int, n_out: int) -> tuple[int, int]:
-    """[lo, hi): the indices of an ``n_out``-px axis resized from ``n_tiles`` between the outer
-    tile centres (beyond them :func:`_stencil` extrapolates where INTER_LINEAR clamps)."""
-    if n_tiles == 1:
-        return 0, n_out
-    t = (np.arange(n_out) + 0.5) * (n_tiles / n_out) - 0.5
-    inside = np.flatnonzero((t >= 0) & (t <= n_tiles - 1))
-    return (int(inside[0]), int(inside[-1]) + 1) if inside.size else (0, 0)
 
 
 def detect(
@@ -277,7 +140,7 @@ def detect(
         mask = np.greater(binned, bg_med + thr, out=_scratch("mask", (hb, wb), bool))
         bg_tiles = None
     else:  # the smooth map at the binned resolution only (the full-resolution one is never built)
-        level = _tile_map(bg_tiles + np.float32(thr), (h, w), b, (hb, wb),
+        level = tile_map(bg_tiles + np.float32(thr), (h, w), b, (hb, wb),
                           out=_scratch("level", (hb, wb), np.float32))  # the weights sum to 1
         mask = np.greater(binned, level, out=_scratch("mask", (hb, wb), bool))
     n_on = cv2.countNonZero(mask.view(np.uint8))
@@ -424,8 +287,8 @@ class _Candidates:
         self.labels, self.b = labels, b
         h, w = img.shape
         if bg_tiles is not None:  # the map is Wy @ tiles @ Wx.T with per-axis weights for every pixel
-            self._wy = _axis_weights(bg_tiles.shape[0], h)
-            self._wx = _axis_weights(bg_tiles.shape[1], w)
+            self._wy = axis_weights(bg_tiles.shape[0], h)
+            self._wx = axis_weights(bg_tiles.shape[1], w)
             self._tiles = bg_tiles.astype(float)
         x0 = stats[:, cv2.CC_STAT_LEFT] * b
         y0 = stats[:, cv2.CC_STAT_TOP] * b
@@ -554,7 +417,7 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
         wide = r_own[sl] > r0
         groups = [_fit_start(cand, idx[group], bg0[group], s_est, r, sat_adu)
                   for group, r in ((sl[~wide], r0), (sl[wide], int(r_own[sl].max()))) if group.size]
-        fitted = _gauss_newton([(g[0], g[3], g[4]) for g in groups], cand.noise, gain, psf_sigma is None, iterations)
+        fitted = gauss_newton([(g[0], g[3], g[4]) for g in groups], cand.noise, gain, psf_sigma is None, iterations)
         row = _fit_finish(cand, [g[0].shape[1] for g in groups], [g[1] for g in groups], [g[2] for g in groups],
                           fitted, [g[4] for g in groups], gain, min_sigma_px, max_sigma_px)
         rows.append(row)
@@ -642,297 +505,6 @@ def _fit_finish(cand, ns, x0s, y0s, ps, sats, gain, min_sigma_px, max_sigma_px):
     return (xy[ok], flux[ok], snr[ok], sig[ok], np.zeros(ok.sum(), bool), sat[ok], int(np.count_nonzero(~ok)))
 
 
-# Jacobian planes are outer products of a y (row) and an x (column) profile. Profiles per axis,
-# as indices into the differenced base of :func:`_model`: 0 erf(v), 1 exp(-v^2), 2 v exp(-v^2),
-# 3 ones (v = (pixel edge - centre) / (sqrt(2) sigma)). Planes: x0, y0, flux, background, then
-# (sigma fitted) the y and x halves of the sigma column. The constant factors of the profiles
-# (e = d erf / 2, de/dcentre = -d exp / (sqrt(2 pi) sigma), de/dsigma = -d (v exp) / (sqrt(pi) sigma))
-# and the flux are folded into one factor per plane: flux / sigma * _PLANE_A + _PLANE_C.
-_ROW_PROFILE = np.array([0, 1, 0, 3, 2, 0])
-_COL_PROFILE = np.array([1, 0, 0, 3, 0, 2])
-_PLANE_A = np.array([-0.5 * _INV_SQRT2PI, -0.5 * _INV_SQRT2PI, 0.0, 0.0, -0.5 / np.sqrt(np.pi), -0.5 / np.sqrt(np.pi)])
-_PLANE_C = np.array([0.0, 0.0, 0.25, 1.0, 0.0, 0.0])
-
-
-def _model_base(m: int, n: int) -> np.ndarray:
-    """Work array (M, 2 axes, 4, n + 1) for :func:`_model`. Its last plane holds the pixel-edge
-    index, whose differences are the background plane's ones."""
-    base = np.zeros((m, 2, 4, n + 1))
-    base[:, :, 3] = np.arange(n + 1)
-    return base
-
-
-def _model(p: np.ndarray, n: int, fit_sigma: bool, base: np.ndarray | None = None
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixel-integrated Gaussian model (M, n*n), its unit-flux profile (M, n*n) and Jacobian
-    (M, P, n*n), P = 5 (or 4, sigma fixed), for parameters ``p`` (M, 5: x, y, flux, background,
-    sigma; pixel (i, j) spans [j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]); ``base``
-    (:func:`_model_base`) is reused scratch.
-
-    Both axes in one pass: the antiderivatives (erf, Gaussian, v x Gaussian) at the pixel edges
-    are differenced in one operation, and every Jacobian column is an outer product of per-axis
-    profiles (the sigma column a sum of two), so one gather per axis and one broadcast product
-    build them all.
-    """
-    m = len(p)
-    if base is None:
-        base = _model_base(m, n)
-    k = (1.0 / _SQRT2) / p[:, 4]
-    v = (_edges(n) - p[:, :2, None]) * k[:, None, None]  # (M, 2, n + 1): x then y
-    erf(v, out=base[:, :, 0])
-    g = base[:, :, 1]
-    np.multiply(v, v, out=g)
-    np.negative(g, out=g)
-    np.exp(g, out=g)
-    if fit_sigma:
-        np.multiply(v, g, out=base[:, :, 2])
-    prof = base[..., 1:] - base[..., :-1]  # (M, 2, 4, n)
-    planes = 6 if fit_sigma else 4
-    rows = prof[:, 1][:, _ROW_PROFILE[:planes]]
-    rows *= ((p[:, 2] / p[:, 4])[:, None] * _PLANE_A[:planes] + _PLANE_C[:planes])[:, :, None]
-    cols = prof[:, 0][:, _COL_PROFILE[:planes]]
-    if m >= 8:  # the same products; einsum's loop is faster on many stars, broadcasting on few
-        jac = np.einsum("mki,mkj->mkij", rows, cols)  # (M, planes, n, n)
-    else:
-        jac = rows[:, :, :, None] * cols[:, :, None, :]
-    psf = jac[:, 2].reshape(m, n * n)
-    model = psf * p[:, 2, None]
-    model += p[:, 3, None]
-    if fit_sigma:
-        jac[:, 4] += jac[:, 5]
-        return model, psf, jac[:, :5].reshape(m, 5, n * n)
-    return model, psf, jac.reshape(m, 4, n * n)
-
-
-@functools.lru_cache(maxsize=32)
-def _edges(n: int) -> np.ndarray:
-    """Pixel edges -0.5 .. n - 0.5 (read-only)."""
-    e = np.arange(n + 1.0) - 0.5
-    e.flags.writeable = False
-    return e
-
-
-class _Pixels:
-    """The windows of one size of the stars still iterating (rows ``lo:lo + count`` of the
-    joint Gauss–Newton state)."""
-
-    def __init__(self, win: np.ndarray, sat: np.ndarray) -> None:
-        m, self.n = win.shape[0], win.shape[1]
-        self.count = m
-        self.data = win.reshape(m, -1)
-        self.unsat = (~sat.reshape(m, -1)).astype(float) if sat.any() else None
-        self.base = _model_base(m, self.n)
-
-    def select(self, keep: np.ndarray) -> None:
-        self.data, self.base = self.data[keep], self.base[keep]
-        if self.unsat is not None:
-            self.unsat = self.unsat[keep]
-        self.count = len(self.data)
-
-    def padded(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Data and weights mask in windows of ``n >= self.n`` px, padded at the far sides with
-        zero-weight pixels (which change none of the fit's sums)."""
-        k, n0 = self.count, self.n
-        data = np.zeros((k, n, n))
-        data[:, :n0, :n0] = self.data.reshape(k, n0, n0)
-        unsat = np.zeros((k, n, n))
-        unsat[:, :n0, :n0] = 1.0 if self.unsat is None else self.unsat.reshape(k, n0, n0)
-        return data.reshape(k, -1), unsat.reshape(k, -1)
-
-    def absorb(self, other: _Pixels) -> None:
-        """Append the stars of ``other`` (windows no larger), zero-weight padded."""
-        data, unsat = other.padded(self.n)
-        self.unsat = np.concatenate([np.ones_like(self.data) if self.unsat is None else self.unsat, unsat])
-        self.data = np.concatenate([self.data, data])
-        self.base = np.concatenate([self.base, _model_base(other.count, self.n)])
-        self.count += other.count
-
-
-class _State:
-    """Per-star Gauss–Newton state of the stars still iterating, all window sizes together."""
-
-    _PER_STAR = ("ids", "group", "trial", "kept", "nll", "hess", "grad", "lam")
-
-    def __init__(self, params: np.ndarray, group: np.ndarray, npar: int) -> None:
-        m = len(params)
-        self.ids = np.arange(m)             # rows of the joint parameter array
-        self.group = group                  # the window group each star came from
-        self.trial, self.kept = params.copy(), params.copy()   # next trial point, last kept point
-        self.nll = np.full(m, np.inf)
-        self.hess = np.zeros((m, npar, npar))
-        self.grad = np.zeros((m, npar))
-        self.lam = np.full(m, 1e-4)
-
-    def select(self, keep: np.ndarray) -> None:
-        for name in self._PER_STAR:
-            setattr(self, name, getattr(self, name)[keep])
-
-
-def _gauss_newton(groups, noise, gain, fit_sigma, iterations):
-    """Iteratively reweighted Gauss–Newton with Levenberg–Marquardt damping; saturated pixels get
-    zero weight. ``groups``: (windows (M, n, n), start parameters (M, 5), saturated (M, n, n))
-    per window size; returns the fitted parameters per group.
-
-    Each trial point is kept only if it lowers the negative log-likelihood
-    ``sum(r^2 / v + ln v)`` (v = noise^2 + model / gain); otherwise the damping grows tenfold
-    and the step is retried from the last kept point, so noise blobs settle instead of wandering.
-    A star stops when each step is below 0.3 of that parameter's standard error (from the
-    inverse of the damped normal matrix), or below 1e-5 px in position and 0.5 % in flux and
-    sigma (noise-free images); the background is a nuisance parameter. From the 3x3 centre and
-    a common sigma estimate that takes 2-4 iterations on Gaussian PSFs; on real, non-Gaussian
-    PSFs flux and background trade slowly, which the relative criterion stops. A singular
-    normal matrix stops its star's whole group at the last kept points.
-
-    Only the stars still iterating are carried, the steps of all window sizes are taken
-    together, and once a group of small windows is down to a few stars it joins the larger
-    windows (zero-weight padding), so the slow stars of a frame share one loop of per-iteration
-    overhead.
-    """
-    npar = 5 if fit_sigma else 4
-    params = np.concatenate([p for _, p, _ in groups])
-    sizes = [len(p) for _, p, _ in groups]
-    st = _State(params, np.repeat(np.arange(len(groups)), sizes), npar)
-    pixels = [_Pixels(win, sat) for win, _, sat in groups]
-    stopped: set[int] = set()
-    for _ in range(iterations):
-        if len(pixels) == 2:  # join a small leftover to the larger windows (cheap when few)
-            small, big = sorted(pixels, key=lambda px: px.n)
-            if small.count * big.n * big.n <= 2048:
-                if small is pixels[1]:  # keep the state's row order: pixels[0] rows come first
-                    big.absorb(small)
-                else:
-                    small.data, small.unsat = small.padded(big.n)
-                    small.base, small.n = _model_base(small.count, big.n), big.n
-                    small.absorb(big)
-                    big = small
-                pixels = [big]
-        better = [_gn_evaluate(st, px, lo, hi, noise, gain, fit_sigma, npar)
-                  for px, lo, hi in _row_ranges(pixels)]
-        better = better[0] if len(better) == 1 else np.concatenate(better)
-        if not _gn_step(st, better, params, fit_sigma, npar, stopped, pixels):
-            break
-    params[st.ids] = st.kept
-    return np.split(params, np.cumsum(sizes)[:-1])
-
-
-def _row_ranges(pixels: list[_Pixels]):
-    """(window group, first row, end row) in the state's row order."""
-    lo = 0
-    for px in pixels:
-        yield px, lo, lo + px.count
-        lo += px.count
-
-
-def _gn_evaluate(st: _State, px: _Pixels, lo: int, hi: int, noise: float, gain: float, fit_sigma: bool,
-                 npar: int) -> np.ndarray:
-    """Model, likelihood and (where it improved) normal equations of rows lo:hi; returns ``better``."""
-    diag = slice(None, None, npar + 1)  # the diagonal of a flattened (npar, npar) matrix
-    trial = st.trial[lo:hi]
-    model, psf, jac = _model(trial, px.n, fit_sigma, px.base)
-    var = psf * (trial[:, 2, None] / gain)  # the model above its background, >= 0
-    var += noise * noise
-    resid = px.data - model
-    wts = 1.0 / var if px.unsat is None else px.unsat / var
-    wr = wts * resid
-    logv = np.log(var)
-    if px.unsat is not None:
-        logv *= px.unsat
-    logv += wr * resid
-    nll = logv.sum(axis=1)  # sum(w r^2 + ln v) over the unsaturated pixels
-    better = nll <= st.nll[lo:hi]
-    if better.all():
-        hess = (jac * wts[:, None, :]) @ jac.transpose(0, 2, 1)
-        grad = (jac @ wr[:, :, None])[:, :, 0]
-        sel = slice(lo, hi)
-    else:
-        bi = np.flatnonzero(better)
-        if not bi.size:
-            return better
-        jac, nll, trial = jac[bi], nll[bi], trial[bi]
-        hess = (jac * wts[bi, None, :]) @ jac.transpose(0, 2, 1)
-        grad = (jac @ wr[bi, :, None])[:, :, 0]
-        sel = bi + lo
-    hd = hess.reshape(-1, npar * npar)[:, diag]  # regularised: 1e-9 of the largest diagonal
-    hd += 1e-9 * hd.max(axis=1, keepdims=True)
-    st.hess[sel], st.grad[sel], st.nll[sel], st.kept[sel] = hess, grad, nll, trial
-    return better
-
-
-def _gn_step(st: _State, better: np.ndarray, params: np.ndarray, fit_sigma: bool, npar: int,
-             stopped: set[int], pixels: list[_Pixels]) -> bool:
-    """Damping update, step and stopping test for every star; stars that stop are written to
-    ``params`` and leave the state. False when none is left."""
-    diag = slice(None, None, npar + 1)
-    if better.all():
-        st.lam *= 0.3
-        np.maximum(st.lam, 1e-7, out=st.lam)
-    else:
-        st.lam[better] = np.maximum(st.lam[better] * 0.3, 1e-7)
-        st.lam[~better] *= 10.0
-    damped = st.hess.copy()
-    dd = damped.reshape(-1, npar * npar)[:, diag]
-    dd += st.lam[:, None] * dd
-    while True:
-        try:
-            cov = np.linalg.inv(damped)
-            break
-        except np.linalg.LinAlgError:  # stop the groups of the singular stars at their kept points
-            for i in range(len(damped)):
-                try:
-                    np.linalg.inv(damped[i])
-                except np.linalg.LinAlgError:
-                    stopped.add(int(st.group[i]))
-            off = np.isin(st.group, list(stopped))
-            params[st.ids[off]] = st.kept[off]
-            if not _gn_select(st, ~off, pixels):
-                return False
-            damped = damped[~off]
-    step = (cov @ st.grad[:, :, None])[:, :, 0]
-    kept = st.kept
-    ast = np.abs(step)
-    # converged: 0.3 standard errors, or the absolute / relative floors (background: a nuisance,
-    # its relative floor is infinite)
-    tiny = step * step <= 0.09 * np.abs(cov.reshape(-1, npar * npar)[:, diag])
-    tiny |= ast <= np.fmax(_ABS_TOL[:npar], _REL_TOL[:npar] * np.abs(kept[:, :npar]))
-    done = tiny.all(axis=1)
-    done |= st.lam > 1e6
-    # trust region: at most 1 px in position and 30 % in sigma, the whole step scaled alike
-    # (clipping one component would break the joint flux/background/sigma step)
-    if fit_sigma:
-        ast[:, 4] /= 0.3 * kept[:, 4]
-        ast[:, 2:4] = 1.0
-    else:
-        ast[:, 2:] = 1.0
-    step /= ast.max(axis=1, keepdims=True)  # max(1, position step, sigma step / 0.3 sigma)
-    if fit_sigma:
-        trial = kept + step
-    else:
-        trial = kept.copy()
-        trial[:, :npar] += step
-    np.maximum(trial, _LOWER, out=trial)   # flux >= 1e-3, 0.2 <= sigma <= 8
-    np.minimum(trial, _UPPER, out=trial)
-    st.trial = trial
-    if done.any():
-        params[st.ids[done]] = trial[done]  # the last step is below the noise: take it unverified
-        return _gn_select(st, ~done, pixels)
-    return True
-
-
-def _gn_select(st: _State, keep: np.ndarray, pixels: list[_Pixels]) -> bool:
-    """Keep the rows ``keep`` of the state and of each window group; False when none is left."""
-    st.select(keep)
-    for px, lo, hi in list(_row_ranges(pixels)):
-        seg = keep[lo:hi]
-        if not seg.all():
-            px.select(seg)
-    pixels[:] = [px for px in pixels if px.count]
-    return bool(pixels)
-
-
-_REL_TOL = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3])
-_ABS_TOL = np.array([1e-5, 1e-5, 0.0, 0.0, 0.0])
-_LOWER = np.array([-np.inf, -np.inf, 1e-3, -np.inf, 0.2])
-_UPPER = np.array([np.inf, np.inf, np.inf, np.inf, 8.0])
 
 
 _KERNEL3 = np.ones((3, 3), np.uint8)

@@ -194,7 +194,9 @@ def test_no_two_detections_share_a_position():
 
 # --- internals of the fast paths, each against an independent (slower) reference ----------------
 
+from emulator import background as _bg  # noqa: E402
 from emulator import detect as _det  # noqa: E402
+from emulator import psf_fit as _fit  # noqa: E402
 
 
 @pytest.mark.parametrize("shape, b", [((1024, 1024), 2), ((768, 1024), 2), ((1023, 1001), 2), ((512, 1093), 4),
@@ -204,11 +206,11 @@ def test_tile_map_matches_the_stencil_at_every_bin_centre(shape, b):
     h, w = shape
     x = np.arange(w)
     img = 100.0 + 80.0 * (300.0 / (x + 300.0)) ** 3 + rng.normal(0, 4, (h, w))  # glare: curved at the edge
-    tiles, _, _ = _det.estimate_background(img.astype(np.float32))
+    tiles, _, _ = _bg.estimate_background(img.astype(np.float32))
     hb, wb = h // b, w // b
-    ref = _det._interp_tiles(tiles, shape, (np.arange(wb) * b + (b - 1) / 2.0)[None, :],
+    ref = _bg._interp_tiles(tiles, shape, (np.arange(wb) * b + (b - 1) / 2.0)[None, :],
                              (np.arange(hb) * b + (b - 1) / 2.0)[:, None])
-    out = _det._tile_map(tiles, shape, b, (hb, wb))
+    out = _bg.tile_map(tiles, shape, b, (hb, wb))
     assert out.dtype == np.float32 and out.flags.c_contiguous
     np.testing.assert_allclose(out, ref, rtol=3e-7, atol=0)
 
@@ -218,15 +220,15 @@ def test_background_reads_match_the_stencil():
     h, w = 768, 1024
     img = (100.0 + 0.05 * np.arange(w)[None, :] + 0.0001 * np.arange(h)[:, None] ** 2
            + rng.normal(0, 3, (h, w))).astype(np.float32)
-    tiles, med, noise = _det.estimate_background(img)
+    tiles, med, noise = _bg.estimate_background(img)
     stats = np.array([[3, 4, 2, 2, 4]], np.int32)
     cand = _det._Candidates(img, tiles, med, noise, stats, np.array([[4.0, 5.0]]), np.array([1]), 2, 6.0,
                             np.zeros((h // 2, w // 2), np.uint16), 3.0)
     for xa, ya, xb, yb in ((0, 0, 17, 9), (1000, 700, 1024, 768), (300, 200, 341, 230)):
-        ref = _det._interp_tiles(tiles, (h, w), np.arange(xa, xb)[None, :], np.arange(ya, yb)[:, None])
+        ref = _bg._interp_tiles(tiles, (h, w), np.arange(xa, xb)[None, :], np.arange(ya, yb)[:, None])
         np.testing.assert_allclose(cand.bg_window(xa, ya, xb, yb), ref, rtol=1e-12)
     px, py = rng.integers(0, w, 50), rng.integers(0, h, 50)
-    np.testing.assert_allclose(cand.bg_at(px, py), _det._interp_tiles(tiles, (h, w), px, py), rtol=1e-12)
+    np.testing.assert_allclose(cand.bg_at(px, py), _bg._interp_tiles(tiles, (h, w), px, py), rtol=1e-12)
 
 
 def test_component_statistics_match_opencv():
@@ -247,7 +249,7 @@ def test_component_statistics_match_opencv():
 def test_model_matches_pixel_psf_and_its_jacobian_finite_differences(fit_sigma):
     n = 11
     p = np.array([[4.3, 5.8, 2500.0, 110.0, 0.9], [6.1, 4.4, 800.0, 95.0, 1.7]])
-    model, psf, jac = _det._model(p, n, fit_sigma)
+    model, psf, jac = _fit._model(p, n, fit_sigma)
     for k in range(len(p)):
         ref = pixel_psf(np.array([p[k, 0]]), np.array([p[k, 1]]), p[k, 4], p[k, 4], 0, 0, n, n).ravel()
         np.testing.assert_allclose(psf[k], ref, rtol=1e-12, atol=1e-15)
@@ -257,7 +259,7 @@ def test_model_matches_pixel_psf_and_its_jacobian_finite_differences(fit_sigma):
     for i in range(npar):
         dp = np.zeros_like(p)
         dp[:, i] = 1e-5 * np.maximum(1.0, np.abs(p[:, i]))
-        fd = (_det._model(p + dp, n, fit_sigma)[0] - _det._model(p - dp, n, fit_sigma)[0]) / (2 * dp[:, i, None])
+        fd = (_fit._model(p + dp, n, fit_sigma)[0] - _fit._model(p - dp, n, fit_sigma)[0]) / (2 * dp[:, i, None])
         np.testing.assert_allclose(jac[:, i], fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
 
 
@@ -276,9 +278,9 @@ def test_window_groups_fitted_together_equal_fitted_apart(m_small):
     padding) once few of them are left (3: from the start); neither may change a fit."""
     rng = np.random.default_rng(14)
     g_small, g_wide = _group(rng, m_small, 9), _group(rng, 2, 21, sigma=1.8)
-    together = _det._gauss_newton([g_small, g_wide], 3.0, 2.0, True, 8)
+    together = _fit.gauss_newton([g_small, g_wide], 3.0, 2.0, True, 8)
     for g, p in zip((g_small, g_wide), together, strict=True):
-        apart = _det._gauss_newton([g], 3.0, 2.0, True, 8)[0]
+        apart = _fit.gauss_newton([g], 3.0, 2.0, True, 8)[0]
         np.testing.assert_allclose(p, apart, rtol=1e-9, atol=1e-9)
 
 
@@ -288,8 +290,8 @@ def test_a_singular_star_stops_only_its_own_group():
     sat = g_wide[2].copy()
     sat[0] = True  # every pixel saturated: zero weights, a singular normal matrix
     g_wide = (g_wide[0], g_wide[1], sat)
-    together = _det._gauss_newton([g_small, g_wide], 3.0, 2.0, True, 8)
-    np.testing.assert_allclose(together[0], _det._gauss_newton([g_small], 3.0, 2.0, True, 8)[0], rtol=1e-9)
+    together = _fit.gauss_newton([g_small, g_wide], 3.0, 2.0, True, 8)
+    np.testing.assert_allclose(together[0], _fit.gauss_newton([g_small], 3.0, 2.0, True, 8)[0], rtol=1e-9)
     np.testing.assert_array_equal(together[1], g_wide[1])  # the whole group stopped at its start
 
 
