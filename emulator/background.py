@@ -26,9 +26,10 @@ __all__ = ["axis_weights", "estimate_background", "tile_map"]
 def estimate_background(image: np.ndarray, tile_px: int = 64) -> tuple[np.ndarray, float, float]:
     """Coarse background map (tiles), its median and the noise sigma, all in ADU.
 
-    The map is read between tile centres bilinearly and *extrapolated* linearly beyond the outer
-    centres, so a steep glare gradient at the image edge (Earth limb or Sun just outside the
-    field) is followed instead of flattened into a band of false detections.
+    The map is read between tile centres bilinearly and *extrapolated* beyond the outer
+    centres (quadratically through the three outer centres, linearly with two tiles), so a steep
+    glare gradient at the image edge (Earth limb or Sun just outside the field) is followed
+    instead of flattened into a band of false detections.
     """
     step = 8 if min(image.shape) >= 512 else (4 if min(image.shape) >= 128 else 1)
     sub = image[::step, ::step].astype(np.float32)
