@@ -75,17 +75,19 @@ def evaluate(ident, scenes, cam) -> dict[str, np.ndarray]:
     err = np.full(n, np.inf)
     main_ok = np.zeros(n, bool)
     times = np.zeros(n)
+    n_matches = np.zeros(n, np.int64)
     for f, s in enumerate(scenes):
         t0 = time.perf_counter()
         sol = ident.identify(s.xy, s.brightness)
         times[f] = time.perf_counter() - t0
         if sol is None:
             continue
+        n_matches[f] = sol.n_matches
         err[f] = np.degrees(np.arccos(np.clip(sol.boresight_icrf() @ s.boresight_icrf(), -1, 1))) * 3600
         m = main_star_row(s.xy, cam)
         hit = sol.matches[sol.matches[:, 0] == m]
         main_ok[f] = len(hit) == 1 and s.ids[m] >= 0 and hit[0, 1] == s.ids[m]
-    return {"error_arcsec": err, "main_ok": main_ok, "time_s": times}
+    return {"error_arcsec": err, "main_ok": main_ok, "time_s": times, "n_matches": n_matches}
 
 
 def match_stage_times(ident, scenes, cam) -> np.ndarray | None:
@@ -121,6 +123,9 @@ def summarise(res: dict[str, np.ndarray], scenes) -> dict:
         "median_ms": 1e3 * float(np.median(t)), "mean_ms": 1e3 * float(np.mean(t)),
         "p99_ms": 1e3 * float(np.percentile(t, 99)), "max_ms": 1e3 * float(np.max(t)),
         "frames_lt4_true": int(sum(s.n_true < 4 for s in scenes)),
+        "frames_3_observed": int(sum(len(s.xy) == 3 for s in scenes)),
+        "solved_from_3": int((solved & (res.get("n_matches", np.zeros(len(err))) == 3)).sum()),
+        "solved_from_3_wrong": int((solved & ~ok & (res.get("n_matches", np.zeros(len(err))) == 3)).sum()),
     }
 
 
@@ -237,8 +242,16 @@ def markdown(report: dict) -> str:
             main = "n/a" if name == "cedar-solve" else f"{ms['main_star_pct']:.2f}"
             out.append(f"| {name} | {o['correct_pct']:.2f} | {o['false_positives']} | {o['median_ms']:.3f} | "
                        f"{o['mean_ms']:.3f} | {o['p99_ms']:.3f} | {o['max_ms']:.2f} | {main} |")
-        lt4 = max(r["frames_lt4_true"] for r in next(iter(results.values())))
-        out += ["", f"Frames with fewer than 4 true stars in the worst cell: {lt4} of {n}.", ""]
+        first = next(iter(results.values()))
+        lt4 = max(r["frames_lt4_true"] for r in first)
+        n_lt4 = sum(r["frames_lt4_true"] for r in first)
+        n_three = sum(r.get("frames_3_observed", 0) for r in first)
+        out += ["", f"Frames with fewer than 4 true stars in the worst cell: {lt4} of {n}; in the whole table "
+                f"{n_lt4}. Frames showing exactly three centroids (true or false): {n_three}.", ""]
+        for name, rows in results.items():
+            if name != "cedar-solve" and any(r.get("solved_from_3", 0) for r in rows):
+                out += [f"{name} solved {sum(r['solved_from_3'] for r in rows)} frames from exactly three matched "
+                        f"stars, {sum(r['solved_from_3_wrong'] for r in rows)} of them wrong.", ""]
         ratio_lines = []
         if "improved-lpt" in results and "lpt" in results:
             a, b = pooled["improved-lpt"], pooled["lpt"]

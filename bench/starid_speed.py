@@ -7,6 +7,12 @@ cross-boresight and roll separately. Times are wall clock (perf_counter) and, be
 is shared, this thread's CPU time (thread_time) beside it. Writes bench/out/starid_speed.png.
 
     PYTHONPATH=. .venv/bin/python bench/starid_speed.py [--frames 1000]
+
+``--three-star N`` instead runs the dedicated measurement of ``fast``'s three-star mode: N
+triangles of two real stars (of a uniformly random field) and one false star (uniform over the
+image, a catalogue magnitude) -- every accepted one is a false positive -- and
+``--three-star-genuine M`` frames whose field holds exactly three catalogue stars (random
+attitudes, kept when three stars fall on the detector).
 """
 
 from __future__ import annotations
@@ -38,9 +44,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--noise-px", type=float, default=0.5)
+    ap.add_argument("--three-star", type=int, default=0, help="only the three-star run: N false-star triangles")
+    ap.add_argument("--three-star-genuine", type=int, default=2000, help="... and M genuine three-star frames")
     args = ap.parse_args()
     stars = catalog.load(mag_limit=6.0, epoch=2026.0)
     cam = Camera.preset("paper")
+    if args.three_star:
+        three_star_run(stars, cam, args.three_star, args.three_star_genuine, args.noise_px)
+        return
     f = cam.focal_length_px
     fast = make_identifier("fast", stars, cam, centroid_sigma_px=args.noise_px)
     rng = np.random.default_rng(2026)
@@ -132,6 +143,101 @@ def main() -> None:
     fig.tight_layout()
     fig.savefig(out / "starid_speed.png", dpi=100)
     print(f"plot: {out / 'starid_speed.png'}")
+
+
+def _error_arcsec(sol, att: Rotation) -> float:
+    return float(np.degrees(np.arccos(np.clip(sol.boresight_icrf() @ att.inv().apply([0.0, 0.0, 1.0]), -1, 1)))
+                 * 3600)
+
+
+def _false_star_triangle(stars, cam: Camera, rng, rows, xy, noise_px: float):
+    """Two of the field's real stars (noisy) and one false star, brightest first; None when a
+    noisy star left the image."""
+    pick = rng.choice(len(rows), 2, replace=False)
+    pts = np.vstack([xy[pick] + rng.normal(0.0, noise_px, (2, 2)), rng.uniform(-0.5, cam.width - 0.5, (1, 2))])
+    mag = np.concatenate([stars.mag[rows[pick]], stars.mag[rng.integers(len(stars), size=1)]])
+    if not cam.in_image(pts).all():
+        return None
+    order = np.argsort(mag, kind="stable")
+    return pts[order], 10.0 ** (-0.4 * mag[order])
+
+
+def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, noise_px: float) -> None:
+    """False positives of the three-star mode on triangles with a false star (from uniformly
+    random fields, and -- harder: a chance match that keeps the two real stars then lands in
+    a sparse region too -- from sparse fields of 2-5 stars), and its correct rate on genuine
+    three-star frames (``fast`` with its defaults, as in the paper grid)."""
+    from scipy.spatial import cKDTree
+
+    from emulator.starid.scenes import visible_stars
+
+    fast = make_identifier("fast", stars, cam)
+    rng = np.random.default_rng(4242)
+
+    def run_fakes(fields, n, label):
+        accepted = fp = chance = used = 0
+        cpu = []
+        while used < n:
+            att, rows, xy = fields(used)
+            tri = _false_star_triangle(stars, cam, rng, rows, xy, noise_px)
+            if tri is None:
+                continue
+            pts, bright = tri
+            used += 1
+            c0 = time.thread_time()
+            sol = fast.identify(pts, bright)
+            cpu.append(time.thread_time() - c0)
+            _, p3, b3 = fast._clean(pts, bright)
+            chance += len(p3) == 3 and len(fast.three_star.candidates(fast._unproject(p3), b3, count=False).rows) > 0
+            if sol is not None:
+                accepted += 1
+                fp += _error_arcsec(sol, att) >= 60.0
+        cpu = np.array(cpu) * 1e3
+        bound = f"{3.0 / n:.1e}" if fp == 0 else "n/a"
+        print(f"three-star, {n} triangles of 2 real + 1 false star, {label} ({noise_px} px): accepted {accepted}, "
+              f"false positives {fp} (95 % upper bound {bound} per triangle); a chance catalogue triangle "
+              f"inside the tolerance box in {chance} ({100 * chance / n:.1f} %); cpu median {np.median(cpu):.3f} "
+              f"p99 {np.percentile(cpu, 99):.3f} ms", flush=True)
+
+    def random_field(_):
+        while True:
+            att = Rotation.random(random_state=rng)
+            rows, xy = visible_stars(stars, cam, att)
+            if len(rows) >= 2:
+                return att, rows, xy
+
+    run_fakes(random_field, n_fake, "random fields")
+    tree = cKDTree(stars.unit_icrf)
+    chord = 2.0 * np.sin(cam.half_diagonal_rad / 2.0)
+    ok = wrong = tried = found = 0
+    cpu, sparse = [], []
+    n_sparse = min(n_fake // 4, 4000)
+    while found < n_genuine or len(sparse) < n_sparse:
+        rot = Rotation.random(20000, random_state=rng)
+        tried += len(rot)
+        near = tree.query_ball_point(rot.inv().apply([0.0, 0.0, 1.0]), chord, return_length=True)
+        for i in np.flatnonzero(near <= 24):
+            rows, xy = visible_stars(stars, cam, rot[i])
+            if 2 <= len(rows) <= 5 and len(sparse) < n_sparse:
+                sparse.append((rot[i], rows, xy))
+            if found >= n_genuine or len(rows) != 3:
+                continue
+            sc = make_scene(stars, cam, rng, noise_px=noise_px, sensor_from_icrf=rot[i])
+            if len(sc.xy) != 3:
+                continue
+            found += 1
+            c0 = time.thread_time()
+            sol = fast.identify(sc.xy, sc.brightness)
+            cpu.append(time.thread_time() - c0)
+            if sol is not None:
+                good = _error_arcsec(sol, rot[i]) < 60.0
+                ok += good
+                wrong += not good
+    cpu = np.array(cpu) * 1e3
+    print(f"three-star, {n_genuine} genuine three-star frames (1 in {tried / max(found, 1):.0f} random attitudes): "
+          f"correct {ok} ({100 * ok / n_genuine:.1f} %), wrong {wrong}, cpu median {np.median(cpu):.3f} "
+          f"p99 {np.percentile(cpu, 99):.3f} ms", flush=True)
+    run_fakes(lambda k: sparse[k % len(sparse)], n_fake // 2, f"sparse fields of 2-5 stars ({len(sparse)} fields)")
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ from emulator.attitude import wahba_matrix
 from emulator.camera import Camera
 from emulator.starid.base import Solution, sanitize_observations
 from emulator.starid.numeric import gauss_newton_update, row_dot
+from emulator.starid.three_star import ThreeStarMatcher
 from emulator.starid.verify import Verification, Verifier
 
 __all__ = ["FastIdentifier", "quad_order", "triangle_order"]
@@ -135,6 +136,12 @@ class FastIdentifier:
             with one wrong star, can match the half of the field near its pivot with a tiny
             chance-match probability).
         verifier_options: further options of the shared verifier.
+        three_star: frames of exactly three stars are matched by
+            :class:`emulator.starid.three_star.ThreeStarMatcher` (unique triangle, computed
+            chance-match probability, nothing else predicted on the detector); False: unsolved.
+        three_star_options: its options (``window``, ``mag_tolerance``,
+            ``max_false_probability``); its side tolerance is ``pair_tolerance_px`` and its
+            centroid noise ``centroid_sigma_px`` or, when None, ``pair_tolerance_px / (3.5 sqrt 2)``.
     """
 
     name = "fast"
@@ -160,6 +167,8 @@ class FastIdentifier:
         quad_max_brighter: int | None = 25,
         min_fraction: float = 0.7,
         verifier_options: dict | None = None,
+        three_star: bool = True,
+        three_star_options: dict | None = None,
     ) -> None:
         if not (np.isfinite(pair_tolerance_px) and 0 < pair_tolerance_px < 100):
             raise ValueError(f"pair_tolerance_px must be in (0, 100) px, got {pair_tolerance_px}")
@@ -221,6 +230,12 @@ class FastIdentifier:
                 for n in range(4, self.quad_stars + 1)
             }
             self._quad_flat_lists = {n: x.tolist() for n, x in self._quad_flat.items()}
+        self.three_star = None
+        if three_star:
+            sigma_px = centroid_sigma_px if centroid_sigma_px is not None else pair_tolerance_px / (3.5 * math.sqrt(2))
+            self.three_star = ThreeStarMatcher(self.pairs, np.asarray(catalog.mag, dtype=float), self.verifier,
+                                               tolerance_rad=self._tol, sigma_rad=sigma_px / f,
+                                               **(three_star_options or {}))
         w, h = camera.width, camera.height
         self._bounds = (-0.5, w - 0.5, -0.5, h - 0.5)
         self._arange = np.arange(64)
@@ -232,14 +247,21 @@ class FastIdentifier:
         self, xy: np.ndarray, brightness: np.ndarray | None = None, **kwargs: Any
     ) -> Solution | None:
         """Identify centroids ``xy`` (N, 2) px, brightest first; None when not sure."""
-        index, pts = self._clean(xy, brightness)
-        if len(pts) < max(3, self.verifier.min_matches) or len(self._sep) == 0:
+        index, pts, bright = self._clean(xy, brightness)
+        if len(self._sep) == 0:
             return None
-        v = self._unproject(pts)
-        result = self.search(v)
-        if result is None:
+        if len(pts) == 3 and self.three_star is not None:
+            got = self.three_star.match(self._unproject(pts), bright)
+            if got is None:
+                return None
+            ver, tried = got[0], 1
+        elif len(pts) < max(3, self.verifier.min_matches):
             return None
-        ver, tried = result
+        else:
+            result = self.search(self._unproject(pts))
+            if result is None:
+                return None
+            ver, tried = result
         q = ver.quaternion
         if q is None or q[3] == 0.0:  # the verifier's quaternion has w >= 0; w == 0: scipy's canonical sign
             q = ver.sensor_from_icrf.as_quat(canonical=True)
@@ -265,7 +287,8 @@ class FastIdentifier:
 
     # -- internals ------------------------------------------------------------------------
     def _clean(self, xy, brightness):
-        """(original indices or None when unchanged, usable centroids brightest first)."""
+        """(original indices or None when unchanged, usable centroids brightest first, their
+        brightness or None)."""
         arr = np.asarray(xy, dtype=float) if not isinstance(xy, np.ndarray) or xy.dtype != float else xy
         index = None
         simple = arr.ndim == 2 and arr.shape[1] == 2 and len(arr) > 0 and (
@@ -287,7 +310,8 @@ class FastIdentifier:
             order = np.argsort(-bright, kind="stable")
             index = order if index is None else index[order]
             pts = pts[order]
-        return index, pts
+            bright = bright[order]
+        return index, pts, bright
 
     def _unproject(self, pts: np.ndarray) -> np.ndarray:
         if not self._pinhole:
