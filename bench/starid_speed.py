@@ -12,7 +12,9 @@ is shared, this thread's CPU time (thread_time) beside it. Writes bench/out/star
 triangles of two real stars (of a uniformly random field) and one false star (uniform over the
 image, a catalogue magnitude) -- every accepted one is a false positive -- and
 ``--three-star-genuine M`` frames whose field holds exactly three catalogue stars (random
-attitudes, kept when three stars fall on the detector).
+attitudes, kept when three stars fall on the detector), and ``--three-star-sparse K``
+false-star triangles from sparse fields of 2-5 stars (where a chance match that keeps the two
+real stars also lands in a sparse field: the hard case).
 """
 
 from __future__ import annotations
@@ -46,11 +48,14 @@ def main() -> None:
     ap.add_argument("--noise-px", type=float, default=0.5)
     ap.add_argument("--three-star", type=int, default=0, help="only the three-star run: N false-star triangles")
     ap.add_argument("--three-star-genuine", type=int, default=2000, help="... and M genuine three-star frames")
+    ap.add_argument("--three-star-sparse", type=int, default=None,
+                    help="... and K false-star triangles from sparse fields (default N / 2)")
     args = ap.parse_args()
     stars = catalog.load(mag_limit=6.0, epoch=2026.0)
     cam = Camera.preset("paper")
     if args.three_star:
-        three_star_run(stars, cam, args.three_star, args.three_star_genuine, args.noise_px)
+        sparse = args.three_star // 2 if args.three_star_sparse is None else args.three_star_sparse
+        three_star_run(stars, cam, args.three_star, args.three_star_genuine, sparse, args.noise_px)
         return
     f = cam.focal_length_px
     fast = make_identifier("fast", stars, cam, centroid_sigma_px=args.noise_px)
@@ -162,7 +167,7 @@ def _false_star_triangle(stars, cam: Camera, rng, rows, xy, noise_px: float):
     return pts[order], 10.0 ** (-0.4 * mag[order])
 
 
-def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, noise_px: float) -> None:
+def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, n_sparse_fake: int, noise_px: float) -> None:
     """False positives of the three-star mode on triangles with a false star (from uniformly
     random fields, and -- harder: a chance match that keeps the two real stars then lands in
     a sparse region too -- from sparse fields of 2-5 stars), and its correct rate on genuine
@@ -211,7 +216,7 @@ def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, noise_px: fl
     chord = 2.0 * np.sin(cam.half_diagonal_rad / 2.0)
     ok = wrong = tried = found = 0
     cpu, sparse = [], []
-    n_sparse = min(n_fake // 4, 4000)
+    n_sparse = min(max(n_sparse_fake // 8, 1), 4000)  # sparse fields are rare: each serves several triangles
     while found < n_genuine or len(sparse) < n_sparse:
         rot = Rotation.random(20000, random_state=rng)
         tried += len(rot)
@@ -237,7 +242,7 @@ def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, noise_px: fl
     print(f"three-star, {n_genuine} genuine three-star frames (1 in {tried / max(found, 1):.0f} random attitudes): "
           f"correct {ok} ({100 * ok / n_genuine:.1f} %), wrong {wrong}, cpu median {np.median(cpu):.3f} "
           f"p99 {np.percentile(cpu, 99):.3f} ms", flush=True)
-    run_fakes(lambda k: sparse[k % len(sparse)], n_fake // 2, f"sparse fields of 2-5 stars ({len(sparse)} fields)")
+    run_fakes(lambda k: sparse[k % len(sparse)], n_sparse_fake, f"sparse fields of 2-5 stars ({len(sparse)} fields)")
 
 
 if __name__ == "__main__":
