@@ -23,6 +23,9 @@ brightest stars, Mortari's k-vector and pyramid, astrometry.net's verification b
    the evidence), and every triangle of the fallback for its first side's candidate pairs; the
    verifier multiplies its chance-match probability by their running total. Only a strict
    false-match probability is accepted: a wrong answer is worse than none.
+4. Frames of exactly three stars (the verifier needs four): a unique catalogue triangle whose
+   attitude predicts nothing else on the detector, accepted on the chance-match probability
+   computed from the local density of such triangles (:mod:`emulator.starid.three_star`).
 """
 
 from __future__ import annotations
