@@ -137,11 +137,12 @@ class ThreeStarMatcher:
             return ThreeStarMatch(found[0], found[1], -1, math.nan, math.nan)
         return self._score(v, found, n_triangles)
 
-    def _search(self, v: np.ndarray, brightness: np.ndarray | None):
+    def _search(self, v: np.ndarray, brightness: np.ndarray | None, window: float | None = None):
         """(candidate rows (C, 3), window count, side-space box / window volume, the other
-        window triangles' vertex-i and vertex-j rows, (i, j))."""
+        window triangles' vertex-i and vertex-j rows, (i, j)); ``window`` in tolerances
+        (default: the matcher's; 1: the candidates alone, cheaply)."""
         tol = self.tolerance_rad
-        wide = tol * self.window
+        wide = tol * (self.window if window is None else window)
         d = np.arccos(np.clip(v @ v.T, -1.0, 1.0))
         # vertex i of the search is opposite the longest side; its two sides are the slices
         i = int(np.argmax([d[1, 2], d[0, 2], d[0, 1]]))
@@ -225,7 +226,7 @@ class ThreeStarMatcher:
     def match(self, v: np.ndarray, brightness: np.ndarray | None,
               n_triangles: int = 1) -> tuple[Verification, ThreeStarMatch] | None:
         """The accepted attitude of a three-star frame and its match, or None."""
-        found = self._search(v, brightness)
+        found = self._search(v, brightness, window=1.0)  # the candidates first: most frames stop here
         if len(found[0]) != 1:
             return None
         rows = found[0][0]
@@ -241,6 +242,9 @@ class ThreeStarMatcher:
             return None
         cov = minv * self.sigma_rad**2
         if cov[0, 0] + cov[1, 1] > ver.max_boresight_var or minv[0, 0] + minv[1, 1] > ver.max_geometry_var:
+            return None
+        found = self._search(v, brightness)
+        if len(found[0]) != 1 or not np.array_equal(found[0][0], rows):
             return None
         cand = self._score(v, found, n_triangles)
         if not cand.false_match_probability <= self.max_false_probability:
