@@ -18,6 +18,7 @@ draws never disturb the caller's.
 
 from __future__ import annotations
 
+import sys
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -29,6 +30,9 @@ __all__ = ["NoiseField", "peek_seed", "SEED_BOUND"]
 
 SEED_BOUND = 2**31 - 1
 """Frame noise seeds are drawn as ``rng.integers(0, SEED_BOUND)``."""
+
+SWITCH_INTERVAL_S = 5e-4
+"""The interpreter's thread switch interval once the worker runs (see :func:`_pool`)."""
 
 _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
@@ -42,6 +46,12 @@ def _pool() -> ThreadPoolExecutor:
             # the next frame waits for it (measured); in lockstep it overlaps detection, when
             # the flight computer is idle
             _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stemu-noise")
+            # The worker needs the GIL between its OpenCV/NumPy calls, and a frame thread busy in
+            # Python code holds it for up to the switch interval (5 ms by default) each time:
+            # the field was then often late for the next frame. 0.5 ms bounds each hand-over;
+            # it only costs anything while the worker is actually waiting.
+            if sys.getswitchinterval() > SWITCH_INTERVAL_S:
+                sys.setswitchinterval(SWITCH_INTERVAL_S)
         return _POOL
 
 
