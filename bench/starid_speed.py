@@ -50,12 +50,14 @@ def main() -> None:
     ap.add_argument("--three-star-genuine", type=int, default=2000, help="... and M genuine three-star frames")
     ap.add_argument("--three-star-sparse", type=int, default=None,
                     help="... and K false-star triangles from sparse fields (default N / 2)")
+    ap.add_argument("--three-star-seed", type=int, default=4242, help="seed of the three-star run")
     args = ap.parse_args()
     stars = catalog.load(mag_limit=6.0, epoch=2026.0)
     cam = Camera.preset("paper")
     if args.three_star:
         sparse = args.three_star // 2 if args.three_star_sparse is None else args.three_star_sparse
-        three_star_run(stars, cam, args.three_star, args.three_star_genuine, sparse, args.noise_px)
+        three_star_run(stars, cam, args.three_star, args.three_star_genuine, sparse, args.noise_px,
+                       args.three_star_seed)
         return
     f = cam.focal_length_px
     fast = make_identifier("fast", stars, cam, centroid_sigma_px=args.noise_px)
@@ -167,7 +169,8 @@ def _false_star_triangle(stars, cam: Camera, rng, rows, xy, noise_px: float):
     return pts[order], 10.0 ** (-0.4 * mag[order])
 
 
-def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, n_sparse_fake: int, noise_px: float) -> None:
+def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, n_sparse_fake: int, noise_px: float,
+                   seed: int = 4242) -> None:
     """False positives of the three-star mode on triangles with a false star (from uniformly
     random fields, and -- harder: a chance match that keeps the two real stars then lands in
     a sparse region too -- from sparse fields of 2-5 stars), and its correct rate on genuine
@@ -177,7 +180,7 @@ def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, n_sparse_fak
     from emulator.starid.scenes import visible_stars
 
     fast = make_identifier("fast", stars, cam)
-    rng = np.random.default_rng(4242)
+    rng = np.random.default_rng(seed)
 
     def run_fakes(fields, n, label):
         accepted = fp = chance = used = 0
@@ -193,7 +196,7 @@ def three_star_run(stars, cam: Camera, n_fake: int, n_genuine: int, n_sparse_fak
             sol = fast.identify(pts, bright)
             cpu.append(time.thread_time() - c0)
             _, p3, b3 = fast._clean(pts, bright)
-            chance += len(p3) == 3 and len(fast.three_star.candidates(fast._unproject(p3), b3, count=False).rows) > 0
+            chance += len(p3) == 3 and len(fast.three_star._search(fast._unproject(p3), b3, window=1.0)[0]) > 0
             if sol is not None:
                 accepted += 1
                 fp += _error_arcsec(sol, att) >= 60.0

@@ -127,6 +127,9 @@ class ThreeStarMatcher:
         self._tree: cKDTree | None = None
         inner = math.atan(float(np.min(verifier._lim)))          # the detector's inscribed circle
         self._inner_chord = 2.0 * math.sin(inner / 2.0) * (1.0 - 1e-9)
+        local = math.radians(10.0)                                # the neighbourhood of a pair's completions
+        self._local_chord = 2.0 * math.sin(local / 2.0)
+        self._local_area = 2.0 * math.pi * (1.0 - math.cos(local))
 
     def candidates(self, v: np.ndarray, brightness: np.ndarray | None, n_triangles: int = 1,
                    count: bool = True) -> ThreeStarMatch:
@@ -135,7 +138,7 @@ class ThreeStarMatcher:
         found = self._search(v, brightness)
         if not count or len(found[0]) != 1:
             return ThreeStarMatch(found[0], found[1], -1, math.nan, math.nan)
-        return self._score(v, found, n_triangles)
+        return self._score(v, brightness, found, n_triangles)
 
     def _search(self, v: np.ndarray, brightness: np.ndarray | None, window: float | None = None):
         """(candidate rows (C, 3), window count, side-space box / window volume, the other
@@ -192,15 +195,51 @@ class ThreeStarMatcher:
         rows[:, i], rows[:, j], rows[:, k] = si[inside], sj[inside], sk[inside]
         return rows, len(idx), box, si[others], sj[others], (i, j)
 
-    def _score(self, v: np.ndarray, found, n_triangles: int) -> ThreeStarMatch:
+    def _score(self, v: np.ndarray, brightness: np.ndarray | None, found, n_triangles: int) -> ThreeStarMatch:
         """The chance-match probability of a unique candidate: the window's other triangles
         that would also pass the field test (a wrong match needs one of those; counting stops
-        once the bound is out of reach)."""
+        once the bound is out of reach), plus the completions of one of its pairs."""
         rows, n_window, box, oi, oj, (i, j) = found
-        limit = max(int(self.max_false_probability / (box * n_triangles)), 0)
+        local = self._pair_completions(v, brightness, rows[0])
+        limit = max(int((self.max_false_probability / n_triangles - local) / box), 0)
         lone = self._count_lone(v[i], v[j], oi, oj, limit + 1)
-        lam = (lone + 1) * box
+        lam = (lone + 1) * box + local
         return ThreeStarMatch(rows, n_window, lone, lam, -math.expm1(-lam * n_triangles))
+
+    def _pair_completions(self, v: np.ndarray, brightness: np.ndarray | None, rows: np.ndarray) -> float:
+        """Expected number of catalogue stars that complete one of the candidate's pairs by
+        chance: two observed stars right, the third a false star where a catalogue star of the
+        right magnitude would close the triangle. Such a match keeps two real stars, so its
+        field is the real (sparse) one and the field test cannot be counted on to reject it.
+        Per pair: the local density of catalogue stars of the needed magnitude (within 10 deg of
+        the triangle) times the area where the third vertex satisfies both its sides, (2 tol)^2
+        / sin(phi) with phi the triangle's angle there (a pair of close stars seen from far
+        away leaves a long arc: phi floored at 0.01 rad)."""
+        if self._tree is None:
+            self._tree = cKDTree(self._unit)
+        u = self._unit[rows]
+        centre = u.sum(axis=0)
+        centre /= np.linalg.norm(centre)
+        near = np.asarray(self._tree.query_ball_point(centre, self._local_chord), dtype=np.intp)
+        mags = self.mag[near]
+        cat_mag = self.mag[rows]
+        obs_mag = None
+        if brightness is not None and self.mag_tolerance is not None:
+            obs_mag = -2.5 * np.log10(np.asarray(brightness, dtype=float))
+        d = np.arccos(np.clip(v @ v.T, -1.0, 1.0))
+        tol = self.tolerance_rad
+        total = 0.0
+        for k in range(3):
+            a, b = (x for x in range(3) if x != k)
+            cos_phi = (d[k, a] ** 2 + d[k, b] ** 2 - d[a, b] ** 2) / (2.0 * d[k, a] * d[k, b])
+            sin_phi = math.sqrt(max(0.0, 1.0 - min(1.0, cos_phi * cos_phi)))
+            if obs_mag is None:
+                count = len(near)
+            else:  # the third star's catalogue magnitude as the pair's stars imply it
+                want = 0.5 * (cat_mag[a] + obs_mag[k] - obs_mag[a] + cat_mag[b] + obs_mag[k] - obs_mag[b])
+                count = int(np.count_nonzero(np.abs(mags - want) <= self.mag_tolerance))
+            total += count / self._local_area * (2.0 * tol) ** 2 / max(sin_phi, 0.01)
+        return total
 
     def _count_lone(self, bi: np.ndarray, bj: np.ndarray, ri: np.ndarray, rj: np.ndarray, stop: int) -> int:
         """How many of the catalogue triangles (rows ``ri``, ``rj`` of two vertices), placed
@@ -246,7 +285,7 @@ class ThreeStarMatcher:
         found = self._search(v, brightness)
         if len(found[0]) != 1 or not np.array_equal(found[0][0], rows):
             return None
-        cand = self._score(v, found, n_triangles)
+        cand = self._score(v, brightness, found, n_triangles)
         if not cand.false_match_probability <= self.max_false_probability:
             return None
         return Verification(out.sensor_from_icrf, out.matrix, out.obs, out.rows, out.residuals_rad, cov,

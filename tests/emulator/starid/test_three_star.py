@@ -111,3 +111,24 @@ def test_three_star_mode_can_be_switched_off(stars, camera, sparse, tmp_path_fac
     with pytest.raises(ValueError):
         make_identifier("fast", stars, camera, three_star_options={"window": 0.5},
                         cache=shared_cache(tmp_path_factory))
+
+
+def test_a_pair_of_close_stars_is_weak_evidence(fast, stars, camera, sparse):
+    """Two close stars and a far third: a false third star completes the pair with a catalogue
+    star over a long arc, so the chance-match probability is far higher than for a wide
+    triangle of the same stars."""
+    rng = np.random.default_rng(10)
+    scene = make_scene(stars, camera, rng, noise_px=0.0, sensor_from_icrf=sparse[0])
+    rows = np.array([stars.index_of(i) for i in scene.ids])
+    wide = fast._unproject(np.array([[100.0, 100.0], [900.0, 150.0], [500.0, 900.0]]))
+    close = fast._unproject(np.array([[500.0, 500.0], [520.0, 505.0], [900.0, 300.0]]))
+    m = fast.three_star._pair_completions
+    assert m(close, scene.brightness, rows) > 10.0 * m(wide, scene.brightness, rows)
+
+
+def test_the_false_match_found_by_the_dedicated_run_is_rejected(fast):
+    """Two real stars 28 px apart and a false star: accepted (wrongly) before the pair
+    completions were counted (bench/starid_speed.py --three-star, seed 4242)."""
+    xy = np.array([[147.638, 532.439], [841.516, 308.629], [172.467, 519.6]])
+    mag = np.array([3.8992, 5.7248, 5.9541])
+    assert fast.identify(xy, 10 ** (-0.4 * mag)) is None
