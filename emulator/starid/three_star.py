@@ -28,8 +28,14 @@ chance*. The evidence and the probability (ours, from first principles):
    ``lambda = (n_lone + 1) * (2 tol)**3 / V_W`` (``V_W``: the window's volume in side space,
    cut at zero and at the pair database's largest separation; ``+ 1``: an estimate never
    zero, the conservative side of a Poisson count -- it bounds ``lambda`` from below by
-   ``1 / window**3``). With ``n_triangles`` observed triangles tried (one for a three-star
-   frame) the false-match probability is ``1 - exp(-lambda * n_triangles)``.
+   ``1 / window**3``). Those window triangles come from anywhere on the sky; a chance match
+   that keeps two of the observed (real) stars stays in their sparse field and passes the
+   field test, so ``lambda`` also gets, for each pair of the candidate, the expected number of
+   catalogue stars (of the needed magnitude, local density within 10 deg) inside the area
+   where the third vertex satisfies both its sides, ``(2 tol)**2 / sin(phi)`` (``phi``: the
+   triangle's angle at that vertex; two close stars leave a long arc). With ``n_triangles``
+   observed triangles tried (one for a three-star frame) the false-match probability is
+   ``1 - exp(-lambda * n_triangles)``.
 5. **Acceptance**: exactly one candidate inside the tolerance box, the field test, and the
    probability at most ``max_false_probability``.
 
