@@ -27,10 +27,17 @@ class WheelError(RuntimeError):
 
 def open_port(url: str, baud: int) -> serial.Serial:
     """A pyserial port for a device path or a pyserial URL (``socket://host:port``)."""
-    return serial.serial_for_url(url, baudrate=baud, timeout=0.05, write_timeout=1.0)
+    return serial.serial_for_url(url, baudrate=baud, timeout=READ_SLICE_S, write_timeout=1.0)
+
+
+READ_SLICE_S = 0.05
+"""Every read waits at most this long; the drivers loop until their own deadline. The port's
+timeout is set once: pyserial re-applies the termios settings (two ioctls) on every change."""
 
 
 class SagittaClient:
+    """The tracker's driver on a pyserial port with a short read timeout (:func:`open_port`)."""
+
     def __init__(self, port: serial.Serial, address: int = sagitta.ADDRESS) -> None:
         self.port = port
         self.address = address
@@ -40,8 +47,7 @@ class SagittaClient:
     def send(self, frame: bytes) -> None:
         self.port.write(frame)
 
-    def _pump(self, timeout_s: float) -> None:
-        self.port.timeout = timeout_s
+    def _pump(self) -> None:
         first = self.port.read(1)
         if first:
             self.pending.extend(self.reader.feed(first + self.port.read(self.port.in_waiting)))
@@ -57,7 +63,7 @@ class SagittaClient:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
-            self._pump(min(remaining, 0.05))
+            self._pump()
 
     def command(self, frame: bytes, reply_type, timeout_s: float = 2.0):
         self.send(frame)
@@ -100,7 +106,7 @@ class SagittaClient:
 
 
 class NspBus:
-    """One serial port with one or more NSP devices on it."""
+    """One serial port (short read timeout, :func:`open_port`) with one or more NSP devices on it."""
 
     def __init__(self, port: serial.Serial) -> None:
         self.port = port
@@ -119,7 +125,6 @@ class NspBus:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
-            self.port.timeout = min(remaining, 0.05)
             first = self.port.read(1)
             if not first:
                 continue
