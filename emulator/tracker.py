@@ -209,7 +209,7 @@ class Tracker:
         solution, strategy = None, "lisa"
         if st.mode == "TRACKING" and self._tracking is not None and st.last_rotation is not None:
             dt = (t_ns - st.last_t_ns) / NS_PER_S
-            prior = Rotation.from_matrix(_matrix_from_rotvec(-st.rate * dt) @ st.last_matrix)
+            prior = _matrix_from_rotvec(-st.rate * dt) @ st.last_matrix
             solution = self._tracking.identify(xy, flux, prior=prior)
             strategy = "tracking"
             if solution is None and st.misses + 1 < cfg.lost_after:

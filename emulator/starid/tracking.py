@@ -129,12 +129,13 @@ class TrackingIdentifier:
         self,
         xy: np.ndarray,
         brightness: np.ndarray | None = None,
-        prior: Rotation | None = None,
+        prior: Rotation | np.ndarray | None = None,
         rate_sensor_rad_s: np.ndarray | None = None,
         dt_s: float = 0.0,
         **kwargs: Any,
     ) -> Solution | None:
-        """Track from ``prior`` (or the last solution) propagated by the rate over ``dt_s``."""
+        """Track from ``prior`` (``sensor_from_icrf`` as a Rotation or its 3x3 matrix; or the
+        last solution) propagated by the rate over ``dt_s``."""
         if not (dt_s >= 0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s must be >= 0 s, got {dt_s}")
         arr = xy if isinstance(xy, np.ndarray) and xy.dtype == np.float64 else np.asarray(xy, dtype=float)
@@ -146,7 +147,9 @@ class TrackingIdentifier:
         else:
             index = None
         if prior is not None:
-            base = prior.as_matrix()
+            base = prior if isinstance(prior, np.ndarray) else prior.as_matrix()
+            if base.shape != (3, 3) or not np.all(np.isfinite(base)):
+                raise ValueError(f"prior must be a Rotation or a finite 3x3 matrix, got shape {base.shape}")
         else:
             base = self._last_matrix
         solution = None

@@ -1,6 +1,7 @@
 """``tracking``: keeps lock through a 1 deg/s slew at 10 Hz, falls back, rejects bad priors."""
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 from starid_helpers import boresight_error_arcsec, shared_cache
 
@@ -68,3 +69,18 @@ def test_a_second_observation_in_one_gate_does_not_break_the_lock(stars, camera)
     assert len(xy) - 1 not in set(solution.matches[:, 0].tolist()) or 0 not in set(solution.matches[:, 0].tolist())
     cos = np.clip(solution.boresight_icrf() @ scene.boresight_icrf(), -1.0, 1.0)
     assert np.degrees(np.arccos(cos)) * 3600.0 < 5.0     # the boresight is where it should be
+
+
+def test_a_matrix_prior_tracks_like_the_rotation_and_a_bad_one_is_refused(stars, camera):
+    from emulator.starid import make_identifier, make_scene
+
+    scene = make_scene(stars, camera, np.random.default_rng(6), noise_px=0.2, n_false=0, n_missing=0)
+    a = make_identifier("tracking", stars, camera, fallback=False)
+    b = make_identifier("tracking", stars, camera, fallback=False)
+    sa = a.identify(scene.xy, scene.brightness, prior=scene.sensor_from_icrf)
+    sb = b.identify(scene.xy, scene.brightness, prior=scene.sensor_from_icrf.as_matrix())
+    assert sa is not None and sb is not None
+    assert np.array_equal(sa.matches, sb.matches)
+    np.testing.assert_allclose(sa.sensor_from_icrf.as_matrix(), sb.sensor_from_icrf.as_matrix(), atol=1e-15)
+    with pytest.raises(ValueError, match="prior"):
+        b.identify(scene.xy, prior=np.eye(2))
