@@ -181,14 +181,15 @@ class Simulation:
         sc = self.spacecraft
         sc.step_to(t_ns)
         sensor_name = self.scenario.tracker.sensor
-        sensor_from_icrf = sc.sensor_from_icrf(sensor_name)
+        body_from_icrf = sc.attitude()
+        body_from_sensor = sc.body_from_sensor(sensor_name)  # the fixed mount
+        sensor_from_icrf = body_from_sensor.inv() * body_from_icrf
         env = sc.environment()
         velocity = None
         if self.scenario.tracker.aberration:
             velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
         stars = self.sky.stars_in_view(sensor_from_icrf, self.camera, observer_velocity_icrf_m_s=velocity)
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
-        body_from_sensor = sc.attitude() * sensor_from_icrf.inv()
         rate_sensor = body_from_sensor.inv().apply(sc.rate_body())
         shown = stars
         forced = self.forced_blinding
@@ -216,7 +217,7 @@ class Simulation:
         truth = Truth(
             t_ns=t_ns,
             sensor_from_icrf_xyzw=_tuple(canonical_xyzw(sensor_from_icrf.as_quat())),
-            body_from_icrf_xyzw=_tuple(canonical_xyzw(sc.attitude().as_quat())),
+            body_from_icrf_xyzw=_tuple(canonical_xyzw(body_from_icrf.as_quat())),
             rate_body_rad_s=_tuple(sc.rate_body()),
             wheel_speeds_rad_s=_tuple(sc.wheel_speeds()),
             n_stars_in_view=len(stars.ids),
