@@ -147,9 +147,12 @@ class TrackingIdentifier:
         else:
             index = None
         if prior is not None:
-            base = prior if isinstance(prior, np.ndarray) else prior.as_matrix()
-            if base.shape != (3, 3) or not np.all(np.isfinite(base)):
-                raise ValueError(f"prior must be a Rotation or a finite 3x3 matrix, got shape {base.shape}")
+            if isinstance(prior, np.ndarray):  # a Rotation's matrix needs no check
+                base = prior if prior.dtype == np.float64 else prior.astype(float)
+                if base.shape != (3, 3) or not math.isfinite(np.add.reduce(base, None)):
+                    raise ValueError(f"prior must be a Rotation or a finite 3x3 matrix, got shape {base.shape}")
+            else:
+                base = prior.as_matrix()
         else:
             base = self._last_matrix
         solution = None
