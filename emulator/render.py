@@ -272,6 +272,11 @@ class Renderer:
         self.hot_pixels = fp.choice(n, size=int(round(sensor.hot_pixel_fraction * n)), replace=False)
         self.dead_pixels = fp.choice(n, size=int(round(sensor.dead_pixel_fraction * n)), replace=False)
         self.prnu_map.reshape(-1)[self.dead_pixels] = 0.0
+        # constant parts of the ADU maps: DSNU / gain + bias, and the full well above it
+        g = sensor.gain_e_per_adu
+        self._offset_adu = (self.dsnu_map / np.float32(g) + np.float32(sensor.bias_adu)).astype(np.float32)
+        sat = np.float32(sensor.bias_adu + sensor.full_well_e / g)
+        self._headroom_adu = (sat - self._offset_adu).astype(np.float32)
         self._maps: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._field = NoiseField((h, w))
         self._ceilings: list[tuple[np.ndarray, np.ndarray]] = []  # (mean_adu, sat - mean_adu), last two
@@ -320,21 +325,27 @@ class Renderer:
             self._dark_e = {exposure_s: dark}
         return dark
 
-    def _lit_noise_maps(self, exposure_s: float, light_e_s: np.ndarray, dark: np.ndarray | None = None):
+    def _lit_noise_maps(self, exposure_s: float, light_e_s: np.ndarray, dark: np.ndarray | None = None,
+                        *, with_ceiling: bool = False):
         """Noise maps with a stray-light field: the same arithmetic as the dark case, but on the
-        cached dark frame and in float32 OpenCV passes (a frame lit by glare costs ~2 ms, not ~30).
-        Pure given ``dark`` (the worker thread calls it so)."""
+        cached dark frame in seven float32 OpenCV passes (~1.5 ms, not ~30), the constant ADU
+        offset (DSNU / gain + bias) folded in beforehand. Pure given ``dark`` (the worker thread
+        calls it so); ``with_ceiling`` also returns ``sat_adu - mean_adu`` (one more pass)."""
         s = self.sensor
         if dark is None:
             dark = self._dark_frame(exposure_s)
+        inv_g = 1.0 / s.gain_e_per_adu
         mean_e = cv2.multiply(light_e_s, self.prnu_map, scale=float(exposure_s))
         cv2.add(mean_e, dark, dst=mean_e)
         cv2.min(mean_e, float(s.full_well_e), dst=mean_e)
-        sigma_adu = cv2.sqrt(cv2.add(mean_e, float(s.read_noise_e ** 2)))
-        cv2.multiply(sigma_adu, 1.0 / s.gain_e_per_adu, dst=sigma_adu)
-        mean_adu = cv2.add(mean_e, self.dsnu_map)
-        cv2.addWeighted(mean_adu, 1.0 / s.gain_e_per_adu, mean_adu, 0.0, float(s.bias_adu), dst=mean_adu)
-        return mean_adu, sigma_adu, np.float32(s.bias_adu + s.full_well_e / s.gain_e_per_adu)
+        # sigma = sqrt(read^2 + mean_e) / gain, as sqrt(mean_e / gain^2 + (read / gain)^2)
+        sigma_adu = cv2.addWeighted(mean_e, inv_g * inv_g, mean_e, 0.0, float((s.read_noise_e * inv_g) ** 2))
+        cv2.sqrt(sigma_adu, dst=sigma_adu)
+        mean_adu = cv2.scaleAdd(mean_e, inv_g, self._offset_adu)
+        maps = (mean_adu, sigma_adu, np.float32(s.bias_adu + s.full_well_e * inv_g))
+        if not with_ceiling:
+            return maps
+        return maps, cv2.scaleAdd(mean_e, -inv_g, self._headroom_adu)
 
     def prepare(self, exposure_s: float) -> None:
         """Build the per-exposure dark and noise maps now (they are cached), so the first frame of
@@ -377,12 +388,10 @@ class Renderer:
             return None  # the cached maps will (most likely) still hold
         bodies = self._bodies_at(ahead)
         dark = self._dark_frame(exposure_s)
-        sat = np.float32(self.sensor.bias_adu + self.sensor.full_well_e / self.sensor.gain_e_per_adu)
 
         def build():
             light = self._body_light_e_s(bodies, exposure_s)
-            maps = self._lit_noise_maps(exposure_s, light, dark)
-            ceiling = cv2.subtract(np.full_like(maps[0], sat), maps[0])
+            maps, ceiling = self._lit_noise_maps(exposure_s, light, dark, with_ceiling=True)
             return maps[1], ceiling, ((key, ahead, light, maps), ceiling)
 
         return build

@@ -263,3 +263,20 @@ def test_stray_light_follows_the_sun_and_is_reused_only_while_it_stays_put():
     assert far_again == pytest.approx(far, abs=0.5)
     tiny = mean_level(80.0 + np.degrees(1e-4))   # within the reuse tolerance: the same maps
     assert r._lit_cache is not None and tiny == pytest.approx(far, abs=0.5)
+
+
+def test_lit_noise_maps_match_the_float64_formula():
+    """mean = (light prnu t + dark + hot + sky, clipped at the full well + dsnu) / g + bias,
+    sigma = sqrt(read^2 + electrons) / g, ceiling = saturation - mean, in float64."""
+    r = _renderer()
+    s = r.sensor
+    t = 0.1
+    light = np.random.default_rng(3).uniform(0.0, 2e5, (r.camera.height, r.camera.width)).astype(np.float32)
+    (mean, sigma, sat), ceiling = r._lit_noise_maps(t, light, with_ceiling=True)
+    e = np.minimum(light.astype(float) * r.prnu_map * t + r.background_e(t, 0.0).astype(float), s.full_well_e)
+    want_mean = (e + r.dsnu_map) / s.gain_e_per_adu + s.bias_adu
+    np.testing.assert_allclose(mean, want_mean, rtol=2e-6, atol=1e-3)
+    np.testing.assert_allclose(sigma, np.sqrt(s.read_noise_e**2 + e) / s.gain_e_per_adu, rtol=2e-6)
+    np.testing.assert_allclose(ceiling, (s.bias_adu + s.full_well_e / s.gain_e_per_adu) - want_mean,
+                               rtol=2e-6, atol=2e-3)
+    assert np.any(e >= s.full_well_e)  # the clip was exercised
