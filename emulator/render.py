@@ -56,6 +56,9 @@ _ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
 # angle^-3 with the angle floored at 10 deg, so 5e-4 rad changes it by at most 0.9 %.
 LIT_CACHE_RAD = 5e-4
 
+# Coarse cell (px) of the search for the pixels an Earth or Moon disc covers (Renderer._disc_patch).
+DISC_CELL_PX = 16
+
 
 @dataclass(frozen=True)
 class SensorModel:
@@ -286,6 +289,7 @@ class Renderer:
         self._body_track: list[tuple] = []     # (key, body dirs) of the last two lit frames
         self._last_bodies: BodyStatus | None = None
         self._dirs: np.ndarray | None = None
+        self._grid: np.ndarray | None = None
 
     # -- background ---------------------------------------------------------------------
 
@@ -389,8 +393,10 @@ class Renderer:
         bodies = self._bodies_at(ahead)
         dark = self._dark_frame(exposure_s)
 
+        parts = self._light_parts(bodies, exposure_s)  # here; the worker does the big passes
+
         def build():
-            light = self._body_light_e_s(bodies, exposure_s)
+            light = self._light_field(parts)
             maps, ceiling = self._lit_noise_maps(exposure_s, light, dark, with_ceiling=True)
             return maps[1], ceiling, ((key, ahead, light, maps), ceiling)
 
@@ -414,13 +420,45 @@ class Renderer:
             self._dirs = cam.unproject(np.stack([xx.ravel(), yy.ravel()], 1)).astype(np.float32)
         return self._dirs
 
+    def _disc_patch(self, view) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+        """A body's disc on the detector, blurred by the PSF: ``((y0, y1, x0, x1), patch)`` over the
+        smallest box of coarse cells that can hold any of it (plus the blur's reach), or None.
+
+        The per-pixel test (pixel direction within the disc's angular radius) runs only inside
+        that box: a coarse grid every ``DISC_CELL_PX`` pixels is tested against the radius
+        enlarged by more than a cell's angular reach, so no disc pixel lies outside the box and
+        the result equals the full-frame test; a disc just grazing the field costs ~0.1 ms, not
+        ~30 ms (full-frame mask and blur).
+        """
+        cam, s = self.camera, self.sensor
+        h, w = cam.height, cam.width
+        cell = DISC_CELL_PX
+        dirs = self._pixel_dirs().reshape(h, w, 3)
+        coarse = dirs[cell // 2::cell, cell // 2::cell]
+        v = view.v_sensor.astype(np.float32)
+        reach = 2.0 * cell / cam.focal_length_px  # > a cell's half-diagonal at the widest pixel scale
+        near = coarse @ v >= np.cos(min(view.radius_rad + reach, np.pi))
+        if not np.any(near):
+            return None
+        rows, cols = np.flatnonzero(near.any(axis=1)), np.flatnonzero(near.any(axis=0))
+        pad = cell + int(np.ceil(4.0 * s.psf_sigma_px)) + 2
+        y0, y1 = max(int(rows[0]) * cell - pad, 0), min((int(rows[-1]) + 1) * cell + pad, h)
+        x0, x1 = max(int(cols[0]) * cell - pad, 0), min((int(cols[-1]) + 1) * cell + pad, w)
+        inside = dirs[y0:y1, x0:x1] @ v >= np.cos(view.radius_rad)
+        if not np.any(inside):
+            return None
+        return (y0, y1, x0, x1), cv2.GaussianBlur(inside.astype(np.float32), (0, 0), s.psf_sigma_px)
+
     def _body_light_e_s(self, bodies: BodyStatus, exposure_s: float) -> np.ndarray | None:
         """Stray light and in-field discs (e-/s/px), or None when nothing reaches the detector."""
+        return self._light_field(self._light_parts(bodies, exposure_s))
+
+    def _light_parts(self, bodies: BodyStatus, exposure_s: float) -> tuple:
+        """The small pieces of the stray-light field: the glare on a 17 x 17 grid, the blurred
+        disc patches and the washout level (the Python-heavy part, kept on the frame's thread:
+        the worker would wait for the interpreter between each of its many small steps)."""
         s, cam = self.sensor, self.camera
-        gx = np.linspace(-0.5, cam.width - 0.5, 17)
-        gy = np.linspace(-0.5, cam.height - 0.5, 17)
-        gxx, gyy = np.meshgrid(gx, gy)
-        grid_dirs = cam.unproject(np.stack([gxx.ravel(), gyy.ravel()], 1))
+        grid_dirs = self._grid_dirs()
         coarse = np.zeros(len(grid_dirs))
         for view, level, limb in ((bodies.sun, s.sun_glare_e_s_px, False),
                                   (bodies.earth, s.earth_glare_e_s_px, True),
@@ -430,18 +468,34 @@ class Renderer:
                 ang = ang - view.radius_rad
             scale = bodies.sunlit_fraction if view is bodies.sun else 1.0
             coarse += scale * level * (s.glare_reference_rad / np.maximum(ang, np.deg2rad(10.0))) ** 3
-        light = cv2.resize(coarse.reshape(17, 17).astype(np.float32), (cam.width, cam.height),
-                           interpolation=cv2.INTER_LINEAR)
+        discs = []
         for view, mag in ((bodies.earth, s.earth_disc_mag_arcsec2), (bodies.moon, s.moon_disc_mag_arcsec2)):
             if view.in_fov:
-                inside = (self._pixel_dirs() @ view.v_sensor.astype(np.float32)) >= np.cos(view.radius_rad)
-                if np.any(inside):
-                    disc = inside.reshape(cam.height, cam.width).astype(np.float32)
-                    disc = cv2.GaussianBlur(disc, (0, 0), s.psf_sigma_px)
-                    light += disc * np.float32(s.surface_e_s_px(mag, cam))
-        if bodies.sun.excluded:
-            light += np.float32(4.0 * s.full_well_e / min(exposure_s, 1.0))
+                patch = self._disc_patch(view)
+                if patch is not None:
+                    box, disc = patch
+                    discs.append((box, disc * np.float32(s.surface_e_s_px(mag, cam))))
+        washout = np.float32(4.0 * s.full_well_e / min(exposure_s, 1.0)) if bodies.sun.excluded else None
+        return coarse.reshape(17, 17).astype(np.float32), discs, washout
+
+    def _light_field(self, parts: tuple) -> np.ndarray:
+        """The full-resolution stray-light field from :meth:`_light_parts` (a few large passes)."""
+        coarse, discs, washout = parts
+        cam = self.camera
+        light = cv2.resize(coarse, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
+        for (y0, y1, x0, x1), disc in discs:
+            light[y0:y1, x0:x1] += disc
+        if washout is not None:
+            light += washout
         return light
+
+    def _grid_dirs(self) -> np.ndarray:
+        """Directions of the 17 x 17 glare grid (pixel corners and every 64th edge), cached."""
+        if self._grid is None:
+            cam = self.camera
+            gxx, gyy = np.meshgrid(np.linspace(-0.5, cam.width - 0.5, 17), np.linspace(-0.5, cam.height - 0.5, 17))
+            self._grid = cam.unproject(np.stack([gxx.ravel(), gyy.ravel()], 1))
+        return self._grid
 
     def _full_well_ceiling(self, mean_adu: np.ndarray, sat_adu: np.float32) -> np.ndarray:
         """``sat_adu - mean_adu``, the most a lit pixel's noise may add (cached with its maps)."""

@@ -280,3 +280,45 @@ def test_lit_noise_maps_match_the_float64_formula():
     np.testing.assert_allclose(ceiling, (s.bias_adu + s.full_well_e / s.gain_e_per_adu) - want_mean,
                                rtol=2e-6, atol=2e-3)
     assert np.any(e >= s.full_well_e)  # the clip was exercised
+
+
+@pytest.mark.parametrize("centre_px, radius_deg", [
+    ((700.0, 300.0), 1.0),      # a Moon-sized disc inside the field
+    ((1030.0, 500.0), 0.5),     # its centre just off the right edge: a sliver on the detector
+    ((512.0, 512.0), 20.0),     # covering the whole detector
+    ((-400.0, 300.0), 1.0),     # entirely off the detector
+])
+def test_disc_patch_equals_the_full_frame_mask_and_blur(centre_px, radius_deg):
+    """Every pixel whose direction is within the disc (float64 test) is in the patch, the patch's
+    mask equals that test but for pixels on the limb to float32 rounding, and the blur equals
+    the full-frame blur of the same mask."""
+    import cv2
+
+    from emulator.sky import BodyView
+
+    r = _renderer()
+    cam, s = r.camera, r.sensor
+    x, y = centre_px
+    u = np.array([(x - cam.cx) / cam.focal_length_px, (y - cam.cy) / cam.focal_length_px, 1.0])
+    v = u / np.linalg.norm(u)
+    view = BodyView(v, np.deg2rad(radius_deg), 0.0, 0.0, False, True)
+    yy, xx = np.mgrid[0:cam.height, 0:cam.width]
+    dot = (cam.unproject(np.stack([xx.ravel(), yy.ravel()], 1)) @ v).reshape(cam.height, cam.width)
+    full = dot >= np.cos(view.radius_rad)
+    on_limb = np.abs(dot - np.cos(view.radius_rad)) < 1e-6
+    patch = r._disc_patch(view)
+    assert (patch is None) == (not full.any())
+    if patch is None:
+        return
+    (y0, y1, x0, x1), disc = patch
+    assert (y1 - y0) * (x1 - x0) < cam.width * cam.height or radius_deg > 10
+    outside = full.copy()
+    outside[y0:y1, x0:x1] = False
+    assert not outside.any()
+    mask = np.zeros_like(full)
+    mask[y0:y1, x0:x1] = r._pixel_dirs().reshape(cam.height, cam.width, 3)[y0:y1, x0:x1] @ v.astype(np.float32) \
+        >= np.cos(view.radius_rad)
+    assert not np.any((mask != full) & ~on_limb)
+    got = np.zeros(full.shape, np.float32)
+    got[y0:y1, x0:x1] = disc
+    np.testing.assert_allclose(got, cv2.GaussianBlur(mask.astype(np.float32), (0, 0), s.psf_sigma_px), atol=1e-6)
