@@ -134,6 +134,22 @@ class Simulation:
 
         self.timeline = FrameTimeline(scenario.timeline, scenario.seed, self.camera.width, self.camera.height)
         self.event_listeners = self.timeline.listeners
+        self._warm_up_frame()
+
+    def _warm_up_frame(self) -> None:
+        """Render and detect one throwaway frame of the initial attitude (its own generator; the
+        scenario's is not touched), so the first real frame costs what the others cost: the
+        stray-light maps of the start, the detector's work arrays and the noise buffers exist."""
+        from emulator.detect import detect
+        from emulator.sky import bright_body_check
+
+        sc = self.spacecraft
+        sensor_from_icrf = sc.sensor_from_icrf(self.scenario.tracker.sensor)
+        bodies = bright_body_check(sensor_from_icrf, self.camera, sc.environment())
+        stars = self.sky.stars_in_view(sensor_from_icrf, self.camera)
+        image = self.renderer.render(stars, rng=np.random.default_rng(0), exposure_s=self.exposure_s,
+                                     bodies=bodies).image
+        detect(image, **{"max_stars": self.tracker.settings.max_stars, **self.tracker.settings.detect_options})
 
     # -- control hooks (used by firmware_bridge and the scenario timeline) ------------------
     def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None,

@@ -79,7 +79,7 @@ def test_simulated_frames_do_not_depend_on_the_worker_thread(scenario):
         fa, fb = a.step_frame(), b.step_frame()
         assert np.array_equal(fa.image, fb.image)
         assert fa.output == fb.output
-    assert a.renderer._field.prefetched >= 5 and a.renderer._field.synchronous == 1
+    assert a.renderer._field.prefetched >= 5 and a.renderer._field.synchronous == 2  # warm-up + first frame
 
 
 def test_stray_light_maps_built_ahead_for_moving_bodies_stay_within_the_reuse_tolerance():
