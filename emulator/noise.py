@@ -101,7 +101,8 @@ class NoiseField:
         """``background=False`` does the prefetch work on the caller's thread, at the same point."""
         self.shape = (int(shape[0]), int(shape[1]))
         self.background = background
-        self._slots = [(np.empty(self.shape, np.float32), np.empty(self.shape, np.float32)) for _ in range(2)]
+        # filled now, so their pages are mapped before the first frame (first touches cost ~10 ms a field here)
+        self._slots = [(np.full(self.shape, 0.0, np.float32), np.full(self.shape, 0.0, np.float32)) for _ in range(2)]
         self._next = 0  # the slot the next synchronous draw or prefetch fills
         self._pending: Future | None = None
         self._ready: tuple | None = None  # (seed, sigma, ceiling) of the finished prefetch

@@ -286,6 +286,7 @@ class Renderer:
         self._dark_e: dict[float, np.ndarray] = {}
         self._lit_cache: tuple | None = None   # (key, body dirs, light, maps) in use
         self._lit_ahead: tuple | None = None   # the same, built ahead by the worker
+        self._lit_sets: list[dict | None] = [None, None, None]  # reused map buffers (_lit_buffers)
         self._body_track: list[tuple] = []     # (key, body dirs) of the last two lit frames
         self._last_bodies: BodyStatus | None = None
         self._dirs: np.ndarray | None = None
@@ -330,32 +331,52 @@ class Renderer:
         return dark
 
     def _lit_noise_maps(self, exposure_s: float, light_e_s: np.ndarray, dark: np.ndarray | None = None,
-                        *, with_ceiling: bool = False):
+                        *, with_ceiling: bool = False, out: dict | None = None):
         """Noise maps with a stray-light field: the same arithmetic as the dark case, but on the
         cached dark frame in seven float32 OpenCV passes (~1.5 ms, not ~30), the constant ADU
         offset (DSNU / gain + bias) folded in beforehand. Pure given ``dark`` (the worker thread
-        calls it so); ``with_ceiling`` also returns ``sat_adu - mean_adu`` (one more pass)."""
+        calls it so); ``with_ceiling`` also returns ``sat_adu - mean_adu`` (one more pass);
+        ``out`` (from :meth:`_lit_buffers`) receives the maps instead of fresh arrays."""
         s = self.sensor
         if dark is None:
             dark = self._dark_frame(exposure_s)
+        o = out or {}
         inv_g = 1.0 / s.gain_e_per_adu
-        mean_e = cv2.multiply(light_e_s, self.prnu_map, scale=float(exposure_s))
+        mean_e = cv2.multiply(light_e_s, self.prnu_map, dst=o.get("mean_e"), scale=float(exposure_s))
         cv2.add(mean_e, dark, dst=mean_e)
         cv2.min(mean_e, float(s.full_well_e), dst=mean_e)
         # sigma = sqrt(read^2 + mean_e) / gain, as sqrt(mean_e / gain^2 + (read / gain)^2)
-        sigma_adu = cv2.addWeighted(mean_e, inv_g * inv_g, mean_e, 0.0, float((s.read_noise_e * inv_g) ** 2))
+        sigma_adu = cv2.addWeighted(mean_e, inv_g * inv_g, mean_e, 0.0, float((s.read_noise_e * inv_g) ** 2),
+                                    dst=o.get("sigma"))
         cv2.sqrt(sigma_adu, dst=sigma_adu)
-        mean_adu = cv2.scaleAdd(mean_e, inv_g, self._offset_adu)
+        mean_adu = cv2.scaleAdd(mean_e, inv_g, self._offset_adu, dst=o.get("mean"))
         maps = (mean_adu, sigma_adu, np.float32(s.bias_adu + s.full_well_e * inv_g))
         if not with_ceiling:
             return maps
-        return maps, cv2.scaleAdd(mean_e, -inv_g, self._headroom_adu)
+        return maps, cv2.scaleAdd(mean_e, -inv_g, self._headroom_adu, dst=o.get("ceiling"))
+
+    def _lit_buffers(self) -> dict:
+        """A set of full-frame float32 arrays for stray-light maps that neither the maps in use
+        nor the ones built ahead occupy (three sets, reused: fresh 4 MB arrays cost thousands of
+        page faults, ~10-30 ms on this class of VM, at every rebuild)."""
+        busy = {id(c[3][0]) for c in (self._lit_cache, self._lit_ahead) if c is not None}
+        for k, buffers in enumerate(self._lit_sets):
+            if buffers is None:
+                shape = (self.camera.height, self.camera.width)
+                buffers = self._lit_sets[k] = {name: np.empty(shape, np.float32)
+                                               for name in ("light", "mean_e", "sigma", "mean", "ceiling")}
+            if id(buffers["mean"]) not in busy:
+                return buffers
+        raise RuntimeError("no free stray-light buffer set")  # unreachable: two sets at most are busy
 
     def prepare(self, exposure_s: float) -> None:
         """Build the per-exposure dark and noise maps now (they are cached), so the first frame of
         a real-time run costs what every other frame costs."""
         self._noise_maps(float(exposure_s), None)
         self._dark_e = {float(exposure_s): self.background_e(float(exposure_s), 0.0).astype(np.float32)}
+        for k in range(len(self._lit_sets)):  # the stray-light buffers, touched (their pages mapped) now
+            self._lit_sets[k] = {name: np.zeros((self.camera.height, self.camera.width), np.float32) + 0.0
+                                 for name in ("light", "mean_e", "sigma", "mean", "ceiling")}
 
     def _lit_maps(self, bodies: BodyStatus, exposure_s: float):
         """Stray light and its noise maps, reused while the bodies stay put in the sensor frame.
@@ -374,8 +395,10 @@ class Renderer:
             if cached is not None and cached[0] == key and np.max(np.abs(cached[1] - dirs)) < LIT_CACHE_RAD:
                 self._lit_cache = cached
                 return cached[2], cached[3]
-        light = self._body_light_e_s(bodies, exposure_s)
-        maps = self._noise_maps(exposure_s, light)
+        buffers = self._lit_buffers()
+        light = self._light_field(self._light_parts(bodies, exposure_s), buffers["light"])
+        maps, ceiling = self._lit_noise_maps(exposure_s, light, with_ceiling=True, out=buffers)
+        self._ceilings = [*self._ceilings[-1:], (maps[0], ceiling)]
         self._lit_cache = (key, dirs, light, maps)
         return light, maps
 
@@ -394,10 +417,11 @@ class Renderer:
         dark = self._dark_frame(exposure_s)
 
         parts = self._light_parts(bodies, exposure_s)  # here; the worker does the big passes
+        buffers = self._lit_buffers()  # chosen here, while the worker is idle
 
         def build():
-            light = self._light_field(parts)
-            maps, ceiling = self._lit_noise_maps(exposure_s, light, dark, with_ceiling=True)
+            light = self._light_field(parts, buffers["light"])
+            maps, ceiling = self._lit_noise_maps(exposure_s, light, dark, with_ceiling=True, out=buffers)
             return maps[1], ceiling, ((key, ahead, light, maps), ceiling)
 
         return build
@@ -478,11 +502,11 @@ class Renderer:
         washout = np.float32(4.0 * s.full_well_e / min(exposure_s, 1.0)) if bodies.sun.excluded else None
         return coarse.reshape(17, 17).astype(np.float32), discs, washout
 
-    def _light_field(self, parts: tuple) -> np.ndarray:
+    def _light_field(self, parts: tuple, out: np.ndarray | None = None) -> np.ndarray:
         """The full-resolution stray-light field from :meth:`_light_parts` (a few large passes)."""
         coarse, discs, washout = parts
         cam = self.camera
-        light = cv2.resize(coarse, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
+        light = cv2.resize(coarse, (cam.width, cam.height), dst=out, interpolation=cv2.INTER_LINEAR)
         for (y0, y1, x0, x1), disc in discs:
             light[y0:y1, x0:x1] += disc
         if washout is not None:
