@@ -30,10 +30,12 @@ __all__ = [
     "AttitudeSolution",
     "fisher_covariance",
     "gauss_newton_step",
+    "gauss_newton_update",
     "quaternion_from_matrix",
     "refine_small_angle",
     "rotation_from_matrix",
     "rotation_from_quaternion",
+    "rotvec_matrix",
     "solve_wahba",
     "triad_matrix",
     "wahba_matrix",
@@ -124,39 +126,53 @@ def gauss_newton_step(
     matrix: np.ndarray, v_sensor: np.ndarray, v_icrf: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """:func:`refine_small_angle` plus the squared size of the correction (rad^2)."""
-    # sum b p^T and sum b b^T (p = A r) in one product
-    (s00, s01, s02, b00, b01, b02), (s10, s11, s12, _, b11, b12), (s20, s21, s22, _, _, b22) = (
-        v_sensor.T @ np.concatenate((v_icrf @ matrix.T, v_sensor), axis=1)).tolist()
-    k = float(len(v_sensor))
-    # M = k I - sum b b^T (symmetric) and its inverse by cofactors
+    rot, minv, t2 = gauss_newton_update(v_sensor, v_icrf @ matrix.T)
+    if minv is None:
+        return matrix, np.full((3, 3), np.inf), math.inf
+    return rot @ matrix, np.array(minv), t2
+
+
+def rotvec_matrix(x: float, y: float, z: float) -> np.ndarray:
+    """exp([w]x) of a rotation vector (Rodrigues), as a 3x3 array."""
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-8:
+        s, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        s, c = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    return np.array([
+        [1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+        [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+        [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
+    ])
+
+
+def gauss_newton_update(b: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, list | None, float]:
+    """One Gauss-Newton step of the Wahba problem for observed directions ``b`` and their
+    predicted directions ``p = r A^T`` under the current attitude ``A`` (the algebra of
+    :func:`gauss_newton_step`): the small rotation ``R`` of the update
+    ``A <- R A`` (so ``p <- p R^T``), M^-1 as nested lists (None when the geometry does not fix
+    the attitude; ``R`` is then the identity) and the squared size of the correction (rad^2)."""
+    (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = (b.T @ p).tolist()
+    (b00, b01, b02), (_, b11, b12), (_, _, b22) = (b.T @ b).tolist()
+    k = float(len(b))
     m00, m11, m22, m01, m02, m12 = k - b00, k - b11, k - b22, -b01, -b02, -b12
     c00 = m11 * m22 - m12 * m12
     c01 = m02 * m12 - m01 * m22
     c02 = m01 * m12 - m02 * m11
     det = m00 * c00 + m01 * c01 + m02 * c02
     if not (math.isfinite(det) and det > 1e-12 * k**3):
-        return matrix, np.full((3, 3), np.inf), math.inf
-    c11 = m00 * m22 - m02 * m02
-    c12 = m01 * m02 - m00 * m12
-    c22 = m00 * m11 - m01 * m01
-    # g = sum p x b from the antisymmetric part of sum b p^T
+        return np.eye(3), None, math.inf
+    inv = 1.0 / det
+    c00, c01, c02 = c00 * inv, c01 * inv, c02 * inv
+    c11 = (m00 * m22 - m02 * m02) * inv
+    c12 = (m01 * m02 - m00 * m12) * inv
+    c22 = (m00 * m11 - m01 * m01) * inv
     g0, g1, g2 = s21 - s12, s02 - s20, s10 - s01
-    x = (c00 * g0 + c01 * g1 + c02 * g2) / det
-    y = (c01 * g0 + c11 * g1 + c12 * g2) / det
-    z = (c02 * g0 + c12 * g1 + c22 * g2) / det
-    minv = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) / det
-    t2 = x * x + y * y + z * z
-    if t2 < 1e-8:  # series of sin(t)/t and (1 - cos t)/t^2, exact to double precision here
-        s, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-    else:
-        t = math.sqrt(t2)
-        s, c = math.sin(t) / t, (1.0 - math.cos(t)) / t2
-    rot = np.array([
-        [1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
-        [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
-        [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
-    ])
-    return rot @ matrix, minv, t2
+    x = c00 * g0 + c01 * g1 + c02 * g2
+    y = c01 * g0 + c11 * g1 + c12 * g2
+    z = c02 * g0 + c12 * g1 + c22 * g2
+    return rotvec_matrix(x, y, z), [[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]], x * x + y * y + z * z
 
 
 def quaternion_from_matrix(m: np.ndarray) -> np.ndarray:

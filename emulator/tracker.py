@@ -313,14 +313,10 @@ class Tracker:
 
 
 def _matrix_from_rotvec(v: np.ndarray) -> np.ndarray:
-    """The rotation matrix of rotation vector ``v`` (Rodrigues; series below 1e-4 rad)."""
-    theta = float(np.sqrt(v @ v))
-    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    if theta < 1e-4:
-        a, b = 1.0 - theta**2 / 6.0, 0.5 - theta**2 / 24.0
-    else:
-        a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta**2
-    return np.eye(3) + a * k + b * (k @ k)
+    """The rotation matrix of rotation vector ``v`` (Rodrigues)."""
+    from emulator.attitude import rotvec_matrix
+
+    return rotvec_matrix(float(v[0]), float(v[1]), float(v[2]))
 
 
 def _rotvecs_from_matrices(m: np.ndarray) -> np.ndarray:
