@@ -18,6 +18,7 @@ draws never disturb the caller's.
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 from collections.abc import Callable
@@ -53,6 +54,16 @@ def _pool() -> ThreadPoolExecutor:
             if sys.getswitchinterval() > SWITCH_INTERVAL_S:
                 sys.setswitchinterval(SWITCH_INTERVAL_S)
         return _POOL
+
+
+def _forget_pool_in_child() -> None:
+    """A forked child (a campaign worker) has no worker thread: it starts its own pool."""
+    global _POOL
+    _POOL = None
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_in_child)
 
 
 def peek_seed(rng: np.random.Generator) -> int:

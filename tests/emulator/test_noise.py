@@ -111,3 +111,25 @@ def test_stray_light_maps_built_ahead_for_moving_bodies_stay_within_the_reuse_to
             true_light = exact._body_light_e_s(bodies, r.sensor.exposure_s)
             assert np.max(np.abs(light / true_light - 1.0)) < 1e-4  # extrapolated, not stale
     assert (r._field.prefetched, r._field.rescaled, r._field.synchronous) == (6, 1, 1)  # frame 1: no history yet
+
+
+def test_a_forked_child_draws_prefetched_fields_with_its_own_worker():
+    """A campaign worker forked after the parent used the pool must not wait on the parent's
+    (absent) worker thread."""
+    import multiprocessing as mp
+
+    sigma = np.ones(SHAPE, np.float32)
+    parent = NoiseField(SHAPE)
+    parent.prefetch(41, sigma)
+    parent.take(41, sigma)  # the parent's pool exists and has run
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as pool:
+        ok = pool.apply_async(_child_draw, (42,)).get(timeout=30)
+    assert ok
+
+
+def _child_draw(seed: int) -> bool:
+    sigma = np.ones(SHAPE, np.float32)
+    field = NoiseField(SHAPE)
+    field.prefetch(seed, sigma)
+    return bool(np.array_equal(field.take(seed, sigma), _reference(seed, sigma)) and field.prefetched == 1)
