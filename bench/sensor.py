@@ -132,12 +132,14 @@ def bench_smear(n: int = 40, noise_free: bool = False) -> dict:
     return out
 
 
+def _paper_rig(mag_limit: float, seed: int) -> tuple[Sky, Camera, SensorModel, Renderer]:
+    """The sky to ``mag_limit`` and the ``paper`` camera, sensor and a renderer seeded ``seed``."""
+    cam, sensor = Camera.preset("paper"), SensorModel.preset("paper")
+    return Sky(catalog.load(mag_limit=mag_limit, epoch=2026.0)), cam, sensor, Renderer(cam, sensor, seed=seed)
+
+
 def bench_completeness(frames: int = 25) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    stars = catalog.load(mag_limit=7.5, epoch=2026.0)
-    sky = Sky(stars)
-    cam = Camera.preset("paper")
-    sensor = SensorModel.preset("paper")
-    r = Renderer(cam, sensor, seed=8)
+    sky, cam, sensor, r = _paper_rig(mag_limit=7.5, seed=8)
     rng = np.random.default_rng(9)
     bins = np.arange(1.0, 8.0, 0.5)
     found = np.zeros(len(bins) - 1)
@@ -182,11 +184,7 @@ def bench_timing(reps: int = 300, threads: int = 1) -> dict:
     prev = cv2.getNumThreads()
     cv2.setNumThreads(threads)
     try:
-        stars = catalog.load(mag_limit=6.5, epoch=2026.0)
-        sky = Sky(stars)
-        cam = Camera.preset("paper")
-        sensor = SensorModel.preset("paper")
-        r = Renderer(cam, sensor, seed=3)
+        sky, cam, sensor, r = _paper_rig(mag_limit=6.5, seed=3)
         rng = np.random.default_rng(4)
         att = next(a for a in (Rotation.random(random_state=s) for s in range(1000))
                    if len(sky.stars_in_view(a, cam)) >= 30)

@@ -282,9 +282,8 @@ class Renderer:
         self._headroom_adu = (sat - self._offset_adu).astype(np.float32)
         self._maps: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._field = NoiseField((h, w))
-        self._ceilings: list[tuple[np.ndarray, np.ndarray]] = []  # (mean_adu, sat - mean_adu), last two
         self._dark_e: dict[float, np.ndarray] = {}
-        self._lit_cache: tuple | None = None   # (key, body dirs, light, maps) in use
+        self._lit_cache: tuple | None = None   # (key, body dirs, light, maps, ceiling) in use
         self._lit_ahead: tuple | None = None   # the same, built ahead by the worker
         self._lit_sets: list[dict | None] = [None, None, None]  # reused map buffers (_lit_buffers)
         self._body_track: list[tuple] = []     # (key, body dirs) of the last two lit frames
@@ -303,23 +302,21 @@ class Renderer:
         dark.reshape(-1)[self.dead_pixels] = 0.0
         return dark + (sky + extra_e_s) * exposure_s * self.prnu_map
 
-    def _noise_maps(self, exposure_s: float, extra_e_s: np.ndarray | float | None):
+    def _noise_maps(self, exposure_s: float):
+        """Noise maps of a frame without stray light (cached per exposure)."""
         key = float(exposure_s)
-        if extra_e_s is None and key in self._maps:
+        if key in self._maps:
             return self._maps[key]
-        if extra_e_s is not None and not np.isscalar(extra_e_s):
-            return self._lit_noise_maps(key, np.asarray(extra_e_s, np.float32))
         s = self.sensor
-        mean_e = self.background_e(exposure_s, 0.0 if extra_e_s is None else extra_e_s)
+        mean_e = self.background_e(exposure_s, 0.0)
         np.minimum(mean_e, s.full_well_e, out=mean_e)
         sigma_adu = (np.sqrt(s.read_noise_e ** 2 + mean_e) / s.gain_e_per_adu).astype(np.float32)
         mean_adu = ((mean_e + self.dsnu_map) / s.gain_e_per_adu + s.bias_adu).astype(np.float32)
         sat_adu = np.float32(s.bias_adu + s.full_well_e / s.gain_e_per_adu)
         maps = (mean_adu, sigma_adu, sat_adu)
-        if extra_e_s is None:
-            if len(self._maps) > 4:
-                self._maps.clear()
-            self._maps[key] = maps
+        if len(self._maps) > 4:
+            self._maps.clear()
+        self._maps[key] = maps
         return maps
 
     def _dark_frame(self, exposure_s: float) -> np.ndarray:
@@ -372,14 +369,14 @@ class Renderer:
     def prepare(self, exposure_s: float) -> None:
         """Build the per-exposure dark and noise maps now (they are cached), so the first frame of
         a real-time run costs what every other frame costs."""
-        self._noise_maps(float(exposure_s), None)
+        self._noise_maps(float(exposure_s))
         self._dark_e = {float(exposure_s): self.background_e(float(exposure_s), 0.0).astype(np.float32)}
         for k in range(len(self._lit_sets)):  # the stray-light buffers, touched (their pages mapped) now
             self._lit_sets[k] = {name: np.zeros((self.camera.height, self.camera.width), np.float32) + 0.0
                                  for name in ("light", "mean_e", "sigma", "mean", "ceiling")}
 
     def _lit_maps(self, bodies: BodyStatus, exposure_s: float):
-        """Stray light and its noise maps, reused while the bodies stay put in the sensor frame.
+        """Noise maps and full-well ceiling of a frame with stray light, reused while the bodies stay put.
 
         The glare field is smooth and changes with the bodies' directions only; when every body
         has moved by less than ``LIT_CACHE_RAD`` (and the exposure, disc and washout flags are
@@ -394,18 +391,17 @@ class Renderer:
         for cached in (self._lit_cache, self._lit_ahead):
             if cached is not None and cached[0] == key and np.max(np.abs(cached[1] - dirs)) < LIT_CACHE_RAD:
                 self._lit_cache = cached
-                return cached[2], cached[3]
+                return cached[3], cached[4]
         buffers = self._lit_buffers()
         light = self._light_field(self._light_parts(bodies, exposure_s), buffers["light"])
         maps, ceiling = self._lit_noise_maps(exposure_s, light, with_ceiling=True, out=buffers)
-        self._ceilings = [*self._ceilings[-1:], (maps[0], ceiling)]
-        self._lit_cache = (key, dirs, light, maps)
-        return light, maps
+        self._lit_cache = (key, dirs, light, maps, ceiling)
+        return maps, ceiling
 
     def _predict_lit(self, exposure_s: float):
         """A maps builder for the next frame's bodies (their directions extrapolated linearly from
         the last two frames), or None when the current maps will probably do or there is no
-        history; run on the worker thread, it returns ``(sigma, ceiling, lit tuple)``."""
+        history; run on the worker thread, it returns ``(sigma, ceiling, cache entry)``."""
         track, cached = self._body_track, self._lit_cache
         if len(track) < 2 or cached is None or track[0][0] != track[1][0] or track[1][0] != cached[0]:
             return None
@@ -422,7 +418,7 @@ class Renderer:
         def build():
             light = self._light_field(parts, buffers["light"])
             maps, ceiling = self._lit_noise_maps(exposure_s, light, dark, with_ceiling=True, out=buffers)
-            return maps[1], ceiling, ((key, ahead, light, maps), ceiling)
+            return maps[1], ceiling, (key, ahead, light, maps, ceiling)
 
         return build
 
@@ -520,17 +516,6 @@ class Renderer:
             gxx, gyy = np.meshgrid(np.linspace(-0.5, cam.width - 0.5, 17), np.linspace(-0.5, cam.height - 0.5, 17))
             self._grid = cam.unproject(np.stack([gxx.ravel(), gyy.ravel()], 1))
         return self._grid
-
-    def _full_well_ceiling(self, mean_adu: np.ndarray, sat_adu: np.float32) -> np.ndarray:
-        """``sat_adu - mean_adu``, the most a lit pixel's noise may add (cached with its maps)."""
-        for mean, ceiling in self._ceilings:
-            if mean is mean_adu:
-                return ceiling
-        ceiling = cv2.subtract(np.full_like(mean_adu, sat_adu), mean_adu)
-        self._ceilings = [*self._ceilings[-1:], (mean_adu, ceiling)]
-        return ceiling
-
-    # -- stars ----------------------------------------------------------------------------
 
     def _tracks(self, v: np.ndarray, rate: np.ndarray, exposure_s: float) -> np.ndarray:
         """Pixel positions (K, N, 2) of the stars at K midpoint times over the exposure."""
@@ -658,14 +643,12 @@ class Renderer:
             raise ValueError("stars.v_sensor must be finite unit vectors")
         ahead = self._field.settle()  # maps the worker built ahead for this frame, if any
         if ahead is not None:
-            self._lit_ahead, ceiling_ahead = ahead
-            self._ceilings = [*self._ceilings[-1:], (self._lit_ahead[3][0], ceiling_ahead)]
+            self._lit_ahead = ahead
         if bodies is None:
-            extra = None
-            mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp), None)
+            ceiling = None
+            mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp))
         else:
-            extra, (mean_adu, sigma_adu, sat_adu) = self._lit_maps(bodies, float(t_exp))
-        ceiling = self._full_well_ceiling(mean_adu, sat_adu) if extra is not None else None
+            (mean_adu, sigma_adu, sat_adu), ceiling = self._lit_maps(bodies, float(t_exp))
         # ADU above the mean background (the mean is added at digitisation); drawn ahead on a
         # worker thread when the previous frame could foresee this one's seed (emulator.noise)
         frame = self._field.take(int(rng.integers(0, SEED_BOUND)), sigma_adu, ceiling)

@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
+from emulator.attitude import rotvec_matrix
 from emulator.camera import Camera
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, canonical_xyzw
 
@@ -138,6 +139,8 @@ class Tracker:
             make_identifier("tracking", catalog, camera, fallback=False) if self.settings.use_tracking else None
         )
         self._state = _State()
+        self._id_order = np.argsort(catalog.ids)  # catalogue rows by id: rows = order[searchsorted(sorted, ids)]
+        self._sorted_ids = catalog.ids[self._id_order]
         self._zero_point: float | None = None
         self._velocity: np.ndarray | None = None
 
@@ -209,7 +212,7 @@ class Tracker:
         solution, strategy = None, "lisa"
         if st.mode == "TRACKING" and self._tracking is not None and st.last_rotation is not None:
             dt = (t_ns - st.last_t_ns) / NS_PER_S
-            prior = _matrix_from_rotvec(-st.rate * dt) @ st.last_matrix
+            prior = rotvec_matrix(*(-st.rate * dt).tolist()) @ st.last_matrix
             solution = self._tracking.identify(xy, flux, prior=prior)
             strategy = "tracking"
             if solution is None and st.misses + 1 < cfg.lost_after:
@@ -287,18 +290,6 @@ class Tracker:
         apparent = aberrate(self.catalog.unit_icrf[rows], np.asarray(self._velocity, dtype=float))
         return rotation_from_matrix(wahba_matrix(obs, apparent))
 
-    @property
-    def _id_order(self) -> np.ndarray:
-        if not hasattr(self, "_order_cache"):
-            self._order_cache = np.argsort(self.catalog.ids)
-            self._sorted_cache = self.catalog.ids[self._order_cache]
-        return self._order_cache
-
-    @property
-    def _sorted_ids(self) -> np.ndarray:
-        self._id_order  # noqa: B018 - builds both caches
-        return self._sorted_cache
-
     def _calibrate(self, rows: np.ndarray, obs_idx: np.ndarray, flux: np.ndarray) -> None:
         """The magnitude zero point from the matched stars' fluxes and catalogue magnitudes."""
         f = flux[obs_idx]
@@ -310,13 +301,6 @@ class Tracker:
     def _magnitudes(self, flux: np.ndarray) -> np.ndarray:
         zp = self._zero_point if self._zero_point is not None else 20.0
         return zp - 2.5 * np.log10(np.maximum(flux, 1e-9))
-
-
-def _matrix_from_rotvec(v: np.ndarray) -> np.ndarray:
-    """The rotation matrix of rotation vector ``v`` (Rodrigues)."""
-    from emulator.attitude import rotvec_matrix
-
-    return rotvec_matrix(float(v[0]), float(v[1]), float(v[2]))
 
 
 def _rotvecs_from_matrices(m: np.ndarray) -> np.ndarray:

@@ -102,7 +102,7 @@ def test_stray_light_maps_built_ahead_for_moving_bodies_stay_within_the_reuse_to
                               4.65e-3, 4.5e-3, 1.2)
         bodies = bright_body_check(Rotation.identity(), cam, env, Exclusion(sun_rad=np.deg2rad(30)))
         r.render(stars, rng=rng, bodies=bodies)
-        key, dirs, light, maps = r._lit_cache
+        key, dirs, light, maps, ceiling = r._lit_cache
         assert np.max(np.abs(dirs - np.concatenate([bodies.sun.v_sensor, bodies.earth.v_sensor,
                                                       bodies.moon.v_sensor, [bodies.earth.radius_rad,
                                                                              bodies.moon.radius_rad]]))) < LIT_CACHE_RAD

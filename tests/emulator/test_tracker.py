@@ -124,13 +124,14 @@ def test_same_seed_same_outputs():
 def test_rotation_vector_helpers_agree_with_scipy():
     from scipy.spatial.transform import Rotation
 
-    from emulator.tracker import _matrix_from_rotvec, _rotvecs_from_matrices
+    from emulator.attitude import rotvec_matrix
+    from emulator.tracker import _rotvecs_from_matrices
 
     rng = np.random.default_rng(3)
     vecs = np.vstack([rng.normal(size=(50, 3)) * s for s in (1e-9, 1e-5, 1e-3, 0.1, 1.0)]
                      + [rng.normal(size=(20, 3))])
     vecs = vecs[np.linalg.norm(vecs, axis=1) < 3.1]
-    mats = np.stack([_matrix_from_rotvec(v) for v in vecs])
+    mats = np.stack([rotvec_matrix(*v) for v in vecs])
     np.testing.assert_allclose(mats, Rotation.from_rotvec(vecs).as_matrix(), atol=1e-14)
     np.testing.assert_allclose(_rotvecs_from_matrices(Rotation.from_rotvec(vecs).as_matrix()), vecs,
                                atol=1e-12, rtol=1e-9)
