@@ -1,323 +1,266 @@
-"""Sub-pixel centroids of point sources: a batched fit of a pixel-integrated Gaussian.
+"""Sub-pixel centroids of point sources: a compiled fit of a pixel-integrated Gaussian.
 
-:func:`gauss_newton` fits a pixel-integrated Gaussian plus a flat background to stacked
-windows by weighted least squares (Gauss–Newton with Levenberg–Marquardt damping, batched over
-all stars), weights ``1 / (noise^2 + signal / gain)`` — the maximum-likelihood estimate for
-shot plus read noise, which reaches the Cramér–Rao bound and has no pixel-phase bias on
-Gaussian PSFs (``bench/sensor.py``). Saturated pixels get zero weight. From the start that
-``emulator.detect`` gives it (the 3x3 intensity-weighted centre and one PSF sigma for the frame)
-it takes 2-4 iterations. Intensity-weighted centres were measured too and are biased toward the
-pixel centre (~0.02-0.05 px at sigma 0.7 px) and far noisier at low SNR.
+:func:`gauss_newton` fits a pixel-integrated Gaussian plus a flat background to each star's
+window by weighted least squares (Gauss–Newton with Levenberg–Marquardt damping), weights
+``1 / (noise^2 + signal / gain)`` — the maximum-likelihood estimate for shot plus read noise,
+which reaches the Cramér–Rao bound and has no pixel-phase bias on Gaussian PSFs
+(``bench/sensor.py``). Saturated pixels get zero weight. From the start that ``emulator.detect``
+gives it (the 3x3 intensity-weighted centre and one PSF sigma for the frame) it takes 2-4
+iterations. Intensity-weighted centres were measured too and are biased toward the pixel centre
+(~0.02-0.05 px at sigma 0.7 px) and far noisier at low SNR.
 
-Speed: the model and every Jacobian column are outer products of per-axis profiles, both axes
-in one pass (:func:`_model`); the state is carried for the stars still iterating only, and both
-window sizes share one loop (a few leftover small windows join the large ones, zero-weight
-padded).
+The fit is compiled with Numba (``nopython``, IEEE arithmetic: no fast-math, so results do not
+depend on vectorisation choices). A star is a few hundred pixels and five parameters, so the
+batched NumPy form this replaced spent its time in ~70 array calls per iteration, not in
+arithmetic: compiled, a frame's 30-40 stars take ~0.1 ms instead of ~1.7 ms. The compiled code
+is cached on disk (``cache=True``), so only the first run on a machine pays the compilation;
+:func:`warm_up` lets a caller pay it before a timed loop.
+
+Per axis the model is ``E_j = (erf(v_{j+1}) - erf(v_j)) / 2`` with ``v = (edge - centre) /
+(sqrt(2) sigma)``; the centre and sigma derivatives are differences of the Gaussian and of
+``v`` times the Gaussian at the same edges, so one pass of ``erf``/``exp`` per axis gives the
+model and every Jacobian column as products of the two axes' profiles.
 """
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Iterator, Sequence
+import math
+from collections.abc import Sequence
 
+import numba
 import numpy as np
-from scipy.special import erf
 
-__all__ = ["gauss_newton"]
+__all__ = ["gauss_newton", "warm_up"]
 
-_SQRT2 = np.sqrt(2.0)
-_INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
+_INV_SQRT2 = 1.0 / math.sqrt(2.0)
+_INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
+_INV_SQRTPI = 1.0 / math.sqrt(math.pi)
 
-
-# Jacobian planes are outer products of a y (row) and an x (column) profile. Profiles per axis,
-# as indices into the differenced base of :func:`_model`: 0 erf(v), 1 exp(-v^2), 2 v exp(-v^2),
-# 3 ones (v = (pixel edge - centre) / (sqrt(2) sigma)). Planes: x0, y0, flux, background, then
-# (sigma fitted) the y and x halves of the sigma column. The constant factors of the profiles
-# (e = d erf / 2, de/dcentre = -d exp / (sqrt(2 pi) sigma), de/dsigma = -d (v exp) / (sqrt(pi) sigma))
-# and the flux are folded into one factor per plane: flux / sigma * _PLANE_A + _PLANE_C.
-_ROW_PROFILE = np.array([0, 1, 0, 3, 2, 0])
-_COL_PROFILE = np.array([1, 0, 0, 3, 0, 2])
-_PLANE_A = np.array([-0.5 * _INV_SQRT2PI, -0.5 * _INV_SQRT2PI, 0.0, 0.0, -0.5 / np.sqrt(np.pi), -0.5 / np.sqrt(np.pi)])
-_PLANE_C = np.array([0.0, 0.0, 0.25, 1.0, 0.0, 0.0])
-
-
-def _model_base(m: int, n: int) -> np.ndarray:
-    """Work array (M, 2 axes, 4, n + 1) for :func:`_model`. Its last plane holds the pixel-edge
-    index, whose differences are the background plane's ones."""
-    base = np.zeros((m, 2, 4, n + 1))
-    base[:, :, 3] = np.arange(n + 1)
-    return base
-
-
-def _model(p: np.ndarray, n: int, fit_sigma: bool, base: np.ndarray | None = None
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixel-integrated Gaussian model (M, n*n), its unit-flux profile (M, n*n) and Jacobian
-    (M, P, n*n), P = 5 (or 4, sigma fixed), for parameters ``p`` (M, 5: x, y, flux, background,
-    sigma; pixel (i, j) spans [j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]); ``base``
-    (:func:`_model_base`) is reused scratch.
-
-    Both axes in one pass: the antiderivatives (erf, Gaussian, v x Gaussian) at the pixel edges
-    are differenced in one operation, and every Jacobian column is an outer product of per-axis
-    profiles (the sigma column a sum of two), so one gather per axis and one broadcast product
-    build them all.
-    """
-    m = len(p)
-    if base is None:
-        base = _model_base(m, n)
-    k = (1.0 / _SQRT2) / p[:, 4]
-    v = (_edges(n) - p[:, :2, None]) * k[:, None, None]  # (M, 2, n + 1): x then y
-    erf(v, out=base[:, :, 0])
-    g = base[:, :, 1]
-    np.multiply(v, v, out=g)
-    np.negative(g, out=g)
-    np.exp(g, out=g)
-    if fit_sigma:
-        np.multiply(v, g, out=base[:, :, 2])
-    prof = base[..., 1:] - base[..., :-1]  # (M, 2, 4, n)
-    planes = 6 if fit_sigma else 4
-    rows = prof[:, 1][:, _ROW_PROFILE[:planes]]
-    rows *= ((p[:, 2] / p[:, 4])[:, None] * _PLANE_A[:planes] + _PLANE_C[:planes])[:, :, None]
-    cols = prof[:, 0][:, _COL_PROFILE[:planes]]
-    if m >= 8:  # the same products; einsum's loop is faster on many stars, broadcasting on few
-        jac = np.einsum("mki,mkj->mkij", rows, cols)  # (M, planes, n, n)
-    else:
-        jac = rows[:, :, :, None] * cols[:, :, None, :]
-    psf = jac[:, 2].reshape(m, n * n)
-    model = psf * p[:, 2, None]
-    model += p[:, 3, None]
-    if fit_sigma:
-        jac[:, 4] += jac[:, 5]
-        return model, psf, jac[:, :5].reshape(m, 5, n * n)
-    return model, psf, jac.reshape(m, 4, n * n)
-
-
-@functools.lru_cache(maxsize=32)
-def _edges(n: int) -> np.ndarray:
-    """Pixel edges -0.5 .. n - 0.5 (read-only)."""
-    e = np.arange(n + 1.0) - 0.5
-    e.flags.writeable = False
-    return e
-
-
-class _Pixels:
-    """The windows of one size of the stars still iterating (rows ``lo:lo + count`` of the
-    joint Gauss–Newton state)."""
-
-    def __init__(self, win: np.ndarray, sat: np.ndarray) -> None:
-        m, self.n = win.shape[0], win.shape[1]
-        self.count = m
-        self.data = win.reshape(m, -1)
-        self.unsat = (~sat.reshape(m, -1)).astype(float) if sat.any() else None
-        self.base = _model_base(m, self.n)
-
-    def select(self, keep: np.ndarray) -> None:
-        self.data, self.base = self.data[keep], self.base[keep]
-        if self.unsat is not None:
-            self.unsat = self.unsat[keep]
-        self.count = len(self.data)
-
-    def padded(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Data and weights mask in windows of ``n >= self.n`` px, padded at the far sides with
-        zero-weight pixels (which change none of the fit's sums)."""
-        k, n0 = self.count, self.n
-        data = np.zeros((k, n, n))
-        data[:, :n0, :n0] = self.data.reshape(k, n0, n0)
-        unsat = np.zeros((k, n, n))
-        unsat[:, :n0, :n0] = 1.0 if self.unsat is None else self.unsat.reshape(k, n0, n0)
-        return data.reshape(k, -1), unsat.reshape(k, -1)
-
-    def absorb(self, other: _Pixels) -> None:
-        """Append the stars of ``other`` (windows no larger), zero-weight padded."""
-        data, unsat = other.padded(self.n)
-        self.unsat = np.concatenate([np.ones_like(self.data) if self.unsat is None else self.unsat, unsat])
-        self.data = np.concatenate([self.data, data])
-        self.base = np.concatenate([self.base, _model_base(other.count, self.n)])
-        self.count += other.count
-
-
-class _State:
-    """Per-star Gauss–Newton state of the stars still iterating, all window sizes together."""
-
-    _PER_STAR = ("ids", "group", "trial", "kept", "nll", "hess", "grad", "lam")
-
-    def __init__(self, params: np.ndarray, group: np.ndarray, npar: int) -> None:
-        m = len(params)
-        self.ids = np.arange(m)             # rows of the joint parameter array
-        self.group = group                  # the window group each star came from
-        self.trial, self.kept = params.copy(), params.copy()   # next trial point, last kept point
-        self.nll = np.full(m, np.inf)
-        self.hess = np.zeros((m, npar, npar))
-        self.grad = np.zeros((m, npar))
-        self.lam = np.full(m, 1e-4)
-
-    def select(self, keep: np.ndarray) -> None:
-        for name in self._PER_STAR:
-            setattr(self, name, getattr(self, name)[keep])
+# per parameter (x, y, flux, background, sigma): stop when the step is below this absolute
+# size or this fraction of the value (background: a nuisance parameter, no relative floor)
+_ABS_TOL = np.array([1e-5, 1e-5, 0.0, 0.0, 0.0])
+_REL_TOL = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3])
+_LOWER = np.array([-np.inf, -np.inf, 1e-3, -np.inf, 0.2])
+_UPPER = np.array([np.inf, np.inf, np.inf, np.inf, 8.0])
 
 
 def gauss_newton(groups: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], noise: float, gain: float,
                  fit_sigma: bool, iterations: int) -> list[np.ndarray]:
-    """Iteratively reweighted Gauss–Newton with Levenberg–Marquardt damping; saturated pixels get
-    zero weight. ``groups``: (windows (M, n, n), start parameters (M, 5), saturated (M, n, n))
-    per window size; returns the fitted parameters per group.
+    """Fit every star of ``groups``: per window size, (windows (M, n, n), start parameters
+    (M, 5: x, y, flux, background, sigma in window coordinates; pixel (i, j) spans
+    [j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]), saturated (M, n, n) bool). Returns the fitted
+    parameters (M, 5) per group; with ``fit_sigma`` False the sigma stays at its start.
 
-    Each trial point is kept only if it lowers the negative log-likelihood
-    ``sum(r^2 / v + ln v)`` (v = noise^2 + model / gain); otherwise the damping grows tenfold
-    and the step is retried from the last kept point, so noise blobs settle instead of wandering.
-    A star stops when each step is below 0.3 of that parameter's standard error (from the
-    inverse of the damped normal matrix), or below 1e-5 px in position and 0.5 % in flux and
-    sigma (noise-free images); the background is a nuisance parameter. From the 3x3 centre and
-    a common sigma estimate that takes 2-4 iterations on Gaussian PSFs; on real, non-Gaussian
-    PSFs flux and background trade slowly, which the relative criterion stops. A singular
-    normal matrix stops its star's whole group at the last kept points.
-
-    Only the stars still iterating are carried, the steps of all window sizes are taken
-    together, and once a group of small windows is down to a few stars it joins the larger
-    windows (zero-weight padding), so the slow stars of a frame share one loop of per-iteration
-    overhead.
+    Iteratively reweighted Gauss–Newton with Levenberg–Marquardt damping, at most
+    ``iterations`` evaluations per star. Each trial point is kept only if it lowers the negative
+    log-likelihood ``sum(r^2 / v + ln v)`` (v = noise^2 + model / gain, over the unsaturated
+    pixels); otherwise the damping grows tenfold and the step is retried from the last kept
+    point, so noise blobs settle instead of wandering. A star stops when each step is below 0.3
+    of that parameter's standard error (from the inverse of the damped normal matrix), or below
+    1e-5 px in position and 0.5 % in flux and sigma (noise-free images), and then takes that
+    last, sub-noise step unverified. Steps are limited to 1 px in position and 30 % in sigma,
+    the whole step scaled alike (clipping one component would break the joint
+    flux/background/sigma step). A star whose normal matrix is singular (every pixel saturated,
+    say) stops at its last kept point; the other stars are not affected.
     """
-    npar = 5 if fit_sigma else 4
-    params = np.concatenate([p for _, p, _ in groups])
-    sizes = [len(p) for _, p, _ in groups]
-    st = _State(params, np.repeat(np.arange(len(groups)), sizes), npar)
-    pixels = [_Pixels(win, sat) for win, _, sat in groups]
-    stopped: set[int] = set()
-    for _ in range(iterations):
-        if len(pixels) == 2:  # join a small leftover to the larger windows (cheap when few)
-            small, big = sorted(pixels, key=lambda px: px.n)
-            if small.count * big.n * big.n <= 2048:
-                if small is pixels[1]:  # keep the state's row order: pixels[0] rows come first
-                    big.absorb(small)
-                else:
-                    small.data, small.unsat = small.padded(big.n)
-                    small.base, small.n = _model_base(small.count, big.n), big.n
-                    small.absorb(big)
-                    big = small
-                pixels = [big]
-        better = [_gn_evaluate(st, px, lo, hi, noise, gain, fit_sigma, npar)
-                  for px, lo, hi in _row_ranges(pixels)]
-        better = better[0] if len(better) == 1 else np.concatenate(better)
-        if not _gn_step(st, better, params, fit_sigma, npar, stopped, pixels):
-            break
-    params[st.ids] = st.kept
-    return np.split(params, np.cumsum(sizes)[:-1])
+    out = []
+    for win, p0, sat in groups:
+        m, n = win.shape[0], win.shape[1]
+        if p0.shape != (m, 5) or win.shape != (m, n, n) or sat.shape != win.shape:
+            raise ValueError(f"groups need windows (M, n, n), start parameters (M, 5) and a saturation mask "
+                             f"like the windows; got {win.shape}, {p0.shape}, {sat.shape}")
+        params = np.array(p0, dtype=np.float64, order="C")
+        if m:
+            _fit_stars(np.ascontiguousarray(win, dtype=np.float64), np.ascontiguousarray(~sat, dtype=np.bool_),
+                       params, float(noise), float(gain), bool(fit_sigma), int(iterations),
+                       _ABS_TOL, _REL_TOL, _LOWER, _UPPER)
+        out.append(params)
+    return out
 
 
-def _row_ranges(pixels: list[_Pixels]) -> Iterator[tuple[_Pixels, int, int]]:
-    """(window group, first row, end row) in the state's row order."""
-    lo = 0
-    for px in pixels:
-        yield px, lo, lo + px.count
-        lo += px.count
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) the fit now, not in the first frame."""
+    win = np.full((1, 7, 7), 100.0)
+    win[0, 3, 3] += 500.0
+    gauss_newton([(win, np.array([[3.0, 3.0, 500.0, 100.0, 1.0]]), np.zeros(win.shape, bool))], 3.0, 1.0, True, 2)
 
 
-def _gn_evaluate(st: _State, px: _Pixels, lo: int, hi: int, noise: float, gain: float, fit_sigma: bool,
-                 npar: int) -> np.ndarray:
-    """Model, likelihood and (where it improved) normal equations of rows lo:hi; returns ``better``."""
-    diag = slice(None, None, npar + 1)  # the diagonal of a flattened (npar, npar) matrix
-    trial = st.trial[lo:hi]
-    model, psf, jac = _model(trial, px.n, fit_sigma, px.base)
-    var = psf * (trial[:, 2, None] / gain)  # the model above its background, >= 0
-    var += noise * noise
-    resid = px.data - model
-    wts = 1.0 / var if px.unsat is None else px.unsat / var
-    wr = wts * resid
-    logv = np.log(var)
-    if px.unsat is not None:
-        logv *= px.unsat
-    logv += wr * resid
-    nll = logv.sum(axis=1)  # sum(w r^2 + ln v) over the unsaturated pixels
-    better = nll <= st.nll[lo:hi]
-    if better.all():
-        hess = (jac * wts[:, None, :]) @ jac.transpose(0, 2, 1)
-        grad = (jac @ wr[:, :, None])[:, :, 0]
-        sel = slice(lo, hi)
-    else:
-        bi = np.flatnonzero(better)
-        if not bi.size:
-            return better
-        jac, nll, trial = jac[bi], nll[bi], trial[bi]
-        hess = (jac * wts[bi, None, :]) @ jac.transpose(0, 2, 1)
-        grad = (jac @ wr[bi, :, None])[:, :, 0]
-        sel = bi + lo
-    hd = hess.reshape(-1, npar * npar)[:, diag]  # regularised: 1e-9 of the largest diagonal
-    hd += 1e-9 * hd.max(axis=1, keepdims=True)
-    st.hess[sel], st.grad[sel], st.nll[sel], st.kept[sel] = hess, grad, nll, trial
-    return better
+@numba.njit(cache=True)
+def _axis_profiles(c: float, sigma: float, n: int, e: np.ndarray, de_dc: np.ndarray, de_ds: np.ndarray) -> None:
+    """Unit pixel-integrated 1-D Gaussian ``e`` (n) centred at ``c`` and its derivatives with
+    respect to the centre and sigma, pixel j spanning [j - 0.5, j + 0.5]."""
+    k = _INV_SQRT2 / sigma
+    v0 = (-0.5 - c) * k
+    erf0, g0 = math.erf(v0), math.exp(-v0 * v0)
+    vg0 = v0 * g0
+    for j in range(n):
+        v1 = (j + 0.5 - c) * k
+        erf1, g1 = math.erf(v1), math.exp(-v1 * v1)
+        vg1 = v1 * g1
+        e[j] = 0.5 * (erf1 - erf0)
+        de_dc[j] = -(g1 - g0) * _INV_SQRT2PI / sigma
+        de_ds[j] = -(vg1 - vg0) * _INV_SQRTPI / sigma
+        erf0, g0, vg0 = erf1, g1, vg1
 
 
-def _gn_step(st: _State, better: np.ndarray, params: np.ndarray, fit_sigma: bool, npar: int,
-             stopped: set[int], pixels: list[_Pixels]) -> bool:
-    """Damping update, step and stopping test for every star; stars that stop are written to
-    ``params`` and leave the state. False when none is left."""
-    diag = slice(None, None, npar + 1)
-    if better.all():
-        st.lam *= 0.3
-        np.maximum(st.lam, 1e-7, out=st.lam)
-    else:
-        st.lam[better] = np.maximum(st.lam[better] * 0.3, 1e-7)
-        st.lam[~better] *= 10.0
-    damped = st.hess.copy()
-    dd = damped.reshape(-1, npar * npar)[:, diag]
-    dd += st.lam[:, None] * dd
-    while True:
-        try:
-            cov = np.linalg.inv(damped)
-            break
-        except np.linalg.LinAlgError:  # stop the groups of the singular stars at their kept points
-            for i in range(len(damped)):
-                try:
-                    np.linalg.inv(damped[i])
-                except np.linalg.LinAlgError:
-                    stopped.add(int(st.group[i]))
-            off = np.isin(st.group, list(stopped))
-            params[st.ids[off]] = st.kept[off]
-            if not _gn_select(st, ~off, pixels):
-                return False
-            damped = damped[~off]
-    step = (cov @ st.grad[:, :, None])[:, :, 0]
-    kept = st.kept
-    ast = np.abs(step)
-    # converged: 0.3 standard errors, or the absolute / relative floors (background: a nuisance,
-    # its relative floor is infinite)
-    tiny = step * step <= 0.09 * np.abs(cov.reshape(-1, npar * npar)[:, diag])
-    tiny |= ast <= np.fmax(_ABS_TOL[:npar], _REL_TOL[:npar] * np.abs(kept[:, :npar]))
-    done = tiny.all(axis=1)
-    done |= st.lam > 1e6
-    # trust region: at most 1 px in position and 30 % in sigma, the whole step scaled alike
-    # (clipping one component would break the joint flux/background/sigma step)
-    if fit_sigma:
-        ast[:, 4] /= 0.3 * kept[:, 4]
-        ast[:, 2:4] = 1.0
-    else:
-        ast[:, 2:] = 1.0
-    step /= ast.max(axis=1, keepdims=True)  # max(1, position step, sigma step / 0.3 sigma)
-    if fit_sigma:
-        trial = kept + step
-    else:
-        trial = kept.copy()
-        trial[:, :npar] += step
-    np.maximum(trial, _LOWER, out=trial)   # flux >= 1e-3, 0.2 <= sigma <= 8
-    np.minimum(trial, _UPPER, out=trial)
-    st.trial = trial
-    if done.any():
-        params[st.ids[done]] = trial[done]  # the last step is below the noise: take it unverified
-        return _gn_select(st, ~done, pixels)
+@numba.njit(cache=True)
+def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, gain: float, hess: np.ndarray,
+              grad: np.ndarray, ex: np.ndarray, dxc: np.ndarray, dxs: np.ndarray, ey: np.ndarray, dyc: np.ndarray,
+              dys: np.ndarray) -> float:
+    """Negative log-likelihood at ``p`` (x, y, flux, background, sigma), with the normal matrix
+    ``hess`` (5, 5: J^T W J) and gradient ``grad`` (5: J^T W r) written in place; the caller
+    uses their first 4 rows and columns when sigma is fixed.
+
+    The sums are written out as scalars (the Jacobian row of a pixel is x, y, flux, background,
+    sigma: ``f Ey dEx/dc``, ``f dEy/dc Ex``, ``Ey Ex``, ``1``, ``f (dEy/ds Ex + Ey dEx/ds)``),
+    which keeps them in registers: ~9 ns a pixel, a tenth of the same sums over arrays.
+    """
+    n = win.shape[0]
+    _axis_profiles(p[0], p[4], n, ex, dxc, dxs)
+    _axis_profiles(p[1], p[4], n, ey, dyc, dys)
+    f, bg = p[2], p[3]
+    fg, noise2 = f / gain, noise * noise
+    h00 = h10 = h11 = h20 = h21 = h22 = h30 = h31 = h32 = h33 = h40 = h41 = h42 = h43 = h44 = 0.0
+    g0 = g1 = g2 = g3 = g4 = 0.0
+    nll = 0.0
+    for i in range(n):
+        eyi, fey, fdyc, fdys = ey[i], f * ey[i], f * dyc[i], f * dys[i]
+        for j in range(n):
+            if not unsat[i, j]:
+                continue
+            psf = eyi * ex[j]
+            var = psf * fg + noise2  # the model above its background, >= 0
+            r = win[i, j] - (f * psf + bg)
+            w = 1.0 / var
+            wr = w * r
+            nll += math.log(var) + wr * r
+            j0, j1, j4 = fey * dxc[j], fdyc * ex[j], fdys * ex[j] + fey * dxs[j]
+            g0 += wr * j0
+            g1 += wr * j1
+            g2 += wr * psf
+            g3 += wr
+            g4 += wr * j4
+            w0, w1, w2, w4 = w * j0, w * j1, w * psf, w * j4
+            h00 += w0 * j0
+            h10 += w1 * j0
+            h11 += w1 * j1
+            h20 += w2 * j0
+            h21 += w2 * j1
+            h22 += w2 * psf
+            h30 += w0
+            h31 += w1
+            h32 += w2
+            h33 += w
+            h40 += w4 * j0
+            h41 += w4 * j1
+            h42 += w4 * psf
+            h43 += w4
+            h44 += w4 * j4
+    lower = ((0, 0, h00), (1, 0, h10), (1, 1, h11), (2, 0, h20), (2, 1, h21), (2, 2, h22), (3, 0, h30),
+             (3, 1, h31), (3, 2, h32), (3, 3, h33), (4, 0, h40), (4, 1, h41), (4, 2, h42), (4, 3, h43),
+             (4, 4, h44))
+    for a, b, v in lower:
+        hess[a, b] = v
+        hess[b, a] = v
+    grad[0], grad[1], grad[2], grad[3], grad[4] = g0, g1, g2, g3, g4
+    return nll
+
+
+@numba.njit(cache=True)
+def _spd_inverse(a: np.ndarray, npar: int, inv: np.ndarray) -> bool:
+    """Inverse of the symmetric positive-definite ``a`` (npar, npar) by Cholesky; False if it
+    is not positive definite (singular)."""
+    low = np.zeros((npar, npar))
+    for i in range(npar):
+        for j in range(i + 1):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                low[i, i] = math.sqrt(s)
+            else:
+                low[i, j] = s / low[j, j]
+    # inverse of the triangular factor, then inv = L^-T L^-1
+    li = np.zeros((npar, npar))
+    for i in range(npar):
+        li[i, i] = 1.0 / low[i, i]
+        for j in range(i):
+            s = 0.0
+            for k in range(j, i):
+                s -= low[i, k] * li[k, j]
+            li[i, j] = s / low[i, i]
+    for i in range(npar):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(i, npar):
+                s += li[k, i] * li[k, j]
+            inv[i, j] = s
+            inv[j, i] = s
     return True
 
 
-def _gn_select(st: _State, keep: np.ndarray, pixels: list[_Pixels]) -> bool:
-    """Keep the rows ``keep`` of the state and of each window group; False when none is left."""
-    st.select(keep)
-    for px, lo, hi in list(_row_ranges(pixels)):
-        seg = keep[lo:hi]
-        if not seg.all():
-            px.select(seg)
-    pixels[:] = [px for px in pixels if px.count]
-    return bool(pixels)
-
-
-_REL_TOL = np.array([0.0, 0.0, 5e-3, np.inf, 5e-3])
-_ABS_TOL = np.array([1e-5, 1e-5, 0.0, 0.0, 0.0])
-_LOWER = np.array([-np.inf, -np.inf, 1e-3, -np.inf, 0.2])
-_UPPER = np.array([np.inf, np.inf, np.inf, np.inf, 8.0])
+@numba.njit(cache=True)
+def _fit_stars(wins: np.ndarray, unsat: np.ndarray, params: np.ndarray, noise: float, gain: float,
+               fit_sigma: bool, iterations: int, abs_tol: np.ndarray, rel_tol: np.ndarray,
+               lower: np.ndarray, upper: np.ndarray) -> None:
+    """Fit each star of ``wins`` (M, n, n) in place of its start ``params`` (M, 5)."""
+    m, n = wins.shape[0], wins.shape[1]
+    npar = 5 if fit_sigma else 4
+    ex, dxc, dxs = np.empty(n), np.empty(n), np.empty(n)
+    ey, dyc, dys = np.empty(n), np.empty(n), np.empty(n)
+    hess_t, grad_t = np.zeros((5, 5)), np.zeros(5)      # at the trial point
+    hess, grad = np.zeros((5, 5)), np.zeros(5)          # at the last kept point
+    damped, cov = np.zeros((npar, npar)), np.zeros((npar, npar))
+    step, ast = np.zeros(npar), np.zeros(npar)
+    for s in range(m):
+        kept = params[s].copy()
+        trial = params[s].copy()
+        best = np.inf
+        lam = 1e-4
+        done = False
+        for _ in range(iterations):
+            nll = _evaluate(wins[s], unsat[s], trial, noise, gain, hess_t, grad_t, ex, dxc, dxs, ey, dyc, dys)
+            better = nll <= best
+            if better:
+                hmax = 0.0
+                for a in range(npar):
+                    hmax = max(hmax, hess_t[a, a])
+                for a in range(npar):  # regularised: 1e-9 of the largest diagonal
+                    hess_t[a, a] += 1e-9 * hmax
+                hess[:, :] = hess_t  # (sigma fixed: its row and column go unused)
+                grad[:] = grad_t
+                best = nll
+                kept[:] = trial
+                lam = max(lam * 0.3, 1e-7)
+            else:
+                lam *= 10.0
+            for a in range(npar):
+                for b in range(npar):
+                    damped[a, b] = hess[a, b]
+                damped[a, a] += lam * hess[a, a]
+            if not _spd_inverse(damped, npar, cov):
+                break  # singular: stop at the last kept point
+            converged = True
+            for a in range(npar):
+                sa = 0.0
+                for b in range(npar):
+                    sa += cov[a, b] * grad[b]
+                step[a] = sa
+                ast[a] = abs(sa)
+                floor = max(abs_tol[a], rel_tol[a] * abs(kept[a])) if abs(kept[a]) > 0.0 else abs_tol[a]
+                if not (sa * sa <= 0.09 * abs(cov[a, a]) or ast[a] <= floor):
+                    converged = False
+            converged = converged or lam > 1e6
+            # trust region: max(1, position step / 1 px, sigma step / (0.3 sigma))
+            scale = max(1.0, ast[0], ast[1])
+            if fit_sigma:
+                scale = max(scale, ast[4] / (0.3 * kept[4]))
+            for a in range(5):
+                v = kept[a] + step[a] / scale if a < npar else kept[a]
+                trial[a] = min(max(v, lower[a]), upper[a])
+            if converged:  # the last step is below the noise: take it unverified
+                done = True
+                break
+        params[s] = trial if done else kept

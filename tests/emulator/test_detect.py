@@ -245,54 +245,77 @@ def test_component_statistics_match_opencv():
         np.testing.assert_allclose(cents2, cents[1:], rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("fit_sigma", [True, False])
-def test_model_matches_pixel_psf_and_its_jacobian_finite_differences(fit_sigma):
-    n = 11
-    p = np.array([[4.3, 5.8, 2500.0, 110.0, 0.9], [6.1, 4.4, 800.0, 95.0, 1.7]])
-    model, psf, jac = _fit._model(p, n, fit_sigma)
-    for k in range(len(p)):
-        ref = pixel_psf(np.array([p[k, 0]]), np.array([p[k, 1]]), p[k, 4], p[k, 4], 0, 0, n, n).ravel()
-        np.testing.assert_allclose(psf[k], ref, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(model[k], p[k, 2] * ref + p[k, 3], rtol=1e-12)
-    npar = 5 if fit_sigma else 4
-    assert jac.shape == (2, npar, n * n)
-    for i in range(npar):
-        dp = np.zeros_like(p)
-        dp[:, i] = 1e-5 * np.maximum(1.0, np.abs(p[:, i]))
-        fd = (_fit._model(p + dp, n, fit_sigma)[0] - _fit._model(p - dp, n, fit_sigma)[0]) / (2 * dp[:, i, None])
-        np.testing.assert_allclose(jac[:, i], fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+def test_normal_equations_match_pixel_psf_and_its_finite_differences():
+    """The compiled likelihood, J^T W J and J^T W r against the independent ``pixel_psf`` model
+    and a central-difference Jacobian of it, with shot-plus-read-noise weights."""
+    n, noise, gain = 11, 4.0, 2.5
+    rng = np.random.default_rng(21)
+    bufs = [np.empty(n) for _ in range(6)]
+
+    def model(q):
+        return q[2] * pixel_psf(np.array([q[0]]), np.array([q[1]]), q[4], q[4], 0, 0, n, n) + q[3]
+
+    for q in ([4.3, 5.8, 2500.0, 110.0, 0.9], [6.1, 4.4, 800.0, 95.0, 1.7]):
+        q = np.array(q)
+        win = model(q) + rng.normal(0, noise, (n, n))
+        unsat = rng.random((n, n)) > 0.1  # some pixels left out
+        hess, grad = np.zeros((5, 5)), np.zeros(5)
+        nll = _fit._evaluate(win, unsat, q, noise, gain, hess, grad, *bufs)
+        var = (model(q) - q[3]) / gain + noise ** 2
+        r = win - model(q)
+        np.testing.assert_allclose(nll, np.sum((np.log(var) + r * r / var)[unsat]), rtol=1e-12)
+        jac = np.empty((5, n, n))
+        for i in range(5):
+            dq = np.zeros(5)
+            dq[i] = 1e-5 * max(1.0, abs(q[i]))
+            jac[i] = (model(q + dq) - model(q - dq)) / (2 * dq[i])
+        jw = jac[:, unsat] / var[unsat]
+        np.testing.assert_allclose(hess, jw @ jac[:, unsat].T, rtol=1e-6, atol=1e-9 * np.abs(hess).max())
+        np.testing.assert_allclose(grad, jw @ r[unsat], rtol=1e-6, atol=1e-6 * np.abs(grad).max())
 
 
 def _group(rng, m, n, sigma=1.0, flux=3000.0):
     """Noisy stars centred near the middle of n x n windows, with start parameters."""
     c = (n - 1) / 2.0 + rng.uniform(-0.4, 0.4, (m, 2))
-    win = np.stack([flux * pixel_psf(np.array([x]), np.array([y]), sigma, sigma, 0, 0, n, n)[0] + 100.0
+    win = np.stack([flux * pixel_psf(np.array([x]), np.array([y]), sigma, sigma, 0, 0, n, n) + 100.0
                     + rng.normal(0, 3, (n, n)) for x, y in c])
     p = np.column_stack([np.round(c), np.full(m, flux * 0.7), np.full(m, 100.0), np.full(m, 1.3)])
-    return win, p, np.zeros(win.shape, bool)
+    return win, p, np.zeros(win.shape, bool), c
 
 
-@pytest.mark.parametrize("m_small", [3, 12])
-def test_window_groups_fitted_together_equal_fitted_apart(m_small):
-    """Both window sizes share one loop, and the small windows join the large ones (zero-weight
-    padding) once few of them are left (3: from the start); neither may change a fit."""
+@pytest.mark.parametrize("fit_sigma", [True, False])
+def test_fit_finds_the_stars_and_each_fit_is_independent_of_the_others(fit_sigma):
     rng = np.random.default_rng(14)
-    g_small, g_wide = _group(rng, m_small, 9), _group(rng, 2, 21, sigma=1.8)
-    together = _fit.gauss_newton([g_small, g_wide], 3.0, 2.0, True, 8)
+    g_small, g_wide = _group(rng, 12, 9), _group(rng, 2, 21, sigma=1.8)
+    together = _fit.gauss_newton([g[:3] for g in (g_small, g_wide)], 3.0, 2.0, fit_sigma, 8)
     for g, p in zip((g_small, g_wide), together, strict=True):
-        apart = _fit.gauss_newton([g], 3.0, 2.0, True, 8)[0]
-        np.testing.assert_allclose(p, apart, rtol=1e-9, atol=1e-9)
+        assert np.abs(p[:, :2] - g[3]).max() < 0.05  # SNR ~ 300: the truth within a few sigma
+        if fit_sigma:
+            assert np.abs(p[:, 4] - (1.0 if g is g_small else 1.8)).max() < 0.05
+        else:
+            np.testing.assert_array_equal(p[:, 4], g[1][:, 4])
+        for k in range(len(p)):  # alone, in its own group of one
+            alone = _fit.gauss_newton([(g[0][k:k + 1], g[1][k:k + 1], g[2][k:k + 1])], 3.0, 2.0, fit_sigma, 8)[0]
+            np.testing.assert_array_equal(p[k], alone[0])
 
 
-def test_a_singular_star_stops_only_its_own_group():
+def test_a_singular_star_stops_at_its_start_and_no_other_star_notices():
     rng = np.random.default_rng(15)
-    g_small, g_wide = _group(rng, 3, 9), _group(rng, 2, 21)
-    sat = g_wide[2].copy()
-    sat[0] = True  # every pixel saturated: zero weights, a singular normal matrix
-    g_wide = (g_wide[0], g_wide[1], sat)
-    together = _fit.gauss_newton([g_small, g_wide], 3.0, 2.0, True, 8)
-    np.testing.assert_allclose(together[0], _fit.gauss_newton([g_small], 3.0, 2.0, True, 8)[0], rtol=1e-9)
-    np.testing.assert_array_equal(together[1], g_wide[1])  # the whole group stopped at its start
+    win, p0, sat, _ = _group(rng, 3, 9)
+    sat = sat.copy()
+    sat[1] = True  # every pixel saturated: zero weights, a singular normal matrix
+    fitted = _fit.gauss_newton([(win, p0, sat)], 3.0, 2.0, True, 8)[0]
+    np.testing.assert_array_equal(fitted[1], p0[1])
+    for k in (0, 2):
+        np.testing.assert_array_equal(fitted[k], _fit.gauss_newton([(win[k:k + 1], p0[k:k + 1], sat[k:k + 1])],
+                                                                   3.0, 2.0, True, 8)[0][0])
+        assert not np.array_equal(fitted[k], p0[k])
+
+
+def test_fit_rejects_mismatched_group_shapes():
+    win = np.zeros((2, 9, 9))
+    with pytest.raises(ValueError, match="start parameters"):
+        _fit.gauss_newton([(win, np.zeros((3, 5)), np.zeros(win.shape, bool))], 3.0, 2.0, True, 8)
 
 
 def test_saturation_level_found_in_a_box_or_by_the_full_scan():
