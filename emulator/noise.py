@@ -1,11 +1,13 @@
-"""The per-frame background noise field, drawn one frame ahead on a worker thread.
+"""The per-frame background field, drawn one frame ahead on a worker thread.
 
-The renderer's background noise is one Gaussian per pixel, ``sigma_adu * N(0, 1)`` (clipped at
-the full well when stray light is on), from OpenCV's ``randn`` seeded with an integer the
-frame's ``numpy`` generator supplies. Drawing a megapixel of it costs ~2.5 ms, a quarter of a
-lockstep frame, yet it depends on nothing but that seed and the (cached) noise maps — not on
-the attitude. So :class:`NoiseField` draws frame ``k + 1``'s field while frame ``k`` is being
-detected and identified and while the flight computer takes its turn: the second core does it.
+A frame's background in ADU is ``min(mean_adu + sigma_adu * N(0, 1), saturation)`` per pixel,
+the unit normals from OpenCV's ``randn`` seeded with an integer the frame's ``numpy`` generator
+supplies. Drawing a megapixel of it costs ~3 ms, a third of a lockstep frame, yet it depends on
+nothing but that seed and the (cached) noise maps — not on the attitude. So :class:`NoiseField`
+draws frame ``k + 1``'s field while frame ``k`` is being detected and identified and while the
+flight computer takes its turn: the second core does it. The composition is one compiled pass
+that releases the interpreter lock (:func:`compose`), so the worker and the frame thread run
+at once.
 
 Determinism does not depend on the thread. The seed of the next frame is *peeked* from the
 generator (a copy of its state: the generator itself does not move), and a prefetched field is
@@ -25,9 +27,10 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import cv2
+import numba
 import numpy as np
 
-__all__ = ["NoiseField", "peek_seed", "SEED_BOUND"]
+__all__ = ["NoiseField", "compose", "peek_seed", "SEED_BOUND"]
 
 SEED_BOUND = 2**31 - 1
 """Frame noise seeds are drawn as ``rng.integers(0, SEED_BOUND)``."""
@@ -81,31 +84,30 @@ def _draw(raw: np.ndarray, seed: int) -> np.ndarray:
     return raw
 
 
-def _scale(out: np.ndarray, raw: np.ndarray, sigma: np.ndarray, ceiling: np.ndarray | None) -> np.ndarray:
-    """``out = min(sigma * raw, ceiling)``."""
-    np.multiply(raw, sigma, out=out)
-    if ceiling is not None:
-        np.minimum(out, ceiling, out=out)
+@numba.njit(cache=True, nogil=True)
+def compose(out: np.ndarray, raw: np.ndarray, mean: np.ndarray, sigma: np.ndarray, clip: float) -> np.ndarray:
+    """``out = min(mean + sigma * raw, clip)`` (2-D float32 arrays of one shape), in one pass."""
+    c = np.float32(clip)
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = min(mean[i, j] + sigma[i, j] * raw[i, j], c)
     return out
 
 
-def _fill(raw: np.ndarray, out: np.ndarray, seed: int, sigma: np.ndarray, ceiling: np.ndarray | None) -> None:
-    _scale(out, _draw(raw, seed), sigma, ceiling)
-
-
 def _job(raw: np.ndarray, out: np.ndarray, seed: int, maps: Callable[[], tuple]) -> tuple:
-    sigma, ceiling, payload = maps()
-    _fill(raw, out, seed, sigma, ceiling)
-    return seed, sigma, ceiling, payload
+    mean, sigma, clip, payload = maps()
+    compose(out, _draw(raw, seed), mean, sigma, clip)
+    return seed, (mean, sigma, clip), payload
 
 
 class NoiseField:
-    """Two slots of float32 buffers of one image shape (the unit field and the scaled one): the
-    frame in use and the next one being drawn.
+    """Two slots of float32 buffers of one image shape (the unit normals and the composed
+    background): the frame in use and the next one being drawn.
 
-    The array :meth:`take` returns is the caller's until the next prefetch but one. When the
-    prefetched seed is right but the maps changed (stray light moved), only the scaling is
-    redone on the caller's thread; the unit draw, the expensive part, is kept.
+    The array :meth:`take` returns is the caller's until the next prefetch but one (the renderer
+    adds its stars into it). When the prefetched seed is right but the maps changed (stray light
+    moved), only the composition is redone on the caller's thread; the unit draw, the expensive
+    part, is kept.
     """
 
     def __init__(self, shape: tuple[int, int], *, background: bool = True) -> None:
@@ -116,7 +118,7 @@ class NoiseField:
         self._slots = [(np.full(self.shape, 0.0, np.float32), np.full(self.shape, 0.0, np.float32)) for _ in range(2)]
         self._next = 0  # the slot the next synchronous draw or prefetch fills
         self._pending: Future | None = None
-        self._ready: tuple | None = None  # (seed, sigma, ceiling) of the finished prefetch
+        self._ready: tuple | None = None  # (seed, (mean, sigma, clip)) of the finished prefetch
         self.prefetched = 0   # fields served from the worker as they were
         self.rescaled = 0     # the worker's unit field, scaled again for new maps
         self.synchronous = 0  # fields drawn on the caller's thread
@@ -126,41 +128,42 @@ class NoiseField:
         if self._pending is None:
             return None
         fut, self._pending = self._pending, None
-        seed, sigma, ceiling, payload = fut.result()
-        self._ready = (seed, sigma, ceiling)
+        seed, used, payload = fut.result()
+        self._ready = (seed, used)
         return payload
 
-    def take(self, seed: int, sigma: np.ndarray, ceiling: np.ndarray | None = None) -> np.ndarray:
-        """The field for ``seed``: the prefetched one if it matches, else drawn now."""
+    def take(self, seed: int, mean: np.ndarray, sigma: np.ndarray, clip: float) -> np.ndarray:
+        """The background for ``seed``, ``min(mean + sigma * N(0, 1), clip)``: the prefetched one
+        if it matches, else drawn now."""
         self.settle()
         done, self._ready = self._ready, None
         if done is not None and done[0] == seed:
             raw, out = self._slots[1 - self._next]
             # the finished job holds the very map objects it used, so ``is`` cannot be fooled
             # by a new map allocated where a freed one was
-            if done[1] is sigma and done[2] is ceiling:
+            m, sg, c = done[1]
+            if m is mean and sg is sigma and c == clip:
                 self.prefetched += 1
                 return out
             self.rescaled += 1
-            return _scale(out, raw, sigma, ceiling)
+            return compose(out, raw, mean, sigma, clip)
         raw, out = self._slots[self._next]
         self._next = 1 - self._next
         self.synchronous += 1
-        _fill(raw, out, seed, sigma, ceiling)
-        return out
+        return compose(out, _draw(raw, seed), mean, sigma, clip)
 
-    def prefetch(self, seed: int, sigma: np.ndarray | None = None, ceiling: np.ndarray | None = None, *,
-                 maps: Callable[[], tuple] | None = None) -> None:
-        """Start drawing the field for ``seed`` into the free slot, scaled by ``sigma`` (clipped at
-        ``ceiling``), or by the maps ``maps()`` builds on the worker first: it returns
-        ``(sigma, ceiling, payload)`` and :meth:`settle` hands the payload back. Maps must not
+    def prefetch(self, seed: int, mean: np.ndarray | None = None, sigma: np.ndarray | None = None,
+                 clip: float = np.inf, *, maps: Callable[[], tuple] | None = None) -> None:
+        """Start drawing the background for ``seed`` into the free slot, from the maps ``mean``,
+        ``sigma`` and ``clip``, or from the maps ``maps()`` builds on the worker first: it returns
+        ``(mean, sigma, clip, payload)`` and :meth:`settle` hands the payload back. Maps must not
         change in place afterwards (the renderer's are cached, never mutated)."""
         self.settle()
         self._ready = None
         raw, out = self._slots[self._next]
         self._next = 1 - self._next
         if maps is None:
-            fixed = (sigma, ceiling, None)
+            fixed = (mean, sigma, clip, None)
             maps = lambda: fixed  # noqa: E731
         if self.background:
             self._pending = _pool().submit(_job, raw, out, seed, maps)

@@ -38,6 +38,7 @@ from scipy.special import erf
 
 from emulator.camera import Camera
 from emulator.noise import SEED_BOUND, NoiseField, peek_seed
+from emulator.render_kernels import digitise, lit_noise_maps
 from emulator.sky import BodyStatus, StarsInView
 
 __all__ = ["RenderResult", "Renderer", "SENSOR_PRESETS", "SensorModel", "StarTruth", "pixel_psf"]
@@ -58,6 +59,9 @@ LIT_CACHE_RAD = 5e-4
 
 # Coarse cell (px) of the search for the pixels an Earth or Moon disc covers (Renderer._disc_patch).
 DISC_CELL_PX = 16
+
+# The full-frame float32 arrays of one set of stray-light maps (Renderer._lit_buffers).
+_LIT_BUFFERS = ("light", "mean", "sigma")
 
 
 @dataclass(frozen=True)
@@ -275,15 +279,14 @@ class Renderer:
         self.hot_pixels = fp.choice(n, size=int(round(sensor.hot_pixel_fraction * n)), replace=False)
         self.dead_pixels = fp.choice(n, size=int(round(sensor.dead_pixel_fraction * n)), replace=False)
         self.prnu_map.reshape(-1)[self.dead_pixels] = 0.0
-        # constant parts of the ADU maps: DSNU / gain + bias, and the full well above it
+        # constant parts of the ADU maps: DSNU / gain + bias, and the full well
         g = sensor.gain_e_per_adu
         self._offset_adu = (self.dsnu_map / np.float32(g) + np.float32(sensor.bias_adu)).astype(np.float32)
-        sat = np.float32(sensor.bias_adu + sensor.full_well_e / g)
-        self._headroom_adu = (sat - self._offset_adu).astype(np.float32)
+        self._sat_adu = np.float32(sensor.bias_adu + sensor.full_well_e / g)
         self._maps: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._field = NoiseField((h, w))
         self._dark_e: dict[float, np.ndarray] = {}
-        self._lit_cache: tuple | None = None   # (key, body dirs, light, maps, ceiling) in use
+        self._lit_cache: tuple | None = None   # (key, body dirs, light, maps) in use
         self._lit_ahead: tuple | None = None   # the same, built ahead by the worker
         self._lit_sets: list[dict | None] = [None, None, None]  # reused map buffers (_lit_buffers)
         self._body_track: list[tuple] = []     # (key, body dirs) of the last two lit frames
@@ -328,29 +331,21 @@ class Renderer:
         return dark
 
     def _lit_noise_maps(self, exposure_s: float, light_e_s: np.ndarray, dark: np.ndarray | None = None,
-                        *, with_ceiling: bool = False, out: dict | None = None):
-        """Noise maps with a stray-light field: the same arithmetic as the dark case, but on the
-        cached dark frame in seven float32 OpenCV passes (~1.5 ms, not ~30), the constant ADU
-        offset (DSNU / gain + bias) folded in beforehand. Pure given ``dark`` (the worker thread
-        calls it so); ``with_ceiling`` also returns ``sat_adu - mean_adu`` (one more pass);
-        ``out`` (from :meth:`_lit_buffers`) receives the maps instead of fresh arrays."""
+                        *, out: dict | None = None):
+        """Noise maps ``(mean_adu, sigma_adu, sat_adu)`` with a stray-light field: the same
+        arithmetic as the dark case on the cached dark frame, in one compiled pass
+        (:func:`emulator.render_kernels.lit_noise_maps`; ~1 ms, not ~30). Pure given ``dark``
+        (the worker thread calls it so); ``out`` (from :meth:`_lit_buffers`) receives the maps
+        instead of fresh arrays."""
         s = self.sensor
         if dark is None:
             dark = self._dark_frame(exposure_s)
-        o = out or {}
-        inv_g = 1.0 / s.gain_e_per_adu
-        mean_e = cv2.multiply(light_e_s, self.prnu_map, dst=o.get("mean_e"), scale=float(exposure_s))
-        cv2.add(mean_e, dark, dst=mean_e)
-        cv2.min(mean_e, float(s.full_well_e), dst=mean_e)
-        # sigma = sqrt(read^2 + mean_e) / gain, as sqrt(mean_e / gain^2 + (read / gain)^2)
-        sigma_adu = cv2.addWeighted(mean_e, inv_g * inv_g, mean_e, 0.0, float((s.read_noise_e * inv_g) ** 2),
-                                    dst=o.get("sigma"))
-        cv2.sqrt(sigma_adu, dst=sigma_adu)
-        mean_adu = cv2.scaleAdd(mean_e, inv_g, self._offset_adu, dst=o.get("mean"))
-        maps = (mean_adu, sigma_adu, np.float32(s.bias_adu + s.full_well_e * inv_g))
-        if not with_ceiling:
-            return maps
-        return maps, cv2.scaleAdd(mean_e, -inv_g, self._headroom_adu, dst=o.get("ceiling"))
+        shape = light_e_s.shape
+        mean = np.empty(shape, np.float32) if out is None else out["mean"]
+        sigma = np.empty(shape, np.float32) if out is None else out["sigma"]
+        lit_noise_maps(light_e_s, self.prnu_map, dark, self._offset_adu, float(exposure_s), float(s.gain_e_per_adu),
+                       float(s.read_noise_e), float(s.full_well_e), mean, sigma)
+        return mean, sigma, self._sat_adu
 
     def _lit_buffers(self) -> dict:
         """A set of full-frame float32 arrays for stray-light maps that neither the maps in use
@@ -360,8 +355,7 @@ class Renderer:
         for k, buffers in enumerate(self._lit_sets):
             if buffers is None:
                 shape = (self.camera.height, self.camera.width)
-                buffers = self._lit_sets[k] = {name: np.empty(shape, np.float32)
-                                               for name in ("light", "mean_e", "sigma", "mean", "ceiling")}
+                buffers = self._lit_sets[k] = {name: np.empty(shape, np.float32) for name in _LIT_BUFFERS}
             if id(buffers["mean"]) not in busy:
                 return buffers
         raise RuntimeError("no free stray-light buffer set")  # unreachable: two sets at most are busy
@@ -373,10 +367,10 @@ class Renderer:
         self._dark_e = {float(exposure_s): self.background_e(float(exposure_s), 0.0).astype(np.float32)}
         for k in range(len(self._lit_sets)):  # the stray-light buffers, touched (their pages mapped) now
             self._lit_sets[k] = {name: np.zeros((self.camera.height, self.camera.width), np.float32) + 0.0
-                                 for name in ("light", "mean_e", "sigma", "mean", "ceiling")}
+                                 for name in _LIT_BUFFERS}
 
     def _lit_maps(self, bodies: BodyStatus, exposure_s: float):
-        """Noise maps and full-well ceiling of a frame with stray light, reused while the bodies stay put.
+        """Noise maps of a frame with stray light, reused while the bodies stay put.
 
         The glare field is smooth and changes with the bodies' directions only; when every body
         has moved by less than ``LIT_CACHE_RAD`` (and the exposure, disc and washout flags are
@@ -391,17 +385,17 @@ class Renderer:
         for cached in (self._lit_cache, self._lit_ahead):
             if cached is not None and cached[0] == key and np.max(np.abs(cached[1] - dirs)) < LIT_CACHE_RAD:
                 self._lit_cache = cached
-                return cached[3], cached[4]
+                return cached[3]
         buffers = self._lit_buffers()
         light = self._light_field(self._light_parts(bodies, exposure_s), buffers["light"])
-        maps, ceiling = self._lit_noise_maps(exposure_s, light, with_ceiling=True, out=buffers)
-        self._lit_cache = (key, dirs, light, maps, ceiling)
-        return maps, ceiling
+        maps = self._lit_noise_maps(exposure_s, light, out=buffers)
+        self._lit_cache = (key, dirs, light, maps)
+        return maps
 
     def _predict_lit(self, exposure_s: float):
         """A maps builder for the next frame's bodies (their directions extrapolated linearly from
         the last two frames), or None when the current maps will probably do or there is no
-        history; run on the worker thread, it returns ``(sigma, ceiling, cache entry)``."""
+        history; run on the worker thread, it returns ``(mean, sigma, clip, cache entry)``."""
         track, cached = self._body_track, self._lit_cache
         if len(track) < 2 or cached is None or track[0][0] != track[1][0] or track[1][0] != cached[0]:
             return None
@@ -417,8 +411,8 @@ class Renderer:
 
         def build():
             light = self._light_field(parts, buffers["light"])
-            maps, ceiling = self._lit_noise_maps(exposure_s, light, dark, with_ceiling=True, out=buffers)
-            return maps[1], ceiling, (key, ahead, light, maps, ceiling)
+            maps = self._lit_noise_maps(exposure_s, light, dark, out=buffers)
+            return (*maps, (key, ahead, light, maps))
 
         return build
 
@@ -542,11 +536,10 @@ class Renderer:
         return t
 
     def _add_stars(self, frame: np.ndarray, stars: StarsInView, rate: np.ndarray, exposure_s: float,
-                   rng: np.random.Generator, mean_adu: np.ndarray,
-                   sat_adu: np.float32) -> tuple[np.ndarray, np.ndarray]:
+                   rng: np.random.Generator, sat_adu: np.float32) -> tuple[np.ndarray, np.ndarray]:
         """Photo-electrons of all stars at once: one window size for the batch (the largest track's
-        box), one Poisson draw for all windows, one scatter-add into ``frame`` (ADU above
-        ``mean_adu``), clipped at the full well ``sat_adu``."""
+        box), one Poisson draw for all windows, one scatter-add into ``frame`` (ADU, background
+        included), clipped at the full well ``sat_adu``."""
         s, cam = self.sensor, self.camera
         v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
         t_star = self._star_times(v, rate)
@@ -592,11 +585,11 @@ class Renderer:
         else:  # overlapping windows
             np.add.at(out, flat, counts)
         # full well (counts >= 0, so clipping once after all stars is exact)
-        out[flat] = np.minimum(out[flat], sat_adu - mean_adu.reshape(-1)[flat])
+        out[flat] = np.minimum(out[flat], sat_adu)
         return truth_xy, electrons
 
     def _add_cosmic_rays(self, frame: np.ndarray, exposure_s: float, rng: np.random.Generator,
-                         mean_adu: np.ndarray, sat_adu: np.float32) -> np.ndarray:
+                         sat_adu: np.float32) -> np.ndarray:
         s, cam = self.sensor, self.camera
         area_cm2 = cam.width * cam.height * (cam.pixel_pitch_m * 100.0) ** 2
         n = rng.poisson(s.cosmic_ray_rate_per_cm2_s * area_cm2 * exposure_s)
@@ -610,7 +603,7 @@ class Renderer:
             py = np.clip(np.rint(y + f * length * np.sin(ang)).astype(int), 0, cam.height - 1)
             charge = rng.exponential(s.cosmic_ray_mean_e) / m / s.gain_e_per_adu
             np.add.at(frame, (py, px), np.float32(charge))
-            frame[py, px] = np.minimum(frame[py, px], sat_adu - mean_adu[py, px])
+            frame[py, px] = np.minimum(frame[py, px], sat_adu)
         return xy
 
     # -- the frame ----------------------------------------------------------------------
@@ -645,24 +638,20 @@ class Renderer:
         if ahead is not None:
             self._lit_ahead = ahead
         if bodies is None:
-            ceiling = None
             mean_adu, sigma_adu, sat_adu = self._noise_maps(float(t_exp))
         else:
-            (mean_adu, sigma_adu, sat_adu), ceiling = self._lit_maps(bodies, float(t_exp))
-        # ADU above the mean background (the mean is added at digitisation); drawn ahead on a
-        # worker thread when the previous frame could foresee this one's seed (emulator.noise)
-        frame = self._field.take(int(rng.integers(0, SEED_BOUND)), sigma_adu, ceiling)
-        truth_xy, electrons = self._add_stars(frame, stars, rate, float(t_exp), rng, mean_adu, sat_adu)
-        cr_xy = (self._add_cosmic_rays(frame, float(t_exp), rng, mean_adu, sat_adu) if cosmic_rays
-                 else np.zeros((0, 2)))
-        # ADC: mean + signal, rounded to the nearest code and saturated at 0 in one OpenCV pass
-        image = cv2.add(frame, mean_adu, dtype=cv2.CV_16U)
-        cv2.min(image, self.sensor.adc_max, dst=image)
+            mean_adu, sigma_adu, sat_adu = self._lit_maps(bodies, float(t_exp))
+        # the background in ADU, min(mean + noise, full well); drawn ahead on a worker thread
+        # when the previous frame could foresee this one's seed (emulator.noise)
+        frame = self._field.take(int(rng.integers(0, SEED_BOUND)), mean_adu, sigma_adu, sat_adu)
+        truth_xy, electrons = self._add_stars(frame, stars, rate, float(t_exp), rng, sat_adu)
+        cr_xy = (self._add_cosmic_rays(frame, float(t_exp), rng, sat_adu) if cosmic_rays else np.zeros((0, 2)))
+        image = digitise(frame, self.sensor.adc_max)  # ADC: nearest code, 0 .. full scale
         # the next frame's field (and stray-light maps, if the bodies are moving), if it asks alike
         if bodies is not None:
             self._last_bodies = bodies
         build = self._predict_lit(float(t_exp)) if bodies is not None else None
-        self._field.prefetch(peek_seed(rng), sigma_adu, ceiling, maps=build)
+        self._field.prefetch(peek_seed(rng), mean_adu, sigma_adu, sat_adu, maps=build)
         truth = StarTruth(np.asarray(stars.ids), truth_xy, electrons, np.asarray(stars.mag, float))
         washed = bool(bodies is not None and bodies.sun.excluded)
         return RenderResult(image, truth, float(t_exp), cr_xy, washed)

@@ -11,13 +11,16 @@ from emulator.noise import SEED_BOUND, NoiseField, peek_seed
 SHAPE = (96, 128)
 
 
-def _reference(seed: int, sigma: np.ndarray, ceiling: np.ndarray | None = None) -> np.ndarray:
-    """The field as the renderer drew it before the worker existed (on this thread)."""
+MEAN = np.random.default_rng(9).uniform(90, 110, SHAPE).astype(np.float32)
+
+
+def _reference(seed: int, sigma: np.ndarray, clip: float = np.inf, mean: np.ndarray = MEAN) -> np.ndarray:
+    """The background as the renderer would draw it without the worker, in NumPy: the mean
+    plus sigma times OpenCV's unit normals for ``seed``, clipped (float32 arithmetic)."""
     out = np.empty(SHAPE, np.float32)
     cv2.setRNGSeed(seed)
     cv2.randn(out, 0.0, 1.0)
-    out *= sigma
-    return out if ceiling is None else np.minimum(out, ceiling)
+    return np.minimum(mean + sigma * out, np.float32(clip))
 
 
 def test_peek_seed_does_not_advance_the_generator():
@@ -31,10 +34,10 @@ def test_prefetched_fields_equal_synchronous_draws():
     sigma = np.random.default_rng(1).uniform(2, 9, SHAPE).astype(np.float32)
     field = NoiseField(SHAPE)
     seeds = [11, 12, 13, 14]
-    got = [field.take(seeds[0], sigma).copy()]
+    got = [field.take(seeds[0], MEAN, sigma, np.inf).copy()]
     for s in seeds[1:]:
-        field.prefetch(s, sigma)
-        got.append(field.take(s, sigma).copy())
+        field.prefetch(s, MEAN, sigma)
+        got.append(field.take(s, MEAN, sigma, np.inf).copy())
     assert (field.prefetched, field.synchronous) == (3, 1)
     for s, g in zip(seeds, got, strict=True):
         assert np.array_equal(g, _reference(s, sigma))
@@ -45,22 +48,25 @@ def test_wrong_seed_or_new_maps_fall_back_to_the_exact_field():
     rng = np.random.default_rng(2)
     sigma = rng.uniform(2, 9, SHAPE).astype(np.float32)
     sigma2 = sigma * np.float32(1.5)
-    ceiling = rng.uniform(5, 20, SHAPE).astype(np.float32)
     field = NoiseField(SHAPE)
-    field.prefetch(21, sigma)
-    assert np.array_equal(field.take(22, sigma), _reference(22, sigma))  # another seed: drawn now
-    field.prefetch(23, sigma)
-    assert np.array_equal(field.take(23, sigma2, ceiling), _reference(23, sigma2, ceiling))  # maps moved
-    assert (field.prefetched, field.rescaled, field.synchronous) == (0, 1, 1)
+    field.prefetch(21, MEAN, sigma)
+    assert np.array_equal(field.take(22, MEAN, sigma, np.inf), _reference(22, sigma))  # another seed: drawn now
+    field.prefetch(23, MEAN, sigma)
+    assert np.array_equal(field.take(23, MEAN, sigma2, 104.0), _reference(23, sigma2, 104.0))  # maps moved
+    field.prefetch(24, MEAN, sigma, 104.0)
+    mean2 = MEAN + np.float32(1.0)
+    assert np.array_equal(field.take(24, mean2, sigma, 104.0), _reference(24, sigma, 104.0, mean2))
+    assert (field.prefetched, field.rescaled, field.synchronous) == (0, 2, 1)
+    assert np.any(_reference(23, sigma2, 104.0) == np.float32(104.0))  # the clip was exercised
 
 
 def test_a_taken_field_is_not_overwritten_by_the_next_prefetch():
     sigma = np.ones(SHAPE, np.float32)
     field = NoiseField(SHAPE)
-    first = field.take(31, sigma)
+    first = field.take(31, MEAN, sigma, np.inf)
     kept = first.copy()
-    field.prefetch(32, sigma)
-    second = field.take(32, sigma)
+    field.prefetch(32, MEAN, sigma)
+    second = field.take(32, MEAN, sigma, np.inf)
     assert np.array_equal(first, kept) and second is not first
 
 
@@ -102,7 +108,7 @@ def test_stray_light_maps_built_ahead_for_moving_bodies_stay_within_the_reuse_to
                               4.65e-3, 4.5e-3, 1.2)
         bodies = bright_body_check(Rotation.identity(), cam, env, Exclusion(sun_rad=np.deg2rad(30)))
         r.render(stars, rng=rng, bodies=bodies)
-        key, dirs, light, maps, ceiling = r._lit_cache
+        key, dirs, light, maps = r._lit_cache
         assert np.max(np.abs(dirs - np.concatenate([bodies.sun.v_sensor, bodies.earth.v_sensor,
                                                       bodies.moon.v_sensor, [bodies.earth.radius_rad,
                                                                              bodies.moon.radius_rad]]))) < LIT_CACHE_RAD
@@ -120,8 +126,8 @@ def test_a_forked_child_draws_prefetched_fields_with_its_own_worker():
 
     sigma = np.ones(SHAPE, np.float32)
     parent = NoiseField(SHAPE)
-    parent.prefetch(41, sigma)
-    parent.take(41, sigma)  # the parent's pool exists and has run
+    parent.prefetch(41, MEAN, sigma)
+    parent.take(41, MEAN, sigma, np.inf)  # the parent's pool exists and has run
     ctx = mp.get_context("fork")
     with ctx.Pool(1) as pool:
         ok = pool.apply_async(_child_draw, (42,)).get(timeout=30)
@@ -131,5 +137,6 @@ def test_a_forked_child_draws_prefetched_fields_with_its_own_worker():
 def _child_draw(seed: int) -> bool:
     sigma = np.ones(SHAPE, np.float32)
     field = NoiseField(SHAPE)
-    field.prefetch(seed, sigma)
-    return bool(np.array_equal(field.take(seed, sigma), _reference(seed, sigma)) and field.prefetched == 1)
+    field.prefetch(seed, MEAN, sigma)
+    same = np.array_equal(field.take(seed, MEAN, sigma, np.inf), _reference(seed, sigma))
+    return bool(same and field.prefetched == 1)

@@ -267,19 +267,30 @@ def test_stray_light_follows_the_sun_and_is_reused_only_while_it_stays_put():
 
 def test_lit_noise_maps_match_the_float64_formula():
     """mean = (light prnu t + dark + hot + sky, clipped at the full well + dsnu) / g + bias,
-    sigma = sqrt(read^2 + electrons) / g, ceiling = saturation - mean, in float64."""
+    sigma = sqrt(read^2 + electrons) / g, sat = bias + full well / g, in float64."""
     r = _renderer()
     s = r.sensor
     t = 0.1
     light = np.random.default_rng(3).uniform(0.0, 2e5, (r.camera.height, r.camera.width)).astype(np.float32)
-    (mean, sigma, sat), ceiling = r._lit_noise_maps(t, light, with_ceiling=True)
+    mean, sigma, sat = r._lit_noise_maps(t, light)
     e = np.minimum(light.astype(float) * r.prnu_map * t + r.background_e(t, 0.0).astype(float), s.full_well_e)
     want_mean = (e + r.dsnu_map) / s.gain_e_per_adu + s.bias_adu
     np.testing.assert_allclose(mean, want_mean, rtol=2e-6, atol=1e-3)
     np.testing.assert_allclose(sigma, np.sqrt(s.read_noise_e**2 + e) / s.gain_e_per_adu, rtol=2e-6)
-    np.testing.assert_allclose(ceiling, (s.bias_adu + s.full_well_e / s.gain_e_per_adu) - want_mean,
-                               rtol=2e-6, atol=2e-3)
+    assert sat == pytest.approx(s.bias_adu + s.full_well_e / s.gain_e_per_adu, rel=1e-7)
     assert np.any(e >= s.full_well_e)  # the clip was exercised
+
+
+def test_digitise_rounds_to_the_nearest_code_and_clamps_like_the_adc():
+    from emulator.render_kernels import digitise
+
+    rng = np.random.default_rng(4)
+    frame = rng.uniform(-50.0, 4200.0, (37, 53)).astype(np.float32)
+    frame[0, :6] = [0.5, 1.5, 2.5, -0.4, 4094.6, 4095.5]  # ties go to the even code
+    got = digitise(frame, 4095)
+    assert got.dtype == np.uint16 and got.shape == frame.shape
+    np.testing.assert_array_equal(got, np.clip(np.rint(frame.astype(float)), 0, 4095).astype(np.uint16))
+    assert list(got[0, :6]) == [0, 2, 2, 0, 4095, 4095]
 
 
 @pytest.mark.parametrize("centre_px, radius_deg", [

@@ -152,7 +152,9 @@ CHECKS = {"hold": check_hold, "slew": check_slew, "detumble": check_detumble,
 
 
 class _St16Poller(threading.Thread):
-    """A polling flight computer: INIT, then READ RESULT (the first 128 bytes) in a loop."""
+    """A polling flight computer: INIT, then READ RESULT (the first 128 bytes) again as soon as
+    each reply is in. (An external flight computer paces nothing in lockstep, so a poller that
+    paused between polls fell behind once frames took less than its pause.)"""
 
     def __init__(self, url: str) -> None:
         super().__init__(daemon=True)
@@ -187,7 +189,6 @@ class _St16Poller(threading.Thread):
             result = st16.ST16Result.from_memory(block.data)
             if result.sequence > 0:
                 self.results.append(result)
-            time.sleep(0.01)
         self.link.close()
 
 
