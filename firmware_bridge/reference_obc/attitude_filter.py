@@ -16,7 +16,12 @@ import math
 
 import numpy as np
 
-__all__ = ["AttitudeFilter", "exp_so3", "log_so3", "matrix_from_xyzw", "xyzw_from_matrix"]
+__all__ = ["AttitudeFilter", "cross", "exp_so3", "log_so3", "matrix_from_xyzw", "xyzw_from_matrix"]
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of two 3-vectors (``np.cross`` handles any shape and costs ~10x more on these)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def exp_so3(v: np.ndarray) -> np.ndarray:
@@ -105,7 +110,7 @@ class AttitudeFilter:
         h = dt / n
         for _ in range(n):
             w = self.rate
-            gyro = np.cross(w, self.inertia @ w + wheel_momentum_body)
+            gyro = cross(w, self.inertia @ w + wheel_momentum_body)
             self.rate = w + h * (self.inertia_inv @ (torque_body_nm - gyro))
             # body_from_icrf evolves as R' = -[w]x R: the body turns by +w, inertial vectors by -w.
             self.body_from_icrf = exp_so3(-0.5 * h * (w + self.rate)) @ self.body_from_icrf

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .attitude_filter import log_so3
+from .attitude_filter import cross, log_so3
 
 __all__ = ["AttitudeController", "ControllerGains"]
 
@@ -76,7 +76,7 @@ class AttitudeController:
             if norm > g.max_rate_rad_s:
                 w_c *= g.max_rate_rad_s / norm
         h = self.wheel_momentum_body(wheel_speeds_rad_s)
-        return self.inertia @ (g.k_rate * (w_c - rate)) + np.cross(rate, self.inertia @ rate + h)
+        return self.inertia @ (g.k_rate * (w_c - rate)) + cross(rate, self.inertia @ rate + h)
 
     def wheel_torques(self, body_torque_nm: np.ndarray, wheel_speeds_rad_s) -> np.ndarray:
         """Motor torques (N m, per wheel) realising ``body_torque_nm`` plus momentum management."""

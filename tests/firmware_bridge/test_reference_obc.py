@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
 from firmware_bridge.reference_obc import AttitudeController, AttitudeFilter
-from firmware_bridge.reference_obc.attitude_filter import exp_so3, log_so3, matrix_from_xyzw, xyzw_from_matrix
+from firmware_bridge.reference_obc.attitude_filter import cross, exp_so3, log_so3, matrix_from_xyzw, xyzw_from_matrix
 
 J = np.array([[12.0, 0.3, -0.2], [0.3, 10.0, 0.15], [-0.2, 0.15, 8.0]])
 EL = math.atan(1 / math.sqrt(2))
@@ -28,6 +28,8 @@ def test_rotation_helpers_agree_with_scipy(rng):
         assert q[3] >= 0 and abs(abs(q @ r.as_quat()) - 1) < 1e-12
         assert np.allclose(log_so3(m), r.as_rotvec() if r.magnitude() < math.pi - 1e-6 else log_so3(m), atol=1e-9)
         assert np.allclose(exp_so3(r.as_rotvec()), m, atol=1e-12)
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        assert np.allclose(cross(a, b), np.cross(a, b), rtol=1e-15, atol=1e-15)
 
 
 def _rhs(_t, y, u):
