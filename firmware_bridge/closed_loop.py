@@ -37,6 +37,7 @@ power-cycles the device (``device_factory``).
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -207,6 +208,11 @@ class ClosedLoop:
         sim = self.sim
         summary = LoopSummary()
         half_exposure = lambda: nanoseconds(sim.exposure_s / 2)  # noqa: E731 - the OBC may change it
+        # The ~170k long-lived objects (modules, the catalogue, Numba's type system) leave the
+        # collector's scans while the loop runs: a full collection over them takes ~30 ms of the
+        # frame thread, which overran a real-time frame's 20 ms budget now and then (measured).
+        gc.collect()
+        gc.freeze()
         self.pacer.start(sim.next_frame_time_ns())
         try:
             while not sim.done() and (n_frames is None or summary.frames < n_frames):
@@ -216,6 +222,7 @@ class ClosedLoop:
             log.error("%s", exc)
         finally:
             self.pacer.stop()
+            gc.unfreeze()
         summary.pacing = self.pacer.summary()
         summary.link_stats = {link.name: vars(link.stats).copy() for link in self._links}
         summary.wheel_clipped = sum(w.clipped for ep in self.wheel_endpoints for w in ep.wheels)
