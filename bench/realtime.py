@@ -1,6 +1,6 @@
 """Real-time pacing benchmark: a 10 Hz Sagitta stream over a pty for 60 s.
 
-    .venv/bin/python bench/realtime.py [--duration 60] [--pipeline full|truth]
+    .venv/bin/python bench/realtime.py [--duration 60] [--pipeline full|truth] [--monitor-stalls]
 
 The emulator runs the scenario in real time (``RealTimePacer``) and pushes the subscribed
 Solution telemetry to a reader in a **separate process** that opened the pty slave with
@@ -9,7 +9,13 @@ pyserial, booted the tracker and subscribed, like a flight computer. Printed:
 * emission deviation: when each frame was written, against its absolute schedule
   ``t_k + exposure/2 + latency`` (median, p99, max) and the overrun count (frames whose image
   processing finished after their output time);
-* arrival deviation: when the reader process got the frame's last byte (same monotonic clock).
+* arrival deviation: when the reader process got the frame's last byte (same monotonic clock);
+* with ``--monitor-stalls``, machine stalls: a monitor process per CPU (pinned, real-time
+  priority above the emulator's) sleeps 1 ms at a time and reports every wake-up more than
+  5 ms late; each emission more than 2 ms late is checked against them (on this VM a virtual
+  CPU pauses for 10-110 ms now and then, which no code in the emulator can absorb). The
+  monitors' 2000 wake-ups a second preempt the emulator too, so the headline figures come
+  from runs without them.
 
 ``--pipeline full`` (default) renders, detects and identifies every frame; ``--pipeline truth``
 replaces the image pipeline by the true attitude (measures the transport and pacing alone).
@@ -59,6 +65,28 @@ READER = textwrap.dedent("""
 """)
 
 
+STALL_MONITOR = textwrap.dedent("""
+    import os, sys, time
+    os.sched_setaffinity(0, {int(sys.argv[2])})  # one monitor per CPU: a stall may hit one vCPU only
+    try:  # above the emulator's real-time priority, so that only the machine itself can delay it
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sys.argv[3])))
+    except (PermissionError, OSError):
+        pass
+    end = time.monotonic() + float(sys.argv[1])
+    while time.monotonic() < end:
+        t = time.monotonic_ns()
+        time.sleep(0.001)
+        late = time.monotonic_ns() - t - 1_000_000
+        if late > 5_000_000:
+            print(t, late, flush=True)
+""")
+
+
+def _stalls_overlapping(late_windows: list[tuple[int, int]], stalls: list[tuple[int, int]]) -> int:
+    """How many of the (start, end) windows (monotonic ns) overlap a stall (start, end)."""
+    return sum(any(s0 < w1 and w0 < s1 for s0, s1 in stalls) for w0, w1 in late_windows)
+
+
 class TruthSimulation:
     """The real Simulation with the image pipeline replaced by the true attitude (``--pipeline truth``)."""
 
@@ -91,6 +119,7 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--pipeline", choices=("full", "truth"), default="full")
     p.add_argument("--priority", type=int, default=10, help="SCHED_FIFO priority (0: normal scheduler)")
+    p.add_argument("--monitor-stalls", action="store_true", help="run a stall monitor per CPU alongside")
     args = p.parse_args()
 
     from emulator.frames import nanoseconds
@@ -119,9 +148,18 @@ def main() -> int:
             raise SystemExit("the reader process did not subscribe within 10 s")
     pacer = RealTimePacer(priority=args.priority or None)
     loop = ClosedLoop(sim, tracker, [], pacer, reply="none")
+    monitors = [subprocess.Popen([sys.executable, "-c", STALL_MONITOR, str(args.duration + 2.0), str(cpu),
+                                  str(min(args.priority + 1, 99))], stdout=subprocess.PIPE, text=True)
+                for cpu in sorted(os.sched_getaffinity(0))] if args.monitor_stalls else []
     summary = loop.run()
     link.close()
     out, _ = reader.communicate(timeout=10)
+    stalls = []
+    for monitor in monitors:
+        monitor.terminate()
+        mon_out, _ = monitor.communicate(timeout=10)
+        stalls += [(t, t + 1_000_000 + late) for t, late in
+                   (tuple(int(v) for v in ln.split()) for ln in mon_out.strip().splitlines() if ln.strip())]
 
     lat_us = np.asarray(pacer.lateness_ns) / 1e3
     cfg = scenario.tracker
@@ -135,6 +173,10 @@ def main() -> int:
         arrivals.append((mono_ns - sched) / 1e3)
     arr = np.asarray(arrivals)
     emission = lat_us[1::2]  # every frame has two waits: end of exposure, then output time
+    half_exposure_ns = nanoseconds(cfg.exposure_s / 2)
+    late_windows = [(pacer.deadline_ns(k * sim.interval_ns + half_exposure_ns),
+                     pacer.deadline_ns(k * sim.interval_ns + offset_ns) + int(late_us * 1e3))
+                    for k, late_us in enumerate(emission) if late_us > 2000]
     print(f"realtime bench ({args.pipeline} pipeline): {summary.frames} frames in {summary.pacing.wall_s:.1f} s wall, "
           f"{summary.frames_pushed} Solution frames pushed, {len(rows)} received")
     print(f"  emission deviation from schedule: median {np.median(emission):.0f} us, "
@@ -145,6 +187,12 @@ def main() -> int:
         print(f"  arrival at the reader process: median {np.median(arr):.0f} us, p99 {np.percentile(arr, 99):.0f} us, "
               f"max {arr.max():.0f} us after schedule")
     print("  histogram of all waits (us): " + ", ".join(f"{k}: {v}" for k, v in summary.pacing.histogram_us.items()))
+    line = f"  emissions > 2 ms late: {len(late_windows)}"
+    if monitors:
+        worst = max(((b - a) / 1e6 for a, b in stalls), default=0.0)
+        line += (f", of them during a CPU stall: {_stalls_overlapping(late_windows, stalls)} (the {len(monitors)} "
+                 f"stall monitors saw {len(stalls)} stalls > 5 ms, longest {worst:.0f} ms)")
+    print(line)
 
     import matplotlib
 
