@@ -85,7 +85,7 @@ def warm_up() -> None:
     gauss_newton([(win, np.array([[3.0, 3.0, 500.0, 100.0, 1.0]]), np.zeros(win.shape, bool))], 3.0, 1.0, True, 2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _axis_profiles(c: float, sigma: float, n: int, e: np.ndarray, de_dc: np.ndarray, de_ds: np.ndarray) -> None:
     """Unit pixel-integrated 1-D Gaussian ``e`` (n) centred at ``c`` and its derivatives with
     respect to the centre and sigma, pixel j spanning [j - 0.5, j + 0.5]."""
@@ -103,7 +103,7 @@ def _axis_profiles(c: float, sigma: float, n: int, e: np.ndarray, de_dc: np.ndar
         erf0, g0, vg0 = erf1, g1, vg1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, gain: float, hess: np.ndarray,
               grad: np.ndarray, ex: np.ndarray, dxc: np.ndarray, dxs: np.ndarray, ey: np.ndarray, dyc: np.ndarray,
               dys: np.ndarray) -> float:
@@ -166,7 +166,7 @@ def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, g
     return nll
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _spd_inverse(a: np.ndarray, npar: int, inv: np.ndarray) -> bool:
     """Inverse of the symmetric positive-definite ``a`` (npar, npar) by Cholesky; False if it
     is not positive definite (singular)."""
@@ -201,7 +201,7 @@ def _spd_inverse(a: np.ndarray, npar: int, inv: np.ndarray) -> bool:
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fit_stars(wins: np.ndarray, unsat: np.ndarray, params: np.ndarray, noise: float, gain: float,
                fit_sigma: bool, iterations: int, abs_tol: np.ndarray, rel_tol: np.ndarray,
                lower: np.ndarray, upper: np.ndarray) -> None:
