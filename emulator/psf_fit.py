@@ -10,11 +10,12 @@ iterations. Intensity-weighted centres were measured too and are biased toward t
 (~0.02-0.05 px at sigma 0.7 px) and far noisier at low SNR.
 
 The fit is compiled with Numba (``nopython``, IEEE arithmetic: no fast-math, so results do not
-depend on vectorisation choices). A star is a few hundred pixels and five parameters, so the
-batched NumPy form this replaced spent its time in ~70 array calls per iteration, not in
-arithmetic: compiled, a frame's 30-40 stars take ~0.1 ms instead of ~1.7 ms. The compiled code
-is cached on disk (``cache=True``), so only the first run on a machine pays the compilation;
-:func:`warm_up` lets a caller pay it before a timed loop.
+depend on vectorisation choices; ``nogil``, so the renderer's worker thread runs meanwhile). A
+star is a few hundred pixels and five parameters, so the batched NumPy form this replaced spent
+its time in ~70 array calls per iteration, not in arithmetic: compiled, a slew frame's 38 stars
+take 0.29 ms instead of 1.74 ms, with the same fitted parameters to 1e-15 px. The compiled
+code is cached on disk (``cache=True``), so only the first run on a machine pays the
+compilation (~5 s for all kernels; ``Simulation``'s warm-up frame pays it, before any paced loop).
 
 Per axis the model is ``E_j = (erf(v_{j+1}) - erf(v_j)) / 2`` with ``v = (edge - centre) /
 (sqrt(2) sigma)``; the centre and sigma derivatives are differences of the Gaussian and of
@@ -30,7 +31,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-__all__ = ["gauss_newton", "warm_up"]
+__all__ = ["gauss_newton"]
 
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 _INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -76,13 +77,6 @@ def gauss_newton(groups: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], no
                        _ABS_TOL, _REL_TOL, _LOWER, _UPPER)
         out.append(params)
     return out
-
-
-def warm_up() -> None:
-    """Compile (or load from the on-disk cache) the fit now, not in the first frame."""
-    win = np.full((1, 7, 7), 100.0)
-    win[0, 3, 3] += 500.0
-    gauss_newton([(win, np.array([[3.0, 3.0, 500.0, 100.0, 1.0]]), np.zeros(win.shape, bool))], 3.0, 1.0, True, 2)
 
 
 @numba.njit(cache=True, nogil=True)
