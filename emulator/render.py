@@ -38,7 +38,7 @@ from scipy.special import erf
 
 from emulator.camera import Camera
 from emulator.noise import SEED_BOUND, NoiseField, peek_seed
-from emulator.render_kernels import digitise, lit_noise_maps
+from emulator.render_kernels import add_stars, digitise, lit_noise_maps
 from emulator.sky import BodyStatus, StarsInView
 
 __all__ = ["RenderResult", "Renderer", "SENSOR_PRESETS", "SensorModel", "StarTruth", "pixel_psf"]
@@ -224,21 +224,6 @@ def pixel_psf(x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
     ex = np.diff(cx, axis=1)
     ey = np.diff(cy, axis=1)
     return ey.T @ ex / len(ex)
-
-
-def _pixel_psf_batch(x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
-                     x_lo: np.ndarray, y_lo: np.ndarray, wx: int, wy: int) -> np.ndarray:
-    """:func:`pixel_psf` for M stars at once: x0, y0 (M, K) sub-positions, windows (M, wy, wx) at (x_lo, y_lo)."""
-    xe = x_lo[:, None].astype(float) + (np.arange(wx + 1) - 0.5)[None, :]
-    ye = y_lo[:, None].astype(float) + (np.arange(wy + 1) - 0.5)[None, :]
-    cx = erf((xe[:, None, :] - x0[:, :, None]) * (1.0 / (np.sqrt(2.0) * sigma_x)))
-    cy = erf((ye[:, None, :] - y0[:, :, None]) * (1.0 / (np.sqrt(2.0) * sigma_y)))
-    ex = cx[:, :, 1:] - cx[:, :, :-1]
-    ey = cy[:, :, 1:] - cy[:, :, :-1]
-    k = x0.shape[1]
-    if k == 1:
-        return ey[:, 0, :, None] * ex[:, 0, None, :] * 0.25
-    return np.matmul(ey.transpose(0, 2, 1), ex) * (0.25 / k)
 
 
 def _lit_key(bodies: BodyStatus, exposure_s: float) -> tuple:
@@ -538,8 +523,8 @@ class Renderer:
     def _add_stars(self, frame: np.ndarray, stars: StarsInView, rate: np.ndarray, exposure_s: float,
                    rng: np.random.Generator, sat_adu: np.float32) -> tuple[np.ndarray, np.ndarray]:
         """Photo-electrons of all stars at once: one window size for the batch (the largest track's
-        box), one Poisson draw for all windows, one scatter-add into ``frame`` (ADU, background
-        included), clipped at the full well ``sat_adu``."""
+        box), Poisson draws added into ``frame`` (ADU, background included) and clipped at the
+        full well ``sat_adu`` in one compiled pass (:func:`emulator.render_kernels.add_stars`)."""
         s, cam = self.sensor, self.camera
         v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
         t_star = self._star_times(v, rate)
@@ -572,20 +557,11 @@ class Renderer:
         wx = int(min((np.minimum(x_hi, w - 1) - x_lo).max() + 1, w))
         wy = int(min((np.minimum(y_hi, h - 1) - y_lo).max() + 1, h))
         x_lo, y_lo = np.minimum(x_lo, w - wx), np.minimum(y_lo, h - wy)  # windows stay on the detector
-        win = _pixel_psf_batch(trk[:, :, 0].T, trk[:, :, 1].T, sx, sy, x_lo, y_lo, wx, wy)  # (M, wy, wx)
-        rows = y_lo[:, None, None] + np.arange(wy)[None, :, None]
-        cols = x_lo[:, None, None] + np.arange(wx)[None, None, :]
-        flat = (rows * w + cols).reshape(-1)
-        lam = (win * e_star[:, None, None]).reshape(-1) * self.prnu_map.reshape(-1)[flat]
-        counts = rng.poisson(lam).astype(np.float32) / np.float32(s.gain_e_per_adu)
-        out = frame.reshape(-1)
-        apart = (np.abs(x_lo[:, None] - x_lo[None, :]) >= wx) | (np.abs(y_lo[:, None] - y_lo[None, :]) >= wy)
-        if np.count_nonzero(~apart) == len(e_star):  # only the diagonal: no two windows share a pixel
-            out[flat] += counts
-        else:  # overlapping windows
-            np.add.at(out, flat, counts)
-        # full well (counts >= 0, so clipping once after all stars is exact)
-        out[flat] = np.minimum(out[flat], sat_adu)
+        # one compiled pass: PSF windows, Poisson draws, scatter-add, full-well clip
+        add_stars(frame, self.prnu_map, np.ascontiguousarray(trk[:, :, 0].T), np.ascontiguousarray(trk[:, :, 1].T),
+                  float(sx), float(sy), x_lo.astype(np.int64), y_lo.astype(np.int64), wx, wy,
+                  np.asarray(e_star, dtype=float), float(s.gain_e_per_adu), float(sat_adu),
+                  int(rng.integers(0, 2**32)))
         return truth_xy, electrons
 
     def _add_cosmic_rays(self, frame: np.ndarray, exposure_s: float, rng: np.random.Generator,

@@ -1,4 +1,4 @@
-"""Compiled full-frame passes of the renderer: the stray-light noise maps and the ADC.
+"""Compiled passes of the renderer: the stars, the stray-light noise maps and the ADC.
 
 Each is one pass over a megapixel frame in float32, compiled with Numba (``nogil``: the
 renderer's worker thread builds maps while the frame thread runs; no fast-math). Written as
@@ -8,10 +8,12 @@ on this class of machine memory traffic, not arithmetic, is what a full-frame pa
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
-__all__ = ["lit_noise_maps", "digitise"]
+__all__ = ["add_stars", "digitise", "lit_noise_maps"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -43,3 +45,53 @@ def digitise(frame: np.ndarray, adc_max: int) -> np.ndarray:
         for j in range(frame.shape[1]):
             out[i, j] = np.uint16(min(max(np.rint(frame[i, j]), np.float32(0.0)), top))
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
+              x_lo: np.ndarray, y_lo: np.ndarray, wx: int, wy: int, electrons: np.ndarray, gain_e_per_adu: float,
+              sat_adu: float, seed: int) -> None:
+    """Add the photo-electrons of M stars to ``frame`` (ADU, float32), in place.
+
+    Star m's mean electrons in pixel (y, x) of its ``wy`` x ``wx`` window at (``y_lo[m]``,
+    ``x_lo[m]``) are ``electrons[m] * prnu[y, x] * PSF``, the PSF the mean over the star's
+    sub-positions ``(x0[m, k], y0[m, k])`` (smear) of a Gaussian (``sigma_x``, ``sigma_y``)
+    integrated over the pixel; each pixel gets a Poisson draw of that mean (Numba's generator,
+    seeded with ``seed`` here, so a frame is a function of its seed), divided by the gain.
+    Windows may overlap (the draws add); every window pixel is clipped at the full well
+    ``sat_adu`` once all stars are in (counts are >= 0, so clipping once is exact).
+    """
+    np.random.seed(seed)
+    m, k = x0.shape
+    kx, ky = 1.0 / (np.sqrt(2.0) * sigma_x), 1.0 / (np.sqrt(2.0) * sigma_y)
+    ex, ey = np.empty((k, wx)), np.empty((k, wy))
+    inv_g = 1.0 / gain_e_per_adu
+    scale = 0.25 / k
+    for s in range(m):
+        for q in range(k):  # per-axis pixel integrals, erf differences at the pixel edges
+            c0 = math.erf((x_lo[s] - 0.5 - x0[s, q]) * kx)
+            for j in range(wx):
+                c1 = math.erf((x_lo[s] + j + 0.5 - x0[s, q]) * kx)
+                ex[q, j] = c1 - c0
+                c0 = c1
+            c0 = math.erf((y_lo[s] - 0.5 - y0[s, q]) * ky)
+            for i in range(wy):
+                c1 = math.erf((y_lo[s] + i + 0.5 - y0[s, q]) * ky)
+                ey[q, i] = c1 - c0
+                c0 = c1
+        e = electrons[s] * scale
+        for i in range(wy):
+            y = y_lo[s] + i
+            for j in range(wx):
+                psf = 0.0
+                for q in range(k):
+                    psf += ey[q, i] * ex[q, j]
+                lam = e * psf * prnu[y, x_lo[s] + j]
+                if lam > 0.0:
+                    frame[y, x_lo[s] + j] += np.float32(np.random.poisson(lam) * inv_g)
+    top = np.float32(sat_adu)
+    for s in range(m):
+        for i in range(wy):
+            for j in range(wx):
+                y, x = y_lo[s] + i, x_lo[s] + j
+                frame[y, x] = min(frame[y, x], top)

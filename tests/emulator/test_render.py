@@ -44,9 +44,9 @@ def test_photo_electrons_scale_with_exposure(rng):
     cam = r.camera
     st = _stars(cam, [[300.2, 400.7]], [5.0])
     sums = []
-    for t in (0.05, 0.2):
-        img = r.render(st, rng=rng, exposure_s=t).image.astype(float)
-        sums.append(img[390:412, 290:312].sum() - 22 * 22 * (r.sensor.bias_adu + 0.0))
+    for t in (0.05, 0.2):  # the mean of 20 frames: 3 % is then > 5 sigma of the shot noise (2.7 % per frame at 0.05 s)
+        frames = [r.render(st, rng=rng, exposure_s=t).image.astype(float) for _ in range(20)]
+        sums.append(np.mean([f[390:412, 290:312].sum() for f in frames]) - 22 * 22 * (r.sensor.bias_adu + 0.0))
     expected = r.sensor.electrons_per_s(5.0) * np.array([0.05, 0.2])
     np.testing.assert_allclose(sums, expected, rtol=0.03)
     assert sums[1] / sums[0] == pytest.approx(4.0, rel=0.03)
@@ -333,3 +333,37 @@ def test_disc_patch_equals_the_full_frame_mask_and_blur(centre_px, radius_deg):
     got = np.zeros(full.shape, np.float32)
     got[y0:y1, x0:x1] = disc
     np.testing.assert_allclose(got, cv2.GaussianBlur(mask.astype(np.float32), (0, 0), s.psf_sigma_px), atol=1e-6)
+
+
+def test_compiled_star_stamps_average_to_the_smeared_pixel_psf_and_clip_at_the_full_well():
+    """add_stars against the independent pixel_psf: the mean of many seeded draws is
+    electrons x prnu x the sub-position-averaged PSF in every pixel; the same seed gives the
+    same frame; overlapping windows add; nothing exceeds the full well."""
+    from emulator.render_kernels import add_stars
+
+    h, w, n = 40, 50, 400
+    prnu = np.random.default_rng(5).uniform(0.8, 1.2, (h, w)).astype(np.float32)
+    x0 = np.array([[20.3, 21.1, 21.9], [24.0, 24.2, 24.4]])  # two smeared stars, overlapping windows
+    y0 = np.array([[15.6, 15.9, 16.2], [17.1, 17.1, 17.1]])
+    e = np.array([3000.0, 1500.0])
+    x_lo, y_lo, wx, wy = np.array([12, 16]), np.array([8, 9]), 18, 16
+    total = np.zeros((h, w))
+    for seed in range(n):
+        frame = np.zeros((h, w), np.float32)
+        add_stars(frame, prnu, x0, y0, 1.1, 0.9, x_lo, y_lo, wx, wy, e, 2.0, 1e9, seed)
+        total += frame
+    mean_e = total / n * 2.0  # ADU back to electrons (gain 2)
+    want = np.zeros((h, w))
+    for s in range(2):
+        want[y_lo[s]:y_lo[s] + wy, x_lo[s]:x_lo[s] + wx] += e[s] * pixel_psf(
+            x0[s], y0[s], 1.1, 0.9, x_lo[s], y_lo[s], wx, wy) * prnu[y_lo[s]:y_lo[s] + wy, x_lo[s]:x_lo[s] + wx]
+    # per pixel within 5.5 sigma of the mean of n Poisson draws (in electrons), the total within 0.2 %
+    assert np.max(np.abs(mean_e - want) / np.sqrt(want / n + 1e-6)) < 5.5
+    assert abs(mean_e.sum() / want.sum() - 1.0) < 0.002
+    a, b = np.zeros((h, w), np.float32), np.zeros((h, w), np.float32)
+    add_stars(a, prnu, x0, y0, 1.1, 0.9, x_lo, y_lo, wx, wy, e, 2.0, 1e9, 7)
+    add_stars(b, prnu, x0, y0, 1.1, 0.9, x_lo, y_lo, wx, wy, e, 2.0, 1e9, 7)
+    assert np.array_equal(a, b)
+    c = np.full((h, w), 100.0, np.float32)
+    add_stars(c, prnu, x0, y0, 1.1, 0.9, x_lo, y_lo, wx, wy, e * 100, 2.0, 4000.0, 7)
+    assert c.max() == np.float32(4000.0) and c[0, 0] == np.float32(100.0)  # clipped inside, untouched outside
