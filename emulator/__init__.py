@@ -3,7 +3,7 @@
 Subpackages and modules, in the order a frame flows through them: ``dynamics`` (MuJoCo
 spacecraft, orbit, ephemeris), ``sky`` (stars in view, bright bodies), ``camera`` (optics),
 ``render`` (detector image; ``noise``, its background field drawn ahead; ``render_kernels``,
-its compiled full-frame passes), ``detect`` (centroids; its ``background`` model and the
+its compiled passes), ``detect`` (centroids; its ``background`` model and the
 compiled ``psf_fit`` Gaussian fit), ``starid``
 (identification), ``attitude`` (Wahba), ``tracker`` (firmware modes and validity), ``loop``
 (one frame end to end), ``scenario`` (scenario files), ``recording`` (MCAP), ``report`` and
