@@ -1,9 +1,10 @@
 """Compiled passes of the renderer: the stars, the stray-light noise maps and the ADC.
 
-Each is one pass over a megapixel frame in float32, compiled with Numba (``nogil``: the
-renderer's worker thread builds maps while the frame thread runs; no fast-math). Written as
-OpenCV/NumPy calls they were seven and two passes, each reading and writing whole 4 MB arrays:
-on this class of machine memory traffic, not arithmetic, is what a full-frame pass costs.
+Each is one pass, compiled with Numba (``nogil``: the renderer's worker thread builds maps
+while the frame thread runs; no fast-math). The noise maps and the ADC were seven and two
+OpenCV/NumPy passes, each reading and writing whole 4 MB arrays: on this class of machine
+memory traffic, not arithmetic, is what a full-frame pass costs. The stars were a dozen NumPy
+calls over their stacked windows (PSF, Poisson draw, scatter-add, clip).
 """
 
 from __future__ import annotations
@@ -48,6 +49,17 @@ def digitise(frame: np.ndarray, adc_max: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
+def _edge_erf_differences(lo: int, centre: float, k: float, out: np.ndarray) -> None:
+    """``out[j] = erf(k (lo + j + 0.5 - centre)) - erf(k (lo + j - 0.5 - centre))``: twice the
+    pixel integrals of a unit 1-D Gaussian (``k = 1 / (sqrt(2) sigma)``) along one axis."""
+    c0 = math.erf((lo - 0.5 - centre) * k)
+    for j in range(out.size):
+        c1 = math.erf((lo + j + 0.5 - centre) * k)
+        out[j] = c1 - c0
+        c0 = c1
+
+
+@numba.njit(cache=True, nogil=True)
 def add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
               x_lo: np.ndarray, y_lo: np.ndarray, wx: int, wy: int, electrons: np.ndarray, gain_e_per_adu: float,
               sat_adu: float, seed: int) -> None:
@@ -68,17 +80,9 @@ def add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarra
     inv_g = 1.0 / gain_e_per_adu
     scale = 0.25 / k
     for s in range(m):
-        for q in range(k):  # per-axis pixel integrals, erf differences at the pixel edges
-            c0 = math.erf((x_lo[s] - 0.5 - x0[s, q]) * kx)
-            for j in range(wx):
-                c1 = math.erf((x_lo[s] + j + 0.5 - x0[s, q]) * kx)
-                ex[q, j] = c1 - c0
-                c0 = c1
-            c0 = math.erf((y_lo[s] - 0.5 - y0[s, q]) * ky)
-            for i in range(wy):
-                c1 = math.erf((y_lo[s] + i + 0.5 - y0[s, q]) * ky)
-                ey[q, i] = c1 - c0
-                c0 = c1
+        for q in range(k):
+            _edge_erf_differences(x_lo[s], x0[s, q], kx, ex[q])
+            _edge_erf_differences(y_lo[s], y0[s, q], ky, ey[q])
         e = electrons[s] * scale
         for i in range(wy):
             y = y_lo[s] + i
