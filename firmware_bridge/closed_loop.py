@@ -114,7 +114,8 @@ class ClosedLoop:
                  first_reply_timeout_s: float = 30.0, device_factory: Callable[[], object] | None = None,
                  on_event: Callable[[str, int, dict], None] | None = None,
                  stop: StopRequest | None = None, switch_interval_s: float = 0.0005,
-                 io_priority: int | None = None, gyros: list | None = None) -> None:
+                 io_priority: int | None = None, gyros: list | None = None,
+                 heads: dict[str, TrackerEndpoint] | None = None) -> None:
         reply = reply or ("wheels" if wheels else "none")
         if reply not in REPLIES:
             raise ValueError(f"reply must be one of {REPLIES}, got {reply!r}")
@@ -131,7 +132,11 @@ class ClosedLoop:
         self.on_frame = on_frame
         self.first_reply_timeout_s = first_reply_timeout_s
         self.gyros = list(gyros or [])  # GyroEndpoint: serviced at every service point, free-running
+        # the tracker heads after the first (head name -> endpoint): served like the first, their
+        # telemetry pushed with it; head 0 alone sets the frame clock and answers reply="tracker"
+        self.heads = dict(heads or {})
         self._links = ([tracker.link] if tracker else []) + [w.link for w in wheels] + [g.link for g in self.gyros]
+        self._links += [ep.link for ep in self.heads.values()]
         self._faulty = [link for link in self._links if isinstance(link, FaultLink)]
         self._t_service_ns = 0
         self._limit_ns = 0
@@ -198,6 +203,10 @@ class ClosedLoop:
                     with self.world_lock:
                         while ep.service(t_ns, prepare=self._advance_dynamics):
                             pass
+            for ep in self.heads.values():
+                if link is ep.link:
+                    while ep.service(t_ns):
+                        pass
 
     def _fault_due_ns(self) -> int | None:
         """``perf_counter_ns`` time of the next held fault-link write (real time, under the lock)."""
@@ -315,7 +324,8 @@ class ClosedLoop:
             self.pacer.stop()
             gc.unfreeze()
         if self.tracker is not None:
-            summary.replies_dropped = self.tracker.replies_dropped
+            summary.replies_dropped = self.tracker.replies_dropped + sum(ep.replies_dropped
+                                                                        for ep in self.heads.values())
         summary.pacing = self.pacer.summary()
         summary.link_stats = {link.name: vars(link.stats).copy() for link in self._links}
         summary.wheel_clipped = sum(w.clipped for ep in self.wheel_endpoints for w in ep.wheels)
@@ -336,6 +346,13 @@ class ClosedLoop:
                     tracker_fault.telemetry = False
             wire_ns = innermost(self.tracker.link).wire_ns(self.tracker.link.stats.bytes_out - before)
             summary.frames_pushed += pushed
+        for part in result.heads[1:]:  # the other heads' telemetry, on their own links (in parallel)
+            ep = self.heads.get(part.name)
+            if ep is None or part.output is None:
+                continue
+            before = ep.link.stats.bytes_out
+            summary.frames_pushed += ep.on_frame(part.output, part.output.t_ns)
+            wire_ns = max(wire_ns, innermost(ep.link).wire_ns(ep.link.stats.bytes_out - before))
         if result.output is None:
             summary.dropped += 1
         return pushed, wire_ns

@@ -233,12 +233,14 @@ def camera_from_scenario(device, scenario) -> None:
     the reply discarded), as a unit configured for the mission would start. Other devices
     (ST-16) have no such parameter and are left alone.
     """
-    if scenario.tracker.device != "sagitta":
-        return
     import dataclasses
 
     from protocol import sagitta
+    from protocol.sagitta_device import SagittaDevice
     from protocol.sagitta_params import Camera
+
+    if not isinstance(device, SagittaDevice):  # (each head's device: the heads share one frame clock)
+        return
 
     cam = device.config.parameters[[type(p) for p in device.config.parameters].index(Camera)]
     cam = dataclasses.replace(cam, exposure_s=scenario.tracker.exposure_s, interval_s=scenario.tracker.interval_s)

@@ -11,6 +11,9 @@ file opens in standard robotics tools). It listens to frames (``on_frame``), raw
     /tracker/image         foxglove.CompressedImage  PNG of the rendered frame (optional)
     /link/<name>/<rx|tx>   stemu.RawBytes        every byte, rx = flight computer -> emulator
     /events                stemu.Event           timeline events, faults, run notes
+    /heads/<name>/output   stemu.TrackerOutput   every tracker head after the first (head 0 is /tracker/output)
+    /heads/<name>/truth    stemu.HeadTruth       that head's truth: sensor_from_icrf, stars in view, blinding
+    /heads/<name>/image    foxglove.CompressedImage  that head's frame (optional)
 
 Every message carries the simulation time ``t_ns`` (since the scenario epoch) and the wall
 clock ``wall_ns`` (Unix ns); the MCAP ``log_time`` is the scenario epoch plus ``t_ns`` and the
@@ -56,6 +59,7 @@ __all__ = [
     "Recording",
     "RecordingError",
     "RecordingTruncatedWarning",
+    "head_topic",
     "scenario_to_toml",
 ]
 
@@ -77,6 +81,17 @@ class RecordingError(EmulatorError):
 
 class RecordingTruncatedWarning(UserWarning):
     """The recording ends without its summary (the run was killed); read up to the last chunk."""
+
+
+HEAD_PARTS = ("output", "truth", "image")
+
+
+def head_topic(head: str, part: str) -> str:
+    """``/heads/<name>/<output|truth|image>``: a tracker head's channels (every head after the first;
+    head 0 keeps ``/tracker/output``, ``/truth`` and ``/tracker/image``)."""
+    if part not in HEAD_PARTS:
+        raise ValueError(f"a head's channel is one of {HEAD_PARTS}, got {part!r}")
+    return f"/heads/{head}/{part}"
 
 
 def link_topic(link_name: str, direction: str) -> str:
@@ -142,6 +157,14 @@ SCHEMAS: dict[str, tuple[str, bytes]] = {
     EVENT_TOPIC: ("stemu.Event", _object_schema(
         "stemu.Event", "A named event (timeline event, injected fault, run note)",
         {**_T, "name": {"type": "string"}, "fields": {"type": "object"}})),
+}
+HEAD_SCHEMAS: dict[str, tuple[str, bytes]] = {
+    "output": SCHEMAS[OUTPUT_TOPIC],
+    "image": SCHEMAS[IMAGE_TOPIC],
+    "truth": ("stemu.HeadTruth", _object_schema("stemu.HeadTruth", "A tracker head's truth at mid-exposure", {
+        **_T, "head": {"type": "string"},
+        "sensor_from_icrf_xyzw": dict(_VEC, description="quaternion, scalar last, w >= 0"),
+        "n_stars_in_view": {"type": "integer"}, "blinded_by": {"type": ["string", "null"]}})),
 }
 RAW_BYTES_SCHEMA = ("stemu.RawBytes", _object_schema(
     "stemu.RawBytes", "Raw bytes on one link: rx = flight computer -> emulator, tx = emulator -> flight computer",
@@ -225,6 +248,18 @@ class Recorder:
             self._put(OUTPUT_TOPIC, t_ns, wall_ns, output)
             if self.images and result.image is not None:
                 self._put(IMAGE_TOPIC, t_ns, wall_ns, self._image_message(result.image, t_ns))
+            for part in getattr(result, "heads", ())[1:]:  # the other heads, each under /heads/<name>/
+                self._put(head_topic(part.name, "truth"), t_ns, wall_ns, {
+                    "head": part.name, "sensor_from_icrf_xyzw": list(part.sensor_from_icrf_xyzw),
+                    "n_stars_in_view": part.n_stars_in_view, "blinded_by": part.blinded_by}, HEAD_SCHEMAS["truth"])
+                if part.output is not None:
+                    out = _as_dict(part.output)
+                    if t_out_ns is not None:
+                        out["t_out_ns"] = int(t_out_ns)
+                    self._put(head_topic(part.name, "output"), t_ns, wall_ns, out, HEAD_SCHEMAS["output"])
+                if self.images and part.image is not None:
+                    self._put(head_topic(part.name, "image"), t_ns, wall_ns,
+                              self._image_message(part.image, t_ns, part.name), HEAD_SCHEMAS["image"])
             self._maybe_flush()
         self.wall_ns_in_recorder += time.perf_counter_ns() - start
 
@@ -309,7 +344,7 @@ class Recorder:
             self._writer.flush()
             self._last_flush = time.monotonic_ns()
 
-    def _image_message(self, image: np.ndarray, t_ns: int) -> dict:
+    def _image_message(self, image: np.ndarray, t_ns: int, frame_id: str | None = None) -> dict:
         import cv2
 
         ok, png = cv2.imencode(".png", np.ascontiguousarray(image))
@@ -317,7 +352,7 @@ class Recorder:
             raise RecordingError(f"cannot PNG-encode an image of dtype {image.dtype} and shape {image.shape}")
         unix = self.epoch_unix_ns + int(t_ns)
         return {"timestamp": {"sec": unix // 1_000_000_000, "nsec": unix % 1_000_000_000},
-                "frame_id": self.scenario.tracker.sensor, "format": "png",
+                "frame_id": frame_id or self.scenario.tracker.sensor, "format": "png",
                 "data": base64.b64encode(png.tobytes()).decode()}
 
 
@@ -556,7 +591,8 @@ def scenario_to_toml(scenario: Scenario) -> str:
     tables: list[tuple[str, dict]] = []
     for f in dataclasses.fields(scenario):
         value = getattr(scenario, f.name)
-        if f.name in ("source", "timeline") or value is None:
+        if f.name in ("source", "timeline", "trackers") or value is None or (
+                f.name == "tracker" and scenario.trackers):  # the heads are [[trackers]] tables below
             continue
         if f.name == "gyro":  # one flat [gyro] table: link, mount and the error-model fields
             errors = value.errors
@@ -571,6 +607,12 @@ def scenario_to_toml(scenario: Scenario) -> str:
     for name, table in tables:
         lines += ["", f"[{name}]"]
         lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items() if v is not None]
+    for head in scenario.trackers:  # one flat table per head: its own keys, then its TrackerConfig's
+        lines += ["", "[[trackers]]"]
+        own = {"name": head.name, "link": head.link, "body_from_sensor_xyzw": head.body_from_sensor_xyzw,
+               "position_m": head.position_m}
+        config = {g.name: getattr(head.config, g.name) for g in dataclasses.fields(head.config) if g.name != "sensor"}
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in {**own, **config}.items() if v is not None]
     for event in scenario.timeline:
         lines += ["", "[[timeline]]", f"t_s = {_toml_value(event.t_s)}", f"event = {_toml_value(event.event)}"]
         lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in event.params.items()]

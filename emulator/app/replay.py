@@ -259,10 +259,10 @@ def verify_recording(recording: Recording | str | Path, *, reply_timeout_s: floa
     The recording must come from a lockstep run. Raises :class:`RecordingError` for a file
     that cannot be verified; a mismatch is reported in the result (``ok`` False).
     """
-    from emulator.app.session import tracker_device, wheel_links
+    from emulator.app.session import tracker_device, tracker_endpoints, wheel_links
     from emulator.sim.loop import Simulation
     from firmware_bridge.closed_loop import ClosedLoop
-    from firmware_bridge.endpoints import TrackerEndpoint, WheelEndpoint, emulated_wheels, wheel_config_overrides
+    from firmware_bridge.endpoints import WheelEndpoint, emulated_wheels, wheel_config_overrides
     from firmware_bridge.pacing import LockstepPacer
     from firmware_bridge.timeline import fault_links
 
@@ -287,7 +287,7 @@ def verify_recording(recording: Recording | str | Path, *, reply_timeout_s: floa
     for name, link in replay_links.items():  # the live links' wire time went into simulation time
         link.baud = link_baud(scenario.links[name], name)
     links = fault_links(scenario, replay_links, service_time_ns)
-    tracker = TrackerEndpoint("tracker", links["tracker"], tracker_device(scenario)) if "tracker" in links else None
+    tracker, heads = tracker_endpoints(scenario, links)  # every head on its own link
     endpoints = [WheelEndpoint(name, links[name], emulated_wheels(wheel_profile, sim.spacecraft, indices))
                  for name, indices in wheel_links(links, len(sim.spacecraft.config.wheels))]
     gyros = []
@@ -296,7 +296,7 @@ def verify_recording(recording: Recording | str | Path, *, reply_timeout_s: floa
 
         gyros.append(gyro_endpoint(scenario, links[scenario.gyro.link], sim.spacecraft))
     kind = recording.metadata.get("obc", scenario.flight_computer.kind)
-    loop = ClosedLoop(sim, tracker, endpoints, LockstepPacer(reply_timeout_s), gyros=gyros,
+    loop = ClosedLoop(sim, tracker, endpoints, LockstepPacer(reply_timeout_s), gyros=gyros, heads=heads,
                       reply="none" if kind == "none" else None,
                       on_frame=lambda r, t: setattr(result, "frames", result.frames + 1),
                       device_factory=lambda: tracker_device(scenario))

@@ -1,8 +1,8 @@
 """A session: a scenario's simulation, its links, its flight computer, one paced run.
 
 :func:`run_session` is what ``stemu run`` / ``stemu demo`` call. It opens every link of the
-scenario (printing each before the first frame), builds the device endpoints (the tracker on
-the ``tracker`` link; reaction wheels on ``wheels`` — all of them multi-drop on one port — or
+scenario (printing each before the first frame), builds the device endpoints (each tracker head's
+device on its own link, head 0 on ``tracker`` unless ``[[trackers]]`` names another; reaction wheels on ``wheels`` — all of them multi-drop on one port — or
 on ``wheel0``, ``wheel1``, ... one port each), starts the reference flight computer as a
 separate process if the scenario asks for it, runs :class:`~firmware_bridge.closed_loop.ClosedLoop`
 with the chosen pacer and returns a :class:`SessionSummary`.
@@ -42,7 +42,7 @@ from firmware_bridge.timeline import fault_links, obc_schedule
 from firmware_bridge.wire import WireLink
 
 __all__ = ["DEFAULT_WHEEL_PROFILE", "SessionSummary", "far_end_link", "far_end_url", "obc_config", "run_session",
-           "tracker_device", "unix_us", "wheel_links"]
+           "tracker_device", "tracker_endpoints", "unix_us", "wheel_links"]
 
 log = logging.getLogger("firmware_bridge")
 
@@ -100,9 +100,11 @@ def unix_us(epoch_utc: str) -> int:
     return int(round(dt.timestamp() * 1e6))
 
 
-def tracker_device(scenario):
-    """A fresh tracker device model: in its bootloader, Camera parameter from the scenario."""
-    if scenario.tracker.device == "sagitta":
+def tracker_device(scenario, head=None):
+    """A fresh tracker device model of ``head`` (a ``TrackerHead``; default head 0): in its
+    bootloader, Camera parameter from the scenario (the heads share one frame clock)."""
+    device = (head.config if head is not None else scenario.tracker).device
+    if device == "sagitta":
         from firmware_bridge.timeline import camera_from_scenario
         from protocol.sagitta_device import SagittaDevice
 
@@ -142,6 +144,21 @@ def far_end_url(link: Link) -> str:
                       f"{inner.scheme}:// link; use pty:// or tcp://", link=link.name)
 
 
+def tracker_endpoints(scenario, links: dict[str, Link], wires: dict | None = None,
+                      **kwargs) -> tuple[TrackerEndpoint | None, dict[str, TrackerEndpoint]]:
+    """Head 0's endpoint (None without its link) and the other heads' (head name -> endpoint),
+    each on its own link with a fresh device of its kind."""
+    out: dict[str, TrackerEndpoint] = {}
+    for head in scenario.heads:
+        if head.link not in links:
+            continue
+        wire = (wires or {}).get(head.link)
+        out[head.name] = TrackerEndpoint(head.link, links[head.link], tracker_device(scenario, head),
+                                         backlog_ns=wire.backlog_ns if wire is not None else None, **kwargs)
+    first = out.pop(scenario.heads[0].name, None)
+    return first, out
+
+
 def obc_config(sim, addresses: list[int], profile: str, scenario) -> dict:
     sc = sim.spacecraft
     wheels = sc.config.wheels
@@ -160,6 +177,9 @@ def obc_config(sim, addresses: list[int], profile: str, scenario) -> dict:
         "wheel_inertia_kg_m2": wheels[0].inertia_kg_m2 if wheels else 1e-3,
         "wheel_max_torque_nm": wheels[0].max_torque_nm if wheels else 0.0,
         "body_from_sensor_xyzw": xyzw_from_rotation(sc.body_from_sensor(scenario.tracker.sensor)).tolist(),
+        **({"heads": [{"name": h.name, "body_from_sensor_xyzw": xyzw_from_rotation(
+            sc.body_from_sensor(h.config.sensor)).tolist()} for h in scenario.heads]}
+           if len(scenario.heads) > 1 else {}),
         "target_xyzw": list(fc.target_xyzw) if fc.target_xyzw is not None else None,
         "mode": "slew" if mode == "slew" and fc.target_xyzw is not None else mode,
         "schedule": obc_schedule(scenario, unix_us(scenario.epoch_utc)),
@@ -180,22 +200,24 @@ def far_end_link(link: Link) -> Link:
     return open_link(inner.url, name=f"{link.name}-obc")
 
 
-def _in_process_obc(tracker: TrackerEndpoint, endpoints: list[WheelEndpoint], config: dict, stderr,
+def _in_process_obc(trackers: list[TrackerEndpoint], endpoints: list[WheelEndpoint], config: dict, stderr,
                     far_ends: list[Link]) -> InProcessObc:
     """The reference flight computer on the far ends of the links (wheel links as ``--wheels``)."""
-    tracker_end = far_end_link(tracker.link)
-    far_ends.append(tracker_end)
+    tracker_ends = [far_end_link(t.link) for t in trackers]
+    far_ends.extend(tracker_ends)
     wheel_ends: list[Link] = []
     for ep in endpoints:
         end = far_end_link(ep.link)
         far_ends.append(end)
         wheel_ends += [end] * (len(ep.wheels) if len(endpoints) > 1 else 1)
-    return InProcessObc(tracker_end, wheel_ends, config, stderr=stderr if hasattr(stderr, "write") else None)
+    return InProcessObc(tracker_ends, wheel_ends, config, stderr=stderr if hasattr(stderr, "write") else None)
 
 
-def _spawn_obc(tracker_url: str, wheel_urls: list[str], config: dict, stderr,
+def _spawn_obc(tracker_urls: list[str], wheel_urls: list[str], config: dict, stderr,
                gyro_url: str | None = None) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "firmware_bridge.reference_obc", "--tracker", tracker_url]
+    cmd = [sys.executable, "-m", "firmware_bridge.reference_obc"]
+    for url in tracker_urls:
+        cmd += ["--tracker", url]
     for url in wheel_urls:
         cmd += ["--wheels", url]
     if gyro_url is not None:
@@ -262,12 +284,7 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
                 link = wires[name] = WireLink(link)
             opened[name] = SpyLink(link, listeners, sim_time_ns=service_time_ns) if listeners else link
         opened = fault_links(scenario, opened, service_time_ns, events)
-        tracker = None
-        if "tracker" in opened:
-            wire = wires.get("tracker")
-            tracker = TrackerEndpoint("tracker", opened["tracker"], tracker_device(scenario),
-                                      backlog_ns=wire.backlog_ns if wire is not None else None,
-                                      max_reply_wait_s=MAX_REPLY_WAIT_S)
+        tracker, heads = tracker_endpoints(scenario, opened, wires, max_reply_wait_s=MAX_REPLY_WAIT_S)
         n_wheels = len(sim.spacecraft.config.wheels)
         endpoints, addresses, wheel_urls = [], [], []
         for name, indices in wheel_links(opened, n_wheels):
@@ -282,10 +299,11 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         if any(ev.event == "attitude_command" for ev in scenario.timeline) and kind != "reference":
             log.warning("timeline attitude_command events go to the reference flight computer only; "
                         "the %s flight computer does not get them", kind)
+        head_devices = {h.link: h.config.device for h in scenario.heads}
         for name, link in opened.items():
             summary.links[name] = link.description
             if print_links is not None:
-                device = (scenario.tracker.device if name == "tracker" else
+                device = (head_devices[name] if name in head_devices else
                           "stim210" if gyros and name == gyros[0].name else wheel_profile)
                 baud = innermost(link).baud
                 wire = f" ({baud} baud 8N1)" if baud and not innermost(link).hardware_paced else ""
@@ -297,9 +315,14 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
                               "as its own process (the default) for a scenario with a [gyro] table")
         if kind == "reference":
             if tracker is None or not endpoints:
-                raise BridgeError("the reference flight computer needs a 'tracker' link and wheel links")
-            if scenario.tracker.device != "sagitta":
-                raise BridgeError("the reference flight computer speaks Sagitta; set tracker.device = 'sagitta'")
+                raise BridgeError(f"the reference flight computer needs a {scenario.heads[0].link!r} (tracker) "
+                                  "link and wheel links")
+            for k, head in enumerate(scenario.heads):
+                if head.config.device != "sagitta":
+                    where = "tracker.device" if not scenario.trackers else f"trackers[{k}].device ({head.name!r})"
+                    raise BridgeError(f"the reference flight computer speaks Sagitta; set {where} = 'sagitta' "
+                                      "(an ST-16 head needs your own flight computer: flight_computer.kind = "
+                                      "'external')")
             cfg = obc_config(sim, sorted(addresses), wheel_profile, scenario)
             gyro_url = None
             if gyros:
@@ -309,13 +332,14 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
                 gyro_url = far_end_url(gyros[0].link)
             cfg.update(obc_overrides or {})
             if obc_in_process:
-                in_process = _in_process_obc(tracker, endpoints, cfg, obc_stderr, far_ends)
+                in_process = _in_process_obc([tracker, *heads.values()], endpoints, cfg, obc_stderr, far_ends)
                 if on_obc is not None:
                     on_obc(in_process)
             else:
                 for ep in endpoints:
                     wheel_urls += [far_end_url(ep.link)] * (len(ep.wheels) if len(endpoints) > 1 else 1)
-                proc = _spawn_obc(far_end_url(tracker.link), wheel_urls, cfg, obc_stderr, gyro_url)
+                proc = _spawn_obc([far_end_url(t.link) for t in [tracker, *heads.values()]], wheel_urls, cfg,
+                                  obc_stderr, gyro_url)
         timeout = reply_timeout_s or scenario.flight_computer.reply_timeout_s
         if in_process is not None:
             pacer: LockstepPacer | RealTimePacer = InProcessPacer(in_process, timeout)
@@ -328,7 +352,7 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         loop = ClosedLoop(sim, tracker, endpoints, pacer, reply=reply, on_frame=on_frame,
                           first_reply_timeout_s=first, device_factory=lambda: tracker_device(scenario),
                           on_event=on_event, stop=stop, io_priority=io_priority if pacing == "realtime" else None,
-                          gyros=gyros)
+                          gyros=gyros, heads=heads)
         loop_ref.append(loop)
         summary.loop = loop.run()
         target = scenario.flight_computer.target_xyzw

@@ -26,11 +26,9 @@ from datetime import datetime
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-import catalog
-from emulator.firmware.readout import default_max_windows
-from emulator.firmware.tracker import Tracker, TrackerOutput, TrackerSettings
+from emulator.firmware.tracker import TrackerOutput
 from emulator.frames import ARCSEC_PER_RAD, canonical_xyzw, nanoseconds
-from emulator.sensor.camera import Camera
+from emulator.sim.heads import HeadFrame, build_head
 from emulator.sim.scenario import Scenario
 
 __all__ = ["FrameResult", "Simulation", "Truth", "attitude_error_arcsec", "julian_year"]
@@ -54,13 +52,23 @@ class Truth:
 
 @dataclass(frozen=True)
 class FrameResult:
-    """One frame: the tracker's output (``None`` when the timeline dropped the frame), the truth,
-    the image (with ``keep_images``) and the names of the timeline events that hit the frame."""
+    """One frame: head 0's output (``None`` when the timeline dropped the frame), the truth, head 0's
+    image (with ``keep_images``), the names of the timeline events that hit the frame, and every
+    head's part (``heads``)."""
 
     output: TrackerOutput | None
     truth: Truth
     image: np.ndarray | None = None
     events: tuple[str, ...] = ()
+    heads: tuple[HeadFrame, ...] = ()
+    """Every head's part of the frame, head 0 first (its output, image and truth are the ones above)."""
+
+    def head(self, name: str) -> HeadFrame:
+        """The part of head ``name`` (KeyError naming the heads there are)."""
+        for h in self.heads:
+            if h.name == name:
+                return h
+        raise KeyError(f"no tracker head {name!r} in this frame; heads: {[h.name for h in self.heads]}")
 
     @property
     def dropped(self) -> bool:
@@ -95,14 +103,11 @@ class Simulation:
     def __init__(self, scenario: Scenario, *, keep_images: bool = False, wheel: dict | None = None) -> None:
         """``wheel``: WheelConfig fields for every rotor (the session passes the wheel device's own
         inertia and limits, so the simulated motor is the wheel the flight computer talks to)."""
-        from emulator.sensor.render import Renderer, SensorModel
-        from emulator.sensor.sky import Sky
         from emulator.world import OrbitConfig, Spacecraft
 
         self.scenario = scenario
         self.keep_images = keep_images
         tcfg = scenario.tracker
-        self.rng = np.random.default_rng(scenario.seed)
         self.spacecraft = Spacecraft(
             spacecraft_config(scenario, wheel),
             orbit=OrbitConfig.circular(
@@ -113,26 +118,14 @@ class Simulation:
                 tle_line1=scenario.orbit.tle_line1, tle_line2=scenario.orbit.tle_line2),
             epoch_utc=scenario.epoch_utc,
         )
-        self.camera = Camera.preset(tcfg.camera)
         year = julian_year(scenario.epoch_utc)
-        self.nav_catalog = catalog.load(mag_limit=tcfg.mag_limit, epoch=round(year, 3))
-        render_cat = catalog.load(mag_limit=tcfg.render_mag_limit, epoch=round(year, 3))
-        self.sky = Sky(render_cat)
-        sensor = SensorModel.preset(tcfg.camera)
-        overrides = {k: v for k, v in (("psf_sigma_px", tcfg.psf_sigma_px), ("read_noise_e", tcfg.read_noise_e),
-                                       ("exposure_s", tcfg.exposure_s)) if v is not None}
-        self.sensor_model = dataclasses.replace(sensor, **overrides)
-        self.renderer = Renderer(self.camera, self.sensor_model, seed=scenario.seed)
-        self.tracker = Tracker(
-            self.nav_catalog, self.camera,
-            TrackerSettings(
-                identifier=tcfg.identifier, boot_time_s=tcfg.boot_time_s,
-                detect_options={"gain_e_per_adu": self.sensor_model.gain_e_per_adu},
-                max_windows=default_max_windows(tcfg.camera), exposure_s=tcfg.exposure_s,
-            ),
-        )
-        self.tracker.warm_up()
-        self.renderer.prepare(tcfg.exposure_s)
+        skies: dict = {}
+        # head 0 keeps the scenario's streams; every other head has its own (emulator/sim/heads.py)
+        self.heads = [build_head(h, k, scenario.seed, year, skies) for k, h in enumerate(scenario.heads)]
+        head0 = self.heads[0]
+        self.camera, self.nav_catalog, self.sky = head0.camera, head0.nav_catalog, head0.sky
+        self.sensor_model, self.renderer, self.tracker = head0.sensor_model, head0.renderer, head0.tracker
+        self.rng = head0.rng
         self.interval_ns = nanoseconds(tcfg.interval_s)
         self.exposure_s = tcfg.exposure_s
         self.frame_index = 0
@@ -145,23 +138,24 @@ class Simulation:
         self._warm_up_frame()
 
     def _warm_up_frame(self) -> None:
-        """Render and detect one throwaway frame of the initial attitude (its own generator; the
-        scenario's is not touched), so the first real frame costs what the others cost: the
+        """Render and detect one throwaway frame of the initial attitude per head (its own generator;
+        the scenario's are not touched), so the first real frame costs what the others cost: the
         stray-light maps of the start, the detector's work arrays and the noise buffers exist."""
         from emulator.firmware.detect import detect
         from emulator.firmware.detect_windows import detect_windows
         from emulator.sensor.sky import bright_body_check
 
         sc = self.spacecraft
-        sensor_from_icrf = sc.sensor_from_icrf(self.scenario.tracker.sensor)
-        bodies = bright_body_check(sensor_from_icrf, self.camera, sc.environment())
-        stars = self.sky.stars_in_view(sensor_from_icrf, self.camera)
-        image = self.renderer.render(stars, rng=np.random.default_rng(0), exposure_s=self.exposure_s,
-                                     bodies=bodies).image
-        options = {"max_stars": self.tracker.settings.max_stars, **self.tracker.settings.detect_options}
-        det = detect(image, **options)
-        boxes = [(int(x) - 8, int(y) - 8, int(x) + 9, int(y) + 9) for x, y in det.xy[:16]]
-        detect_windows(image, boxes or [(0, 0, 32, 32)], **options)  # the windowed path's work arrays
+        for head in self.heads:
+            sensor_from_icrf = sc.sensor_from_icrf(head.sensor)
+            bodies = bright_body_check(sensor_from_icrf, head.camera, sc.environment())
+            stars = head.sky.stars_in_view(sensor_from_icrf, head.camera)
+            image = head.renderer.render(stars, rng=np.random.default_rng(0), exposure_s=self.exposure_s,
+                                         bodies=bodies).image
+            options = {"max_stars": head.tracker.settings.max_stars, **head.tracker.settings.detect_options}
+            det = detect(image, **options)
+            boxes = [(int(x) - 8, int(y) - 8, int(x) + 9, int(y) + 9) for x, y in det.xy[:16]]
+            detect_windows(image, boxes or [(0, 0, 32, 32)], **options)  # the windowed path's work arrays
 
     # -- control hooks (used by firmware_bridge and the scenario timeline) ------------------
     def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None,
@@ -226,8 +220,14 @@ class Simulation:
             velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
         rate_sensor = body_from_sensor.inv().apply(sc.rate_body())
+        others = []
+        for head in self.heads[1:]:
+            mount = sc.body_from_sensor(head.sensor)
+            head_from_icrf = mount.inv() * body_from_icrf
+            others.append((head_from_icrf, bright_body_check(head_from_icrf, head.camera, env),
+                           mount.inv().apply(sc.rate_body())))
         return _Exposure(t_ns, effects, sensor_from_icrf, body_from_icrf, env, velocity, bodies, rate_sensor,
-                         _tuple(sc.rate_body()), _tuple(sc.wheel_speeds()), self.exposure_s)
+                         _tuple(sc.rate_body()), _tuple(sc.wheel_speeds()), self.exposure_s, tuple(others))
 
     def finish_frame(self, exp: _Exposure) -> FrameResult:
         """Render the exposure :meth:`begin_frame` prepared and run the tracker on it."""
@@ -239,8 +239,9 @@ class Simulation:
         stars = self.sky.stars_in_view(sensor_from_icrf, self.camera, observer_velocity_icrf_m_s=velocity)
         shown = stars
         forced = self.forced_blinding
+        head0 = self.heads[0].name
         if effects is not None:
-            if effects.sun:  # washed out: the renderer floods an excluded Sun's frame with stray light
+            if effects.sun_on(head0):  # washed out: the renderer floods an excluded Sun's frame with stray light
                 bodies = dataclasses.replace(bodies, sun=dataclasses.replace(bodies.sun, excluded=True))
                 forced = forced or "sun"
             if len(effects.false_mag):
@@ -275,11 +276,36 @@ class Simulation:
         if effects is not None:
             names = tuple(n for n, on in (("sun_in_fov", effects.sun), ("false_stars", len(effects.false_mag) > 0),
                                           ("frame_drop", effects.drop), ("tracker_reboot", effects.reboot)) if on)
-        return FrameResult(output, truth, result.image if self.keep_images else None, names)
+        image = result.image if self.keep_images else None
+        parts = [HeadFrame(head0, output, truth.sensor_from_icrf_xyzw, truth.n_stars_in_view, blinded, image)]
+        for head, geometry in zip(self.heads[1:], exp.heads, strict=True):
+            parts.append(self._finish_head(head, geometry, exp))
+        return FrameResult(output, truth, image, names, tuple(parts))
 
-    def _render(self, stars, windows: tuple, **kwargs):
-        """The renderer's frame: the full frame, or only the readout ``windows`` in TRACKING."""
-        return self.renderer.render(stars, windows=windows or None, **kwargs)
+    def _finish_head(self, head, geometry: tuple, exp: _Exposure) -> HeadFrame:
+        """Render and process one head after the first: the shared sky through its own camera."""
+        sensor_from_icrf, bodies, rate_sensor = geometry
+        effects = exp.effects
+        stars = head.sky.stars_in_view(sensor_from_icrf, head.camera, observer_velocity_icrf_m_s=exp.velocity)
+        forced = None
+        if effects is not None and effects.sun_on(head.name):
+            bodies = dataclasses.replace(bodies, sun=dataclasses.replace(bodies.sun, excluded=True))
+            forced = "sun"
+        readout = head.tracker.plan(exp.t_ns, exp.exposure_s)
+        result = self._render(stars, readout.windows, rng=head.rng, rate_sensor_rad_s=rate_sensor,
+                              exposure_s=exp.exposure_s, bodies=bodies, renderer=head.renderer)
+        blinded = forced or bodies.blinded_by
+        output = None
+        if effects is None or not effects.drop:
+            output = head.tracker.process(result.image, exp.t_ns, blinded_by=blinded,
+                                          observer_velocity_icrf_m_s=exp.velocity, readout=readout)
+        return HeadFrame(head.name, output, _tuple(canonical_xyzw(sensor_from_icrf.as_quat())), len(stars.ids),
+                         blinded, result.image if self.keep_images else None)
+
+    def _render(self, stars, windows: tuple, renderer=None, **kwargs):
+        """The renderer's frame (head 0's, or ``renderer``): the full frame, or only the readout
+        ``windows`` in TRACKING."""
+        return (renderer or self.renderer).render(stars, windows=windows or None, **kwargs)
 
     def skip_frames(self, n: int) -> None:
         """The firmware was still busy when the next ``n`` exposures ended: they are never processed.
@@ -290,7 +316,8 @@ class Simulation:
         if n < 0:
             raise ValueError(f"frames to skip must be >= 0, got {n}")
         self.frame_index += n
-        self.tracker.skip_frames(n)
+        for head in self.heads:
+            head.tracker.skip_frames(n)
 
     def run(self, n_frames: int | None = None) -> list[FrameResult]:
         """Open-loop: step frames until the scenario ends (or ``n_frames``)."""
@@ -315,6 +342,7 @@ class _Exposure:
     rate_body: tuple
     wheel_speeds: tuple
     exposure_s: float
+    heads: tuple = ()  # (sensor_from_icrf, bodies, rate_sensor) of every head after the first
 
 
 def spacecraft_config(scenario: Scenario, wheel: dict | None = None):
@@ -335,7 +363,9 @@ def spacecraft_config(scenario: Scenario, wheel: dict | None = None):
         kwargs["inertia_kg_m2"] = spec.inertia_kg_m2
     wheels = pyramid_wheels(**(wheel or {}))
     kwargs["wheels"] = wheels if spec.wheels == 4 else wheels[: spec.wheels]
-    if spec.tracker_body_from_sensor_xyzw is not None:
+    if scenario.trackers:  # every head's mount ([[trackers]])
+        kwargs["sensors"] = tuple(SensorMount(h.config.sensor, h.mount_xyzw, h.position_m) for h in scenario.trackers)
+    elif spec.tracker_body_from_sensor_xyzw is not None:
         kwargs["sensors"] = (SensorMount(scenario.tracker.sensor, spec.tracker_body_from_sensor_xyzw, (0, 0, -0.3)),)
     return SpacecraftConfig(**kwargs)
 

@@ -42,6 +42,7 @@ __all__ = [
     "SpacecraftSpec",
     "TimelineEvent",
     "TrackerConfig",
+    "TrackerHead",
     "load_scenario",
     "read_toml",
     "scenario_from_dict",
@@ -58,7 +59,7 @@ LINK_EVENTS = ("corrupt_bytes", "delay_bytes", "baud_skew")
 # emulator/sim/timeline.py (frames) and firmware_bridge/timeline.py (bytes, the flight computer).
 EVENT_PARAMS: dict[str, dict[str, tuple[str, bool, tuple[float, float] | None]]] = {
     "attitude_command": {"target_xyzw": ("quaternion", True, None), "controller": ("controller", False, None)},
-    "sun_in_fov": {"duration_s": ("float", True, (1e-6, 1e6))},
+    "sun_in_fov": {"duration_s": ("float", True, (1e-6, 1e6)), "head": ("head", False, None)},
     "false_stars": {"count": ("int", True, (1, 200)), "duration_s": ("float", True, (1e-6, 1e6)),
                     "mag_min": ("float", False, (-2.0, 12.0)), "mag_max": ("float", False, (-2.0, 12.0))},
     "frame_drop": {"count": ("int", True, (1, 1_000_000))},
@@ -109,6 +110,35 @@ class TrackerConfig:
             raise ValueError(f"tracker.latency_s must be in [0, interval_s), got {self.latency_s!r}")
         if not -2 <= self.mag_limit <= 9 or not -2 <= self.render_mag_limit <= 12:
             raise ValueError("tracker.mag_limit must be in [-2, 9] and render_mag_limit in [-2, 12]")
+
+
+DEFAULT_MOUNT_XYZW = (1.0, 0.0, 0.0, 0.0)
+"""The spacecraft's default tracker mount (``emulator.world.config.default_sensors``): boresight -Z body."""
+DEFAULT_POSITION_M = (0.0, 0.0, -0.3)
+
+
+@dataclass(frozen=True)
+class TrackerHead:
+    """One tracker head (a ``[[trackers]]`` table): its name, link, mount and :class:`TrackerConfig`.
+
+    ``name`` names the head's sensor frame on the spacecraft (``config.sensor``), its recording
+    topics (``/heads/<name>/...`` for every head after the first) and the ``head`` of a timeline
+    event; ``link`` is the ``[links]`` entry its protocol device speaks on (default: the name);
+    ``body_from_sensor_xyzw`` is the mount (scipy sense, scalar last; ``None``: the spacecraft's
+    default tracker mount), ``position_m`` the sensor's position in body axes.
+    The old single ``[tracker]`` table is one head named ``tracker`` on the ``tracker`` link.
+    """
+
+    name: str = "tracker"
+    link: str = "tracker"
+    body_from_sensor_xyzw: tuple[float, ...] | None = None
+    position_m: tuple[float, ...] = DEFAULT_POSITION_M
+    config: TrackerConfig = field(default_factory=TrackerConfig)
+
+    @property
+    def mount_xyzw(self) -> tuple[float, ...]:
+        """The mount ``body_from_sensor`` (x, y, z, w), the default one when none was given."""
+        return DEFAULT_MOUNT_XYZW if self.body_from_sensor_xyzw is None else self.body_from_sensor_xyzw
 
 
 @dataclass(frozen=True)
@@ -232,9 +262,10 @@ def _check_params(event: str, params: dict) -> None:
             if not ok or not math.isfinite(value) or not bounds[0] <= value <= bounds[1]:
                 raise ValueError(f"{event}: {key} must be {'an integer' if kind == 'int' else 'a number'} in "
                                  f"[{bounds[0]}, {bounds[1]}], got {value!r}")
-        elif kind == "str":
+        elif kind in ("str", "head"):
             if not isinstance(value, str) or not value:
-                raise ValueError(f"{event}: {key} must be a link name (string), got {value!r}")
+                what = "a link name" if kind == "str" else "a tracker head's name"
+                raise ValueError(f"{event}: {key} must be {what} (string), got {value!r}")
         elif kind == "controller":
             if value not in CONTROLLERS:
                 raise ValueError(f"{event}: {key} must be one of {CONTROLLERS}, got {value!r}")
@@ -264,14 +295,30 @@ class Scenario:
     flight_computer: FlightComputerConfig = field(default_factory=FlightComputerConfig)
     timeline: tuple[TimelineEvent, ...] = ()
     gyro: GyroConfig | None = None
+    trackers: tuple[TrackerHead, ...] = ()
     source: str = "<dict>"
 
+    @property
+    def heads(self) -> tuple[TrackerHead, ...]:
+        """Every tracker head, head 0 first: ``trackers``, or the single ``[tracker]`` as one head."""
+        if self.trackers:
+            return self.trackers
+        return (TrackerHead("tracker", "tracker", self.spacecraft.tracker_body_from_sensor_xyzw,
+                            DEFAULT_POSITION_M, self.tracker),)
+
     def __post_init__(self) -> None:
+        if self.trackers:
+            object.__setattr__(self, "tracker", self.trackers[0].config)  # head 0 is ``tracker``
+            _check_heads(self)
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ValueError(f"duration_s must be > 0, got {self.duration_s!r}")
         if not 0 <= self.seed < 2**63:
             raise ValueError(f"seed must be in [0, 2**63), got {self.seed!r}")
+        names = [h.name for h in self.heads]
         for k, ev in enumerate(self.timeline):
+            if "head" in ev.params and ev.params["head"] not in names:
+                raise ValueError(f"timeline[{k}] {ev.event}: head {ev.params['head']!r} is not one of the "
+                                 f"scenario's tracker heads {names}")
             link = ev.params.get("link")
             if ev.event in LINK_EVENTS and link not in self.links:
                 raise ValueError(f"timeline[{k}] {ev.event}: link {link!r} is not one of the scenario's links "
@@ -280,7 +327,7 @@ class Scenario:
             if self.gyro.link not in self.links:
                 raise ValueError(f"gyro.link {self.gyro.link!r} is not one of the scenario's links "
                                  f"{sorted(self.links)}; add it to [links]")
-            if self.gyro.link == "tracker" or self.gyro.link == "wheels" or (
+            if self.gyro.link in {h.link for h in self.heads} or self.gyro.link == "wheels" or (
                     self.gyro.link.startswith("wheel") and self.gyro.link[5:].isdigit()):
                 raise ValueError(f"gyro.link {self.gyro.link!r} already carries another device; "
                                  "the gyro needs its own link (e.g. 'gyro')")
@@ -288,6 +335,81 @@ class Scenario:
     def with_links(self, overrides: dict[str, str]) -> Scenario:
         """A copy with some link URLs replaced (``stemu run --link NAME=URL``)."""
         return dataclasses.replace(self, links={**self.links, **overrides})
+
+
+def _is_wheel_link(name: str) -> bool:
+    return name == "wheels" or (name.startswith("wheel") and name[5:].isdigit())
+
+
+def _check_heads(scenario: Scenario) -> None:
+    """The cross-checks of ``[[trackers]]``: one link each, one frame clock, no mount beside them."""
+    if scenario.spacecraft.tracker_body_from_sensor_xyzw is not None:
+        raise ValueError("spacecraft.tracker_body_from_sensor_xyzw mounts the single [tracker]; with "
+                         "[[trackers]] give each head its own body_from_sensor_xyzw")
+    first = scenario.trackers[0]
+    seen: dict[str, int] = {}
+    links: dict[str, int] = {}
+    for k, head in enumerate(scenario.trackers):
+        key = f"trackers[{k}]"
+        if head.name in seen:
+            raise ValueError(f"{key}.name {head.name!r} is already the name of trackers[{seen[head.name]}]; "
+                             "every head needs its own name")
+        seen[head.name] = k
+        if head.link not in scenario.links:
+            raise ValueError(f"{key}.link {head.link!r} is not one of the scenario's links "
+                             f"{sorted(scenario.links)}; add it to [links]")
+        if head.link in links:
+            raise ValueError(f"{key}.link {head.link!r} already carries trackers[{links[head.link]}] "
+                             f"({scenario.trackers[links[head.link]].name!r}); each head needs its own link")
+        if _is_wheel_link(head.link):
+            raise ValueError(f"{key}.link {head.link!r} is a wheel link; each head needs its own link")
+        links[head.link] = k
+        for attr in ("interval_s", "exposure_s", "latency_s"):
+            if getattr(head.config, attr) != getattr(first.config, attr):
+                raise ValueError(f"{key}.{attr} = {getattr(head.config, attr)!r} differs from trackers[0]'s "
+                                 f"{getattr(first.config, attr)!r}: the heads share one frame clock")
+
+
+_HEAD_OWN = ("name", "link", "body_from_sensor_xyzw", "position_m")
+
+
+def _trackers(items: object, source: str) -> tuple[TrackerHead, ...]:
+    """``[[trackers]]``: each table has the head's own keys and any :class:`TrackerConfig` key."""
+    if not isinstance(items, list) or not items:
+        raise ScenarioError(f"{source}: trackers must be a non-empty array of tables [[trackers]]")
+    heads = []
+    for k, item in enumerate(items):
+        key = f"trackers[{k}]"
+        if not isinstance(item, dict):
+            raise ScenarioError(f"{source}: {key} must be a table, got {item!r}")
+        name = item.get("name")
+        if not isinstance(name, str) or not name or not name.replace("_", "").isalnum() or not name.isascii():
+            raise ScenarioError(f"{source}: {key}.name must be a name of letters, digits and '_' "
+                                f"(e.g. \"head_a\"), got {name!r}")
+        own = {k2: v for k2, v in item.items() if k2 in _HEAD_OWN}
+        rest = {k2: v for k2, v in item.items() if k2 not in _HEAD_OWN}
+        if "sensor" in rest:
+            raise ScenarioError(f"{source}: {key}.sensor is not a key of a head: its sensor frame is its name")
+        hints = typing.get_type_hints(TrackerHead)
+        kwargs = {k2: _coerce(v, hints[k2], source, f"{key}.{k2}") for k2, v in own.items()}
+        kwargs.setdefault("link", name)
+        if not isinstance(kwargs["link"], str) or not kwargs["link"]:
+            raise ScenarioError(f"{source}: {key}.link must be a link name, got {kwargs['link']!r}")
+        q = kwargs.get("body_from_sensor_xyzw")
+        if q is not None and (len(q) != 4 or not all(math.isfinite(v) for v in q)
+                              or abs(math.sqrt(sum(v * v for v in q)) - 1.0) > 1e-6):
+            raise ScenarioError(f"{source}: {key}.body_from_sensor_xyzw must be a rotation: a unit quaternion "
+                                f"[x, y, z, w] (norm 1 within 1e-6), got {list(q)!r}")
+        pos = kwargs.get("position_m", DEFAULT_POSITION_M)
+        if len(pos) != 3 or not all(math.isfinite(v) for v in pos):
+            raise ScenarioError(f"{source}: {key}.position_m must be [x, y, z] in metres, got {list(pos)!r}")
+        fields_ = _check_fields(TrackerConfig, rest, source, key + ".", skip={"sensor"})
+        try:
+            kwargs["config"] = TrackerConfig(**fields_, sensor=name)
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"{source}: {str(exc).replace('tracker.', key + '.')}") from exc
+        heads.append(TrackerHead(**kwargs))
+    return tuple(heads)
 
 
 _SECTIONS = {
@@ -332,8 +454,12 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         kwargs["timeline"] = _timeline(data.pop("timeline"), source)
     if "gyro" in data:
         kwargs["gyro"] = _gyro(data.pop("gyro"), source)
+    if "trackers" in data:
+        if "tracker" in kwargs:
+            raise ScenarioError(f"{source}: give either one [tracker] table or [[trackers]] heads, not both")
+        kwargs["trackers"] = _trackers(data.pop("trackers"), source)
     kwargs.update(_check_fields(Scenario, data, source, "",
-                                skip={"source", *_SECTIONS, "links", "timeline", "gyro"}))
+                                skip={"source", *_SECTIONS, "links", "timeline", "gyro", "trackers"}))
     try:
         return Scenario(**kwargs)
     except (TypeError, ValueError) as exc:

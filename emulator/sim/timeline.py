@@ -5,15 +5,17 @@
 its mid-exposure time ``t_k`` is inside the event's window ``[t_s, t_s + duration_s)``; a
 point event hits the first frame with ``t_k >= t_s``.
 
-* ``sun_in_fov`` (``duration_s``): the frames are blinded by the Sun (the tracker reports
-  ``sun_in_fov``, as ``Simulation.forced_blinding`` does) and rendered washed out: the
-  renderer gets the frame's bright-body status with the Sun marked inside the exclusion cone,
-  which floods the detector with stray light.
+* ``sun_in_fov`` (``duration_s``, optional ``head``): the frames are blinded by the Sun (the
+  tracker reports ``sun_in_fov``, as ``Simulation.forced_blinding`` does) and rendered washed
+  out: the renderer gets the frame's bright-body status with the Sun marked inside the exclusion
+  cone, which floods the detector with stray light. With ``head`` (a tracker head's name) only
+  that head is blinded; without, every head is (a gyro-only coast).
 * ``false_stars`` (``count``, ``duration_s``, optional ``mag_min``/``mag_max``, default 3.0 and
   5.5): ``count`` star-like point sources (debris, glints) rendered with the stars, through the
   same PSF, smear and noise, at positions and magnitudes drawn once per burst from a generator
   seeded by ``(scenario seed, event index)`` and fixed in the image for the burst.
-* ``frame_drop`` (``count``): the next ``count`` frames are exposed (dynamics and render advance
+  ``false_stars`` and ``tracker_reboot`` hit head 0 only.
+* ``frame_drop`` (``count``, every head): the next ``count`` frames are exposed (dynamics and render advance
   as usual, so later frames see the same noise) but the firmware never gets them: no
   ``TrackerOutput`` (``FrameResult.output`` is ``None``), no telemetry.
 * ``tracker_reboot``: ``Tracker.reboot(t_k)`` before the frame is processed (back to BOOT for
@@ -51,6 +53,12 @@ class FrameEffects:
     reboot: bool = False
     false_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     false_mag: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sun_heads: tuple[str, ...] | None = None
+    """With ``sun``: the heads blinded (``sun_in_fov`` events with a ``head``), ``None``: every head."""
+
+    def sun_on(self, head: str) -> bool:
+        """Whether the Sun blinds tracker head ``head`` in this frame."""
+        return self.sun and (self.sun_heads is None or head in self.sun_heads)
 
     @property
     def any(self) -> bool:
@@ -91,6 +99,7 @@ class FrameTimeline:
     def effects(self, t_ns: int, frame_index: int) -> FrameEffects:
         """The effects on the frame exposed around ``t_ns`` (call once per frame, in order)."""
         sun = reboot = False
+        sun_heads: list[str] | None = []
         xy_parts, mag_parts = [], []
         for k, ev in self._events:
             start, end = ev.window_ns()
@@ -120,6 +129,8 @@ class FrameTimeline:
                 continue
             if ev.event == "sun_in_fov" and inside:
                 sun = True
+                head = ev.params.get("head")
+                sun_heads = None if head is None or sun_heads is None else [*sun_heads, head]
             elif ev.event == "false_stars" and inside:
                 xy_parts.append(self._bursts[k][0])
                 mag_parts.append(self._bursts[k][1])
@@ -127,6 +138,7 @@ class FrameTimeline:
         if drop:
             self._drops_left -= 1
             self._emit("frame_dropped", t_ns, {"frame_index": frame_index})
+        heads = None if sun_heads is None else tuple(sun_heads)
         if xy_parts:
-            return FrameEffects(sun, drop, reboot, np.concatenate(xy_parts), np.concatenate(mag_parts))
-        return FrameEffects(sun, drop, reboot)
+            return FrameEffects(sun, drop, reboot, np.concatenate(xy_parts), np.concatenate(mag_parts), heads)
+        return FrameEffects(sun, drop, reboot, sun_heads=heads)

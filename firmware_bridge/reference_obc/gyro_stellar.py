@@ -47,17 +47,22 @@ _ERROR_BITS = 0x1F  # status bits 0..4: axis errors and overload (5: outside ope
 
 
 class GyroStellar:
-    """The MEKF fed by one STIM210 client and one tracker head (the Solution in body axes)."""
+    """The MEKF fed by one STIM210 client and one or more tracker heads (Solutions in body axes)."""
 
-    def __init__(self, client: Stim210Client, body_from_sensor_xyzw, cfg: dict | None = None) -> None:
+    def __init__(self, client: Stim210Client, body_from_sensor_xyzw, cfg: dict | None = None,
+                 heads: list[dict] | None = None) -> None:
         self.client = client
         self.cfg = cfg = {**GYRO_DEFAULTS, **(cfg or {})}
         noise = GyroNoise.from_datasheet(cfg["arw_deg_sqrt_h"], cfg["bias_instability_deg_h"],
                                          cfg["rrw_deg_h_sqrt_h"], cfg["bias_instability_tau_s"])
         self.mekf = Mekf(noise, body_from_gyro_xyzw=cfg["body_from_gyro_xyzw"],
                          initial_bias_sigma_rad_s=cfg["initial_bias_sigma_rad_s"])
-        self.head = TrackerHead("tracker", tuple(float(v) for v in body_from_sensor_xyzw),
-                                cfg["cross_boresight_sigma_arcsec"] * _ARCSEC, cfg["roll_sigma_arcsec"] * _ARCSEC)
+        # every head (name, mount, optional own sigmas: the OBC's "heads"), head 0 first
+        self.heads = [TrackerHead(h.get("name", f"head{k}"), tuple(float(v) for v in h["body_from_sensor_xyzw"]),
+                                  h.get("cross_boresight_sigma_arcsec", cfg["cross_boresight_sigma_arcsec"]) * _ARCSEC,
+                                  h.get("roll_sigma_arcsec", cfg["roll_sigma_arcsec"]) * _ARCSEC)
+                      for k, h in enumerate(heads or [{"name": "tracker", "body_from_sensor_xyzw": body_from_sensor_xyzw}])]
+        self.head = self.heads[0]
         self.samples = 0          # gyro datagrams used
         self.skipped = 0          # start-up / error-flagged datagrams not used
         self.updates = 0
@@ -98,20 +103,24 @@ class GyroStellar:
         self.samples += 1
         self._last_sample_cycle = self._cycle
 
-    def cycle(self, solution_xyzw, valid: bool) -> None:
-        """Take the gyro's datagrams, then the Solution (``body_from_icrf`` x y z w, if ``valid``)."""
+    def cycle(self, solution_xyzw, valid: bool, more=()) -> None:
+        """Take the gyro's datagrams, then the Solution (``body_from_icrf`` x y z w, if ``valid``) and
+        the other heads' (``more``: ``(xyzw, valid)`` or None per head after the first)."""
         self._cycle += 1
         for dg in self._datagrams():
             self._propagate(dg)
-        if not valid or self.samples == 0:  # no filter without the gyro: the first Solution after it starts
+        if self.samples == 0:  # no filter without the gyro: the first Solution after it starts
             return
         age = self.cfg["solution_age_s"]
-        try:
-            result = self.mekf.update_body(solution_xyzw, self.head, age_s=age)
-        except MekfInputError:  # not enough gyro history yet to carry the Solution forward
-            result = self.mekf.update_body(solution_xyzw, self.head, age_s=0.0)
-        self.updates += 1
-        self.rejected += not result.accepted
+        for head, got in zip(self.heads, [(solution_xyzw, valid), *more], strict=False):
+            if got is None or not got[1]:
+                continue
+            try:
+                result = self.mekf.update_body(got[0], head, age_s=age)
+            except MekfInputError:  # not enough gyro history yet to carry the Solution forward
+                result = self.mekf.update_body(got[0], head, age_s=0.0)
+            self.updates += 1
+            self.rejected += not result.accepted
 
     @property
     def body_from_icrf(self) -> np.ndarray:

@@ -121,13 +121,14 @@ class _Bus(NspBus):
 class InProcessObc:
     """The reference flight computer on the far ends of in-process links.
 
-    ``tracker`` is the flight computer's end of the tracker link; ``wheel_links`` one end per
+    ``tracker`` is the flight computer's end of the tracker link (or a list, one per head, head 0
+    first, with ``"heads"`` in the config); ``wheel_links`` one end per
     wheel address (the same link repeated for a multi-drop bus, as ``--wheels`` is given to the
     process); ``config`` overrides :data:`~firmware_bridge.reference_obc.obc.DEFAULT_CONFIG`.
     The flight computer's console lines go to ``stderr`` (default: discarded).
     """
 
-    def __init__(self, tracker: Link, wheel_links: list[Link], config: dict | None = None, *,
+    def __init__(self, tracker: Link | list[Link], wheel_links: list[Link], config: dict | None = None, *,
                  stderr: io.TextIOBase | None = None) -> None:
         cfg = {**DEFAULT_CONFIG, **(config or {})}
         self.cfg = cfg
@@ -143,7 +144,9 @@ class InProcessObc:
             buses.setdefault(id(link), _Bus(LinkPort(link, self._pump)))
         wheels = [NspWheel(buses[id(link)], a, cfg["wheel_profile"])
                   for link, a in zip(wheel_links, addresses, strict=True)]
-        self.fc = FlightComputer(_Client(LinkPort(tracker, self._pump)), wheels, cfg)
+        heads = [tracker] if isinstance(tracker, Link) else list(tracker)  # one far end per head, head 0 first
+        self.fc = FlightComputer(_Client(LinkPort(heads[0], self._pump)), wheels, cfg,
+                                 more_heads=[_Client(LinkPort(link, self._pump)) for link in heads[1:]])
         self.started = False
         self.stopped = False
         self._stderr = stderr if stderr is not None else io.StringIO()
@@ -190,7 +193,8 @@ class InProcessObc:
         cycled = False
         while (got := fc.tracker.next_solution(0.0)) is not None:
             solution, unix_us, _ = got
-            fc.cycle(solution, unix_us, [w.speed() for w in fc.wheels])
+            others = fc.other_solutions(unix_us)
+            fc.cycle(solution, unix_us, [w.speed() for w in fc.wheels], others)
             cycled = True
         if cycled:
             self._last_solution_ns = self._last_check_ns = t_ns

@@ -3,6 +3,13 @@
     python -m firmware_bridge.reference_obc --tracker /dev/pts/7 --wheels /dev/pts/8 \\
         --config '{"inertia_kg_m2": [[12, 0, 0], [0, 10, 0], [0, 0, 8]], ...}'
 
+Several tracker heads: one ``--tracker`` per head (head 0 first) and ``"heads"`` in the config, each
+head's name and mount (``body_from_sensor_xyzw``), as a flight software's configuration table
+holds them. Every head is booted, given its mounting (so each Solution is already q_i2b) and
+subscribed; a cycle runs on head 0's Solution and takes the other heads' Solutions of the same
+frame. Without ``--gyro`` the tracker-only filter uses the first valid head; with it the MEKF is
+updated by every valid head, each with its own mount and covariance.
+
 Start-up: INIT + PING every wheel (and read its rotor inertia), boot the tracker, set its
 mounting (so its Solution is q_i2b, read as ``v_body = A(q) v_icrf``), subscribe to the
 Solution (or poll it with ``"poll": true``), then command every wheel to zero torque: in
@@ -78,6 +85,11 @@ DEFAULT_CONFIG: dict = {
     "attitude_log": None,  # path: one line per decoded solution "unix_us valid qx qy qz qw"
     "acknowledged_writes": False,  # cyclic torque commands with Poll = 1 (wait for each ACK)
     "gyro": {},  # with --gyro: the STIM210's datasheet noise, mount, Solution age (gyro_stellar.GYRO_DEFAULTS)
+    # several heads (one --tracker each, in this order): [{"name", "body_from_sensor_xyzw",
+    # optional "cross_boresight_sigma_arcsec", "roll_sigma_arcsec"}]; empty: one head on
+    # body_from_sensor_xyzw
+    "heads": [],
+    "head_wait_s": 0.5,  # wall-clock wait for another head's Solution of the same frame
 }
 
 
@@ -91,12 +103,33 @@ def _say(msg: str) -> None:
     print(f"obc: {msg}", file=sys.stderr, flush=True)
 
 
+def head_configs(cfg: dict, n: int) -> list[dict]:
+    """The ``n`` heads' configuration (name, mount, noise), head 0 first; one head without ``"heads"``."""
+    heads = list(cfg.get("heads") or [])
+    if not heads:
+        heads = [{"name": "tracker", "body_from_sensor_xyzw": cfg["body_from_sensor_xyzw"]}]
+    if len(heads) != n:
+        raise SystemExit(f"obc: {n} tracker port(s) for {len(heads)} head(s) in the configuration's \"heads\"")
+    for k, head in enumerate(heads):
+        q = head.get("body_from_sensor_xyzw")
+        if not isinstance(q, list | tuple) or len(q) != 4 or abs(math.sqrt(sum(v * v for v in q)) - 1) > 1e-6:
+            raise SystemExit(f"obc: heads[{k}].body_from_sensor_xyzw must be a unit quaternion [x, y, z, w], got {q!r}")
+    return heads
+
+
 class FlightComputer:
+    """The reference flight computer; ``tracker`` is head 0, ``more_heads`` the other heads' drivers
+    (``cfg["heads"]`` gives every head's name and mount, head 0 first)."""
+
     def __init__(self, tracker: SagittaClient, wheels: list[NspWheel], cfg: dict,
-                 gyro: Stim210Client | None = None) -> None:
+                 gyro: Stim210Client | None = None, more_heads: list[SagittaClient] | None = None) -> None:
         self.tracker = tracker
+        self.more_heads = list(more_heads or [])
+        self.heads = head_configs(cfg, 1 + len(self.more_heads))
+        self.head_updates = [0] * len(self.heads)  # valid Solutions used, per head
         # with a gyro: the MEKF steers once it runs; the tracker-only filter is the fall-back until then
-        self.gyro = None if gyro is None else GyroStellar(gyro, cfg["body_from_sensor_xyzw"], cfg.get("gyro"))
+        self.gyro = None if gyro is None else GyroStellar(gyro, self.heads[0]["body_from_sensor_xyzw"],
+                                                          cfg.get("gyro"), heads=self.heads)
         self.wheels = wheels
         self.cfg = cfg
         axes = cfg["wheel_axes_body"] or _pyramid_axes(len(wheels))
@@ -137,13 +170,35 @@ class FlightComputer:
             w.command("torque", 0.0)
         _say("ready")
 
-    def start_tracker(self) -> None:
-        if not self.tracker.boot():
-            _say("tracker boot: no OK reply (already running?)")
-        if not self.tracker.set_mounting(self.cfg["body_from_sensor_xyzw"]):
-            _say("tracker refused the mounting parameter")
-        if not self.cfg["poll"] and not self.tracker.subscribe(24):
-            _say("tracker refused the subscription")
+    def start_tracker(self, heads: list[int] | None = None) -> None:
+        """Boot each head (``heads``: their indices, default all), set its mounting, subscribe."""
+        clients = [self.tracker, *self.more_heads]
+        for k in range(len(clients)) if heads is None else heads:
+            client, name = clients[k], self.heads[k]["name"]
+            if not client.boot():
+                _say(f"{name} boot: no OK reply (already running?)")
+            if not client.set_mounting(self.heads[k]["body_from_sensor_xyzw"]):
+                _say(f"{name} refused the mounting parameter")
+            if not self.cfg["poll"] and not client.subscribe(24):
+                _say(f"{name} refused the subscription")
+
+    def other_solutions(self, unix_us: int) -> list:
+        """The other heads' Solutions of head 0's frame (``unix_us``): one per head, None if none came
+        within ``head_wait_s`` (older ones still queued are skipped: the heads share a frame clock)."""
+        out = []
+        for client in self.more_heads:
+            found = None
+            deadline = time.monotonic() + self.cfg["head_wait_s"]
+            while found is None:
+                got = (client.request_solution(self.cfg["head_wait_s"]) if self.cfg["poll"]
+                       else client.next_solution(max(deadline - time.monotonic(), 0.0)))
+                if got is None:
+                    break
+                if got[1] >= unix_us:
+                    found = got if got[1] == unix_us else None
+                    break
+            out.append(None if found is None else found[0])
+        return out
 
     def recover(self) -> bool:
         """After a silence: re-start a tracker that is back in its bootloader; True if it was."""
@@ -151,15 +206,23 @@ class FlightComputer:
         if program != 1:
             return False
         _say("tracker is in its bootloader (power cycle?): booting it again")
-        self.start_tracker()
+        self.start_tracker([0])
         self.filter = AttitudeFilter(self.cfg["inertia_kg_m2"], **self.cfg["filter"])
         self.torque = np.zeros(3)
         for w in self.wheels:
             w.command("torque", 0.0)
         return True
 
-    def cycle(self, solution, unix_us: int, speeds: list[float]) -> None:
+    def cycle(self, solution, unix_us: int, speeds: list[float], others: list | None = None) -> None:
+        """One control cycle on head 0's ``solution`` and the other heads' (``others``, None: none came).
+
+        Without the gyro the tracker-only filter takes the first valid head's Solution; with it
+        the MEKF takes every valid head's, each with its own mount and covariance."""
         t_s = unix_us * 1e-6
+        solutions = [solution, *(others or [])]
+        valid = [k for k, s in enumerate(solutions) if s is not None and s.valid]
+        for k in valid:
+            self.head_updates[k] += 1
         self._apply_schedule(unix_us)
         if self._log is not None:
             # scalar-last quaternion of the decoded body_from_icrf (Hamilton, v_body = R v_icrf)
@@ -167,10 +230,12 @@ class FlightComputer:
             self._log.write(f"{unix_us} {int(solution.valid)} {q}\n")
         h = self.ctl.wheel_momentum_body(speeds)
         self.filter.propagate(t_s, self.torque, h)
-        if solution.valid:
-            self.filter.update(t_s, solution.body_from_icrf)
+        if valid:  # the first valid head (all are in body axes: each has its mounting)
+            self.filter.update(t_s, solutions[valid[0]].body_from_icrf)
         if self.gyro is not None:
-            self.gyro.cycle(xyzw_from_matrix(solution.body_from_icrf), bool(solution.valid))
+            self.gyro.cycle(xyzw_from_matrix(solution.body_from_icrf), bool(solution.valid),
+                            [None if s is None else (xyzw_from_matrix(s.body_from_icrf), bool(s.valid))
+                             for s in solutions[1:]])
         est = self.gyro if self.gyro is not None and self.gyro.ready else self.filter
         if est is self.filter and (self.filter.body_from_icrf is None or not self.filter.locked):
             u = np.zeros(len(self.wheels))  # nothing to control on: hold the wheels
@@ -204,7 +269,8 @@ class FlightComputer:
             rate = np.degrees(np.linalg.norm(est.rate if est is not self.filter else self.filter.rate))
             gyro = "" if self.gyro is None else (f" gyro={'mekf' if est is self.gyro else 'off'} samples="
                                                  f"{self.gyro.samples} rejected={self.gyro.rejected}")
-            _say(f"cycle {self.cycles} t={t_s:.1f} valid={int(solution.valid)} mode={self.mode} "
+            heads = "" if not self.more_heads else f" heads_valid={len(valid)}/{len(solutions)}"
+            _say(f"cycle {self.cycles} t={t_s:.1f} valid={int(solution.valid)}{heads} mode={self.mode} "
                  f"rate={rate:.4f} deg/s |h|={self.ctl.stored_momentum(speeds):.4f} N m s{gyro}")
 
     def run(self, max_cycles: int | None = None) -> int:
@@ -222,13 +288,18 @@ class FlightComputer:
                 _say(f"no solution from the tracker for {timeout} s; stopping")
                 return 0
             solution, unix_us, _ = got
+            others = self.other_solutions(unix_us)
             speeds = [w.speed() for w in self.wheels]
-            self.cycle(solution, unix_us, speeds)
+            self.cycle(solution, unix_us, speeds, others)
         return 0
 
 
-def run(tracker_url: str, wheel_urls: list[str], cfg: dict, gyro_url: str | None = None) -> int:
-    tport = open_port(tracker_url, cfg["tracker_baud"])
+def run(tracker_url: str | list[str], wheel_urls: list[str], cfg: dict, gyro_url: str | None = None) -> int:
+    """Fly on the tracker port(s) (head 0 first), the wheel ports and optionally the gyro port."""
+    tracker_urls = [tracker_url] if isinstance(tracker_url, str) else list(tracker_url)
+    head_configs(cfg, len(tracker_urls))
+    tport = open_port(tracker_urls[0], cfg["tracker_baud"])
+    hports = [open_port(url, cfg["tracker_baud"]) for url in tracker_urls[1:]]
     gport = open_port(gyro_url, STIM210_BAUD) if gyro_url else None
     ports = {url: open_port(url, cfg["wheel_baud"]) for url in dict.fromkeys(wheel_urls)}
     buses = {url: NspBus(p) for url, p in ports.items()}
@@ -238,7 +309,8 @@ def run(tracker_url: str, wheel_urls: list[str], cfg: dict, gyro_url: str | None
     if len(wheel_urls) != len(addresses):
         raise SystemExit(f"obc: {len(wheel_urls)} wheel ports for {len(addresses)} wheel addresses")
     wheels = [NspWheel(buses[u], a, cfg["wheel_profile"]) for u, a in zip(wheel_urls, addresses, strict=True)]
-    fc = FlightComputer(SagittaClient(tport), wheels, cfg, None if gport is None else Stim210Client(gport))
+    fc = FlightComputer(SagittaClient(tport), wheels, cfg, None if gport is None else Stim210Client(gport),
+                        [SagittaClient(p) for p in hports])
     try:
         fc.start()
         return fc.run()
@@ -247,6 +319,8 @@ def run(tracker_url: str, wheel_urls: list[str], cfg: dict, gyro_url: str | None
         return 1
     finally:
         tport.close()
+        for p in hports:
+            p.close()
         if gport is not None:
             gport.close()
         for p in ports.values():
@@ -256,7 +330,8 @@ def run(tracker_url: str, wheel_urls: list[str], cfg: dict, gyro_url: str | None
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m firmware_bridge.reference_obc",
                                 description="Reference flight computer: star tracker + NSP reaction wheels.")
-    p.add_argument("--tracker", required=True, help="tracker port (device path or pyserial URL)")
+    p.add_argument("--tracker", required=True, action="append",
+                   help="tracker port (device path or pyserial URL); once per head, head 0 first")
     p.add_argument("--wheels", action="append", default=[], help="wheel port; once (multi-drop) or per wheel")
     p.add_argument("--gyro", default=None, help="STIM210 gyro port: fly on the gyro-stellar MEKF")
     p.add_argument("--config", default="{}", help="JSON object overriding DEFAULT_CONFIG (or @file.json)")
