@@ -392,7 +392,8 @@ def _jsonable(value: Any) -> Any:
 class RecordedMessage:
     """One recorded message.
 
-    ``kind`` is ``truth``, ``output``, ``image``, ``bytes`` or ``event``; ``value`` is then a
+    ``kind`` is ``truth``, ``output``, ``image``, ``bytes``, ``event``, ``head_output`` or ``head_truth``
+    (another head's, ``extra["head"]`` naming it: a ``TrackerOutput``, a dict); ``value`` is then a
     :class:`~emulator.sim.loop.Truth`, a :class:`~emulator.firmware.tracker.TrackerOutput`, a numpy image, the
     ``bytes`` themselves (``link`` and ``direction`` set) or a ``(name, fields)`` pair.
     """
@@ -462,8 +463,11 @@ class Recording:
     def truth(self) -> list[Truth]:
         return [m.value for m in self if m.kind == "truth"]
 
-    def outputs(self) -> list[TrackerOutput]:
-        return [m.value for m in self if m.kind == "output"]
+    def outputs(self, head: str | None = None) -> list[TrackerOutput]:
+        """Head 0's outputs (``/tracker/output``), or those of another head ``head`` (``/heads/<head>/output``)."""
+        if head is None:
+            return [m.value for m in self if m.kind == "output"]
+        return [m.value for m in self if m.kind == "head_output" and m.extra.get("head") == head]
 
     def link_bytes(self, link: str, direction: str) -> list[RecordedMessage]:
         """The byte chunks of one link and direction, in recorded order."""
@@ -568,6 +572,13 @@ def _decode(topic: str, data: bytes) -> RecordedMessage:
         return RecordedMessage(topic, "image", t_ns, wall_ns, cv2.imdecode(png, cv2.IMREAD_UNCHANGED))
     if topic == EVENT_TOPIC:
         return RecordedMessage(topic, "event", t_ns, wall_ns, (body["name"], body["fields"]))
+    if topic.startswith("/heads/") and topic.count("/") == 3:  # another head: /heads/<name>/<part>
+        head, part = topic.split("/")[2:]
+        if part == "output":
+            extra = {"head": head, **({"t_out_ns": body.pop("t_out_ns")} if "t_out_ns" in body else {})}
+            return RecordedMessage(topic, "head_output", t_ns, wall_ns, _build(TrackerOutput, body), extra=extra)
+        if part == "truth":
+            return RecordedMessage(topic, "head_truth", t_ns, wall_ns, body, extra={"head": head})
     if topic.startswith("/link/") and topic.endswith(("/rx", "/tx")):  # not the view's /decoded, /stats
         return RecordedMessage(topic, "bytes", t_ns, wall_ns, base64.b64decode(body["data"]),
                                link=body["link"], direction=body["direction"])

@@ -83,6 +83,7 @@ DEFAULT_CONFIG: dict = {
     "schedule": [],         # [{"unix_us": int, "target_xyzw": [x, y, z, w], "mode": "slew"}, ...]
     "recover_after_s": 1.0,  # silence before checking whether the tracker was power-cycled
     "attitude_log": None,  # path: one line per decoded solution "unix_us valid qx qy qz qw"
+    "estimate_log": None,  # path: one line per cycle "unix_us estimator heads_valid qx qy qz qw" (body_from_icrf)
     "acknowledged_writes": False,  # cyclic torque commands with Poll = 1 (wait for each ACK)
     "gyro": {},  # with --gyro: the STIM210's datasheet noise, mount, Solution age (gyro_stellar.GYRO_DEFAULTS)
     # several heads (one --tracker each, in this order): [{"name", "body_from_sensor_xyzw",
@@ -142,6 +143,7 @@ class FlightComputer:
         self.cycles = 0
         self._last_print = 0.0
         self._log = open(cfg["attitude_log"], "a", buffering=1) if cfg.get("attitude_log") else None  # noqa: SIM115
+        self._est_log = open(cfg["estimate_log"], "a", buffering=1) if cfg.get("estimate_log") else None  # noqa: SIM115
         self.schedule = sorted(cfg.get("schedule") or [], key=lambda e: e["unix_us"])
 
     def _apply_schedule(self, unix_us: int) -> None:
@@ -252,6 +254,9 @@ class FlightComputer:
                 self.target = target = attitude.copy()
             tau = self.ctl.body_torque(attitude, rate, speeds, target)
             u = self.ctl.wheel_torques(tau, speeds)
+            if self._est_log is not None:
+                q = " ".join(f"{v:.9f}" for v in xyzw_from_matrix(attitude))
+                self._est_log.write(f"{unix_us} {'mekf' if est is self.gyro else 'filter'} {len(valid)} {q}\n")
         self.torque = -self.ctl.axes @ u
         if self.cfg["acknowledged_writes"]:
             for w, value in zip(self.wheels, u, strict=True):
