@@ -14,7 +14,9 @@ two processes take turns, so on a quiet machine wall ~= emulator main thread + O
 Cases: ``demo`` (the shipped slew scenario for 40 s, what ``make demo`` runs), ``demo-gyro``
 (the same with a STIM210 on a ``gyro`` link: the OBC flies on its MEKF), ``slew30`` (the
 30 deg slew of ``tests/firmware_bridge/test_closed_loop.py``, 60 s) and ``tumble`` (1 deg/s
-detumble, 30 s). The plot goes to ``bench/out/lockstep.png``. With ``--baseline DIR`` each
+detumble, 30 s), ``heads1-gyro`` and ``heads2-gyro`` (``scenarios/two-heads.toml`` without its
+blinding event for 30 s, STIM210 + MEKF, with head a alone and with both Sagitta heads: the cost
+of a second head, as a ratio within the same run). The plot goes to ``bench/out/lockstep.png``. With ``--baseline DIR`` each
 ``demo`` run is preceded by one of the code in DIR (``git archive <commit> | tar -x -C DIR``),
 and the speed ratios are printed run by run.
 """
@@ -65,8 +67,17 @@ def _cases() -> dict:
     demo = load_scenario(ROOT / "scenarios" / "slew.toml")
     # the same slew with the STIM210 on its own link: the OBC flies on its MEKF
     demo_gyro = dataclasses.replace(demo, links={**demo.links, "gyro": "pty://"}, gyro=GyroConfig())
+    from emulator.sim.scenario import read_toml, scenario_from_dict
+
+    heads = read_toml(ROOT / "scenarios" / "two-heads.toml", ValueError, "scenario")
+    heads.pop("timeline")  # both heads track throughout
+    heads2 = scenario_from_dict(heads)
+    heads1 = scenario_from_dict({**heads, "trackers": heads["trackers"][:1],
+                                 "links": {k: v for k, v in heads["links"].items() if k != "tracker_b"}})
     return {
         "demo": (demo, 40.0),
+        "heads1-gyro": (heads1, 30.0),
+        "heads2-gyro": (heads2, 30.0),
         "demo-gyro": (demo_gyro, 40.0),
         "slew30": (_closed_loop_scenario("slew30", 60.0, controller="slew", target_xyzw=target), None),
         "tumble": (_closed_loop_scenario("tumble", 30.0, controller="detumble",
@@ -160,12 +171,17 @@ def _stats(a: np.ndarray) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--only", choices=("demo", "demo-gyro", "slew30", "tumble"), action="append")
+    ap.add_argument("--only", choices=("demo", "demo-gyro", "slew30", "tumble", "heads1-gyro", "heads2-gyro"),
+                    action="append")
     ap.add_argument("--baseline", type=Path, help="a tree of the code to compare with (e.g. `git archive` of "
                     "main before issue 17): its `demo` runs alternate with this code's, same machine, same run")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start; "
           f"threads {threading.active_count()}")
+    sys.path.insert(0, str(ROOT / "bench"))
+    from machine import calibration_line
+
+    print(calibration_line(), flush=True)
     cases = _cases()
     results: dict[str, list[dict]] = {}
     selected = [(name, case) for name, case in cases.items() if not args.only or name in args.only]
@@ -197,6 +213,14 @@ def main() -> int:
         cpu = [a["main_cpu_ms"] / b["main_cpu_ms"] for a, b in zip(results["demo-gyro"], results["demo"], strict=True)]
         print(f"demo-gyro speed / demo speed, run by run: {', '.join(f'{x:.2f}' for x in pairs)}; median "
               f"{np.median(pairs):.2f}; emulator main-thread CPU per frame, gyro / none: {np.median(cpu):.2f}")
+    if "heads1-gyro" in results and "heads2-gyro" in results:
+        one, two = results["heads1-gyro"], results["heads2-gyro"]
+        pairs = [a["speed"] / b["speed"] for a, b in zip(two, one, strict=True)]
+        step = [np.median(a["step_cpu_ms"]) / np.median(b["step_cpu_ms"]) for a, b in zip(two, one, strict=True)]
+        obc = [a["obc_cpu_ms"] / b["obc_cpu_ms"] for a, b in zip(two, one, strict=True)]
+        print(f"heads2-gyro speed / heads1-gyro speed, run by run: {', '.join(f'{x:.2f}' for x in pairs)}; median "
+              f"{np.median(pairs):.2f}; simulation step CPU two heads / one: {np.median(step):.2f}; "
+              f"OBC CPU per frame two heads / one: {np.median(obc):.2f}")
     results.pop("baseline demo", None)
     try:
         import matplotlib

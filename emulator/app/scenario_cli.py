@@ -26,8 +26,11 @@ def resolve_scenario(name_or_path: str) -> Path:
 
 def cli_validate(args: argparse.Namespace) -> int:
     scenario = load_scenario(resolve_scenario(args.scenario))
-    print(f"{scenario.source}: ok — {scenario.name}: {scenario.duration_s:g} s, tracker {scenario.tracker.device} "
-          f"({scenario.tracker.camera}), links {scenario.links}, {len(scenario.timeline)} timeline events")
+    heads = (f"tracker {scenario.tracker.device} ({scenario.tracker.camera})" if not scenario.trackers else
+             "tracker heads " + ", ".join(f"{h.name} {h.config.device} ({h.config.camera}) on {h.link}"
+                                          for h in scenario.trackers))
+    print(f"{scenario.source}: ok — {scenario.name}: {scenario.duration_s:g} s, {heads}, links {scenario.links}, "
+          f"{len(scenario.timeline)} timeline events")
     return 0
 
 

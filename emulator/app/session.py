@@ -2,8 +2,9 @@
 
 :func:`run_session` is what ``stemu run`` / ``stemu demo`` call. It opens every link of the
 scenario (printing each before the first frame), builds the device endpoints (each tracker head's
-device on its own link, head 0 on ``tracker`` unless ``[[trackers]]`` names another; reaction wheels on ``wheels`` — all of them multi-drop on one port — or
-on ``wheel0``, ``wheel1``, ... one port each), starts the reference flight computer as a
+device on its own link, head 0 on ``tracker`` unless ``[[trackers]]`` names another; reaction
+wheels on ``wheels`` — all of them multi-drop on one port — or on ``wheel0``, ``wheel1``, ...
+one port each), starts the reference flight computer as a
 separate process if the scenario asks for it, runs :class:`~firmware_bridge.closed_loop.ClosedLoop`
 with the chosen pacer and returns a :class:`SessionSummary`.
 

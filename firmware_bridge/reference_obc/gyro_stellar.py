@@ -58,10 +58,11 @@ class GyroStellar:
         self.mekf = Mekf(noise, body_from_gyro_xyzw=cfg["body_from_gyro_xyzw"],
                          initial_bias_sigma_rad_s=cfg["initial_bias_sigma_rad_s"])
         # every head (name, mount, optional own sigmas: the OBC's "heads"), head 0 first
+        heads = heads or [{"name": "tracker", "body_from_sensor_xyzw": body_from_sensor_xyzw}]
         self.heads = [TrackerHead(h.get("name", f"head{k}"), tuple(float(v) for v in h["body_from_sensor_xyzw"]),
                                   h.get("cross_boresight_sigma_arcsec", cfg["cross_boresight_sigma_arcsec"]) * _ARCSEC,
                                   h.get("roll_sigma_arcsec", cfg["roll_sigma_arcsec"]) * _ARCSEC)
-                      for k, h in enumerate(heads or [{"name": "tracker", "body_from_sensor_xyzw": body_from_sensor_xyzw}])]
+                      for k, h in enumerate(heads)]
         self.head = self.heads[0]
         self.samples = 0          # gyro datagrams used
         self.skipped = 0          # start-up / error-flagged datagrams not used

@@ -25,7 +25,8 @@ from emulator.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = ROOT / "scenarios"
-SHIPPED = ("hold", "slew", "detumble", "sun-exclusion", "high-rate", "st16-poll", "faults", "gyro-slew")
+SHIPPED = ("hold", "slew", "detumble", "sun-exclusion", "high-rate", "st16-poll", "faults", "gyro-slew",
+           "two-heads", "two-heads-coast")
 
 
 def _deg(rotation: Rotation) -> float:
@@ -170,6 +171,63 @@ def check_gyro_slew(scenario, frames) -> None:
     assert t[-1] - t_settle > 3.0  # and it stayed there for seconds, not one frame
 
 
+def check_two_heads(scenario, frames, recording, estimates) -> None:
+    """The Sun blinds head a for 60 s: head b and the gyro carry the attitude, pointing (truth against
+    the held target) stays below 30 arcsec in every frame, and the flight computer's attitude
+    knowledge (its MEKF estimate against the truth) is better with both heads than with one."""
+    blind = scenario.timeline[0]
+    start, end = blind.window_ns()
+    target = Rotation.from_quat(scenario.flight_computer.target_xyzw)
+    pointing = [_deg(Rotation.from_quat(tr.body_from_icrf_xyzw) * target.inv()) * 3600 for _, tr in frames]
+    assert max(pointing) < 30.0, f"pointing reached {max(pointing):.1f} arcsec"
+    inside = [o for o, _ in frames if start <= o.t_ns < end]
+    assert len(inside) == 600 and all(not o.valid and o.reason == "sun_in_fov" for o in inside)
+    outside = [o for o, _ in frames if not start <= o.t_ns < end]
+    assert sum(o.valid for o in outside) >= 0.95 * len(outside)
+    head_b = recording.outputs("b")
+    assert len(head_b) == len(frames) and sum(o.valid for o in head_b) >= 0.95 * len(head_b)
+    truth = {tr.t_ns: Rotation.from_quat(tr.body_from_icrf_xyzw) for _, tr in frames}
+    errors: dict[int, list[float]] = {1: [], 2: []}
+    for t_ns, estimator, n_valid, q in estimates:
+        assert estimator == "mekf" or t_ns < 6e9  # the MEKF flies from the gyro's start-up on
+        if estimator == "mekf" and t_ns in truth and n_valid:
+            errors[n_valid].append((Rotation.from_quat(q) * truth[t_ns].inv()).magnitude() * 206264.806)
+    rms = {n: float(np.sqrt(np.mean(np.square(e)))) for n, e in errors.items()}
+    assert len(errors[1]) >= 590 and len(errors[2]) >= 300
+    assert rms[2] < rms[1], f"two heads {rms[2]:.2f} arcsec rms, one head {rms[1]:.2f}"
+
+
+def _estimates(tmp_path, scenario) -> list[tuple]:
+    """The reference OBC's estimate log: (t_ns, estimator, heads valid, body_from_icrf x y z w) per cycle."""
+    epoch_us = round(epoch_unix_ns(scenario.epoch_utc) / 1000)
+    rows = [r.split() for r in (tmp_path / "estimates.txt").read_text().split("\n") if r.strip()]
+    return [((int(r[0]) - epoch_us) * 1000, r[1], int(r[2]), [float(v) for v in r[3:]]) for r in rows]
+
+
+def check_two_heads_coast(scenario, frames, recording, estimates) -> None:
+    """Both heads blinded for 60 s: the MEKF carries the attitude on the gyro alone (every cycle of the
+    coast flies on it, with no head valid), the heads reacquire within 2 s of the end, and pointing
+    is below 30 arcsec from 5 s after it to the end. (The coast's drift against the configured ARW
+    and bias instability, within 2 sigma of the prediction, is checked where the gyro is tested.)"""
+    start, end = scenario.timeline[0].window_ns()
+    outputs = {"a": [o for o, _ in frames], "b": recording.outputs("b")}
+    for name, outs in outputs.items():
+        assert len(outs) == len(frames)
+        coast = [o for o in outs if start <= o.t_ns < end]
+        assert len(coast) == 600 and all(not o.valid and o.reason == "sun_in_fov" for o in coast), name
+        back = [o.t_ns for o in outs if o.t_ns >= end and o.valid]
+        assert back and back[0] - end <= 2e9, name
+        after = [o for o in outs if o.t_ns >= back[0]]
+        assert sum(o.valid for o in after) >= 0.95 * len(after), name
+    coast_cycles = [e for e in estimates if start + 1e9 <= e[0] < end]
+    assert len(coast_cycles) >= 580 and all(e[1] == "mekf" and e[2] == 0 for e in coast_cycles)
+    assert any(e[2] == 2 for e in estimates if e[0] >= end)  # both heads update the MEKF again
+    target = Rotation.from_quat(scenario.flight_computer.target_xyzw)
+    settled = [_deg(Rotation.from_quat(tr.body_from_icrf_xyzw) * target.inv()) * 3600 for _, tr in frames
+               if tr.t_ns >= end + 5e9]
+    assert settled and max(settled) < 30.0, f"pointing reached {max(settled):.1f} arcsec after the coast"
+
+
 CHECKS = {"hold": check_hold, "gyro-slew": check_gyro_slew, "slew": check_slew, "detumble": check_detumble,
           "sun-exclusion": check_sun_exclusion, "high-rate": check_high_rate}
 
@@ -225,6 +283,8 @@ def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, tmp
     kwargs = {}
     if name == "faults":
         kwargs["obc_overrides"] = {"attitude_log": str(tmp_path / "decoded.txt")}
+    if name.startswith("two-heads"):
+        kwargs["obc_overrides"] = {"estimate_log": str(tmp_path / "estimates.txt")}
     if name == "st16-poll":
         links = {"tracker": f"mem://{name}-{id(tmp_path)}"}
         poller = _St16Poller(links["tracker"])
@@ -247,13 +307,18 @@ def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, tmp
         rows = (tmp_path / "decoded.txt").read_text().split("\n")
         decoded = [(int(r.split()[0]) - epoch_us) * 1000 for r in rows if r.strip()]
         check_faults(scenario, frames, recording, decoded)
+    elif name == "two-heads":
+        check_two_heads(scenario, frames, recording, _estimates(tmp_path, scenario))
+    elif name == "two-heads-coast":
+        check_two_heads_coast(scenario, frames, recording, _estimates(tmp_path, scenario))
     else:
         CHECKS[name](scenario, frames)
-    if name == "gyro-slew":
+    if name in ("gyro-slew", "two-heads", "two-heads-coast"):
         # Known limit, issue 18 (open): the gyro-stellar reference flight computer waits on the
         # wall clock (up to 0.5 s) for each cycle's gyro datagram, so under load its lockstep
         # turns can land on other service times and the recording is not always reproducible
         # byte for byte. Its closed-loop figures (above) are asserted; its replay is not, yet.
+        # (Two heads without the gyro replay byte for byte: tests/emulator/app/test_heads_session.py.)
         return
     result = verify_recording(recording)
     assert result.ok, "\n".join(result.lines())
