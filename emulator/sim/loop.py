@@ -237,6 +237,7 @@ class Simulation:
                                                            exp.env, exp.velocity)
         bodies = exp.bodies
         stars = self.sky.stars_in_view(sensor_from_icrf, self.camera, observer_velocity_icrf_m_s=velocity)
+        stars = self._occlude(self.heads[0], stars)
         shown = stars
         forced = self.forced_blinding
         head0 = self.heads[0].name
@@ -286,7 +287,8 @@ class Simulation:
         """Render and process one head after the first: the shared sky through its own camera."""
         sensor_from_icrf, bodies, rate_sensor = geometry
         effects = exp.effects
-        stars = head.sky.stars_in_view(sensor_from_icrf, head.camera, observer_velocity_icrf_m_s=exp.velocity)
+        stars = self._occlude(head, head.sky.stars_in_view(sensor_from_icrf, head.camera,
+                                                           observer_velocity_icrf_m_s=exp.velocity))
         forced = None
         if effects is not None and effects.sun_on(head.name):
             bodies = dataclasses.replace(bodies, sun=dataclasses.replace(bodies.sun, excluded=True))
@@ -301,6 +303,19 @@ class Simulation:
                                           observer_velocity_icrf_m_s=exp.velocity, readout=readout)
         return HeadFrame(head.name, output, _tuple(canonical_xyzw(sensor_from_icrf.as_quat())), len(stars.ids),
                          blinded, result.image if self.keep_images else None)
+
+    def _occlude(self, head, stars):
+        """The stars in ``head``'s view that the spacecraft's own geometry (its panels, MuJoCo ray
+        casts from the head's site) does not hide, when the head's ``occlusion`` is on."""
+        from emulator.sensor.sky import StarsInView
+
+        if not head.config.occlusion or not self.spacecraft.config.panels or len(stars.ids) == 0:
+            return stars
+        seen = ~self.spacecraft.occluded(np.asarray(stars.v_sensor, float).reshape(-1, 3), head.sensor)
+        if seen.all():
+            return stars
+        return StarsInView(np.asarray(stars.ids)[seen], np.asarray(stars.v_sensor)[seen],
+                           np.asarray(stars.mag)[seen], np.asarray(stars.xy)[seen])
 
     def _render(self, stars, windows: tuple, renderer=None, **kwargs):
         """The renderer's frame (head 0's, or ``renderer``): the full frame, or only the readout

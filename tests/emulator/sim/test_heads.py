@@ -136,3 +136,19 @@ def test_sun_in_fov_without_a_head_blinds_every_head():
     data = _two_heads(timeline=[{"t_s": 0.05, "event": "sun_in_fov", "duration_s": 1.0}])
     for f in _run(data, 3)[1:]:
         assert all(not h.output.valid and h.output.reason == "sun_in_fov" for h in f.heads)
+
+
+def test_each_head_is_occluded_by_the_spacecraft_on_its_own_lines_of_sight():
+    """Head b sits 0.2 m under the +Y solar panel (a plate at z = 0, x in +-0.25 m, y in 0.35..1.35 m)
+    and looks straight up (+Z body): the plate fills its field, so it sees no star; with its
+    occlusion off it sees the sky. Head a, looking down, is not affected."""
+    def heads(occlusion: bool) -> dict:
+        return _two_heads(trackers=[
+            {"name": "a", "link": "tracker"},
+            {"name": "b", "body_from_sensor_xyzw": [0.0, 0.0, 0.0, 1.0], "position_m": [0.0, 0.85, -0.2],
+             "occlusion": occlusion}])
+
+    hidden, clear = _run(heads(True), 1)[0], _run(heads(False), 1)[0]
+    assert hidden.heads[1].n_stars_in_view == 0 and not hidden.heads[1].output.valid
+    assert clear.heads[1].n_stars_in_view > 10
+    assert hidden.heads[0].n_stars_in_view == clear.heads[0].n_stars_in_view > 10
