@@ -16,9 +16,9 @@ Cases: ``demo`` (the shipped slew scenario for 40 s, what ``make demo`` runs), `
 30 deg slew of ``tests/firmware_bridge/test_closed_loop.py``, 60 s) and ``tumble`` (1 deg/s
 detumble, 30 s), ``heads1-gyro`` and ``heads2-gyro`` (``scenarios/two-heads.toml`` without its
 blinding event for 30 s, STIM210 + MEKF, with head a alone and with both Sagitta heads: the cost
-of a second head, as a ratio within the same run). The plot goes to ``bench/out/lockstep.png``. With ``--baseline DIR`` each
-``demo`` run is preceded by one of the code in DIR (``git archive <commit> | tar -x -C DIR``),
-and the speed ratios are printed run by run.
+of a second head, as a ratio within the same run). The plot goes to ``bench/out/lockstep.png``.
+With ``--baseline DIR`` each ``demo`` run is preceded by one of the code in DIR
+(``git archive <commit> | tar -x -C DIR``), and the speed ratios are printed run by run.
 """
 
 from __future__ import annotations
