@@ -178,8 +178,7 @@ def main() -> int:
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start; "
           f"threads {threading.active_count()}")
-    sys.path.insert(0, str(ROOT / "bench"))
-    from machine import calibration_line
+    from machine import calibration_line  # bench/ is on sys.path (after the project root)
 
     print(calibration_line(), flush=True)
     cases = _cases()

@@ -23,10 +23,12 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 import catalog
 from emulator.firmware.readout import default_max_windows
 from emulator.firmware.tracker import Tracker, TrackerOutput, TrackerSettings
+from emulator.frames import ARCSEC_PER_RAD
 from emulator.sensor.camera import Camera
 from emulator.sim.scenario import TrackerHead
 
@@ -55,11 +57,10 @@ class HeadFrame:
     @property
     def error_arcsec(self) -> float | None:
         """Attitude error of a valid output against this head's truth (arcsec)."""
-        from emulator.sim.loop import attitude_error_arcsec
-
         if self.output is None or not self.output.valid:
             return None
-        return attitude_error_arcsec(self.output.quaternion_xyzw, self.sensor_from_icrf_xyzw)
+        d = Rotation.from_quat(self.output.quaternion_xyzw) * Rotation.from_quat(self.sensor_from_icrf_xyzw).inv()
+        return float(d.magnitude() * ARCSEC_PER_RAD)
 
 
 class Head:

@@ -18,6 +18,23 @@ Example (``scenarios/hold.toml``)::
 
     [links]
     tracker = "pty://"
+
+Several tracker heads replace ``[tracker]`` with ``[[trackers]]`` tables (``TrackerHead``): each
+has a ``name``, its own ``link``, a mount ``body_from_sensor_xyzw`` (a unit quaternion) and
+``position_m``, and any ``[tracker]`` key; the heads share one frame clock (same ``interval_s``,
+``exposure_s``, ``latency_s``). Head 0 is ``Scenario.tracker``; ``Scenario.heads`` lists them
+all (``scenarios/two-heads.toml``)::
+
+    [[trackers]]
+    name = "a"
+    link = "tracker"
+    device = "sagitta"
+
+    [[trackers]]
+    name = "b"
+    link = "tracker_b"
+    device = "st16"
+    body_from_sensor_xyzw = [0.8660254, 0.0, 0.0, 0.5]
 """
 
 from __future__ import annotations
