@@ -186,7 +186,7 @@ def nominal_obc_config(nominal_scenario) -> dict:
     from emulator.world import Spacecraft
     from firmware_bridge.endpoints import wheel_config_overrides
 
-    key = repr((nominal_scenario.spacecraft, nominal_scenario.tracker.sensor))
+    key = repr((nominal_scenario.spacecraft, nominal_scenario.tracker.sensor, nominal_scenario.trackers))
     if key not in _NOMINAL:
         sc = Spacecraft(spacecraft_config(nominal_scenario, wheel_config_overrides(DEFAULT_WHEEL_PROFILE)))
         _NOMINAL[key] = {
@@ -194,6 +194,9 @@ def nominal_obc_config(nominal_scenario) -> dict:
             "wheel_axes_body": [list(w.axis_body) for w in sc.config.wheels],
             "body_from_sensor_xyzw": xyzw_from_rotation(sc.body_from_sensor(nominal_scenario.tracker.sensor)).tolist(),
         }
+        if len(nominal_scenario.heads) > 1:  # every head's nominal mount, as obc_config gives them
+            _NOMINAL[key]["heads"] = [{"name": h.name, "body_from_sensor_xyzw": xyzw_from_rotation(
+                sc.body_from_sensor(h.config.sensor)).tolist()} for h in nominal_scenario.heads]
     return dict(_NOMINAL[key])
 
 
