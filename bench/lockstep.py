@@ -131,8 +131,12 @@ def run_case(scenario, duration_s: float | None) -> dict:
 _BASELINE = """
 import os, sys, time
 sys.path.insert(0, {root!r})
-from emulator.app.session import run_session
-from emulator.sim.scenario import load_scenario
+try:  # the layout since issue 15
+    from emulator.app.session import run_session
+    from emulator.sim.scenario import load_scenario
+except ImportError:  # before it (e.g. 44bb2a2, the code when issue 17 was filed)
+    from emulator.scenario import load_scenario
+    from firmware_bridge.session import run_session
 p0 = time.process_time()
 with open(os.devnull, "w") as devnull:
     s = run_session(load_scenario({scenario!r}), None, "lockstep", duration_s={duration!r}, obc_stderr=devnull,

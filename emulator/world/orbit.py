@@ -53,10 +53,26 @@ class KeplerPropagator:
         # columns: perifocal P and Q unit vectors in the inertial frame
         self._p = np.array([co * cw - so * sw * ci, so * cw + co * sw * ci, sw * si])
         self._q = np.array([-co * sw - so * cw * ci, -so * sw + co * cw * ci, cw * si])
+        self._p_xyz, self._q_xyz = tuple(self._p.tolist()), tuple(self._q.tolist())
 
     @property
     def mean_motion_rad_s(self) -> float:
         return self._n
+
+    def position_xyz(self, unix_time_s: float) -> tuple[float, float, float]:
+        """The position of :meth:`state` (m) as three floats, without numpy: the dynamics evaluate
+        it at every substep, where numpy's per-call overhead on 3-vectors dominated."""
+        e, a = self.orbit.e, self.orbit.a_m
+        m = math.fmod(self._m0 + self._n * (unix_time_s - self.epoch_unix_s), 2.0 * math.pi)
+        ea = m if e < 0.8 else math.pi
+        for _ in range(30):
+            delta = (ea - e * math.sin(ea) - m) / (1.0 - e * math.cos(ea))
+            ea -= delta
+            if abs(delta) < 1e-15:
+                break
+        u, v = a * (math.cos(ea) - e), a * math.sqrt(1.0 - e * e) * math.sin(ea)
+        p, q = self._p_xyz, self._q_xyz
+        return p[0] * u + q[0] * v, p[1] * u + q[1] * v, p[2] * u + q[2] * v
 
     def state(self, unix_time_s: float) -> tuple[np.ndarray, np.ndarray]:
         e, a = self.orbit.e, self.orbit.a_m

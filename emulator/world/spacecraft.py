@@ -87,6 +87,10 @@ class Spacecraft:
         self._clipped = np.zeros(n)
         self._set_initial_state()
         self._inertia_body = self._composite_inertia_body()
+        self._inertia_rows = tuple(tuple(row) for row in self._inertia_body.tolist())
+        # gravity gradient alone on a Kepler orbit (the shipped scenarios): a float fast path
+        self._gg_fast = (config.gravity_gradient and not (config.srp or config.aero)
+                         and config.magnetic_dipole_am2 is None and hasattr(self._propagator, "position_xyz"))
         self._state_size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION)
 
     # ----------------------------------------------------------------- setup
@@ -158,35 +162,59 @@ class Spacecraft:
         if t_ns < self.t_ns:
             raise ValueError(f"t_ns must be >= the current time {self.t_ns} ns (no stepping back), got {t_ns}")
         m, d = self.model, self.data
-        nominal = m.opt.timestep
+        opt = m.opt
+        nominal = opt.timestep
+        step, apply, dt_nominal = mujoco.mj_step, self._apply_inputs, self._dt_ns
         try:
             while self.t_ns < t_ns:
-                dt_ns = min(self._dt_ns, t_ns - self.t_ns)
-                dt_s = dt_ns * 1e-9
-                m.opt.timestep = nominal if dt_ns == self._dt_ns else dt_s
-                self._apply_inputs(dt_s)
-                mujoco.mj_step(m, d)
+                dt_ns = min(dt_nominal, t_ns - self.t_ns)
+                if dt_ns == dt_nominal:
+                    apply(nominal)
+                else:  # the shortened last step
+                    opt.timestep = dt_ns * 1e-9
+                    apply(dt_ns * 1e-9)
+                step(m, d)
                 self.t_ns += dt_ns
         finally:
-            m.opt.timestep = nominal
+            opt.timestep = nominal
 
     def step(self, n: int = 1) -> None:
         self.step_to(self.t_ns + n * self._dt_ns)
 
     def _apply_inputs(self, dt_s: float) -> None:
         d = self.data
-        speeds = d.qvel[self._wheel_dof]
-        wheels = self.config.wheels
-        requested = self.wheel_bank.motor_torques(speeds.tolist(), dt_s)
-        for k, (w, s, tau) in enumerate(zip(wheels, speeds, requested, strict=True)):
-            self._motor[k] = tau
-            self._friction[k] = coulomb_friction_nm(float(s), tau - w.viscous_nm_s * float(s), w, dt_s)
-        d.ctrl[self._wheel_act] = self._motor
-        d.qfrc_applied[self._wheel_dof] = self._friction
+        speeds = d.qvel[self._wheel_dof].tolist()
+        requested = self.wheel_bank.motor_torques(speeds, dt_s)
+        friction = [coulomb_friction_nm(s, tau - w.viscous_nm_s * s, w, dt_s)
+                    for w, s, tau in zip(self.config.wheels, speeds, requested, strict=True)]
+        self._motor[:] = requested
+        self._friction[:] = friction
+        d.ctrl[self._wheel_act] = requested
+        d.qfrc_applied[self._wheel_dof] = friction
+        if self._gg_fast:
+            d.xfrc_applied[self._bus, 3:6] = self._gravity_gradient_icrf()
+            return
         torque = self._disturbance_torque_body()
         if torque is not None:
             rot = _mat_from_wxyz(d.qpos[self._qpos_bus + 3 : self._qpos_bus + 7])
             d.xfrc_applied[self._bus, 3:6] = rot @ torque
+
+    def _gravity_gradient_icrf(self) -> tuple[float, float, float]:
+        """The gravity-gradient torque (N m, ICRF axes) now: ``icrf_from_body @ 3 mu / r^5 (r_b x
+        I r_b)`` with ``r_b = body_from_icrf @ r``, as :func:`dist.gravity_gradient_torque_body`
+        computes it, in plain floats (the same formula; ~10x cheaper than on numpy 3-vectors)."""
+        x, y, z = self._propagator.position_xyz(self._epoch_unix_s + self.t_ns * 1e-9)
+        w, qx, qy, qz = self.data.qpos[self._qpos_bus + 3 : self._qpos_bus + 7].tolist()
+        # icrf_from_body rows (MuJoCo's scalar-first bus quaternion)
+        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * w), 2 * (qx * qz + qy * w)
+        r10, r11, r12 = 2 * (qx * qy + qz * w), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * w)
+        r20, r21, r22 = 2 * (qx * qz - qy * w), 2 * (qy * qz + qx * w), 1 - 2 * (qx * qx + qy * qy)
+        bx, by, bz = r00 * x + r10 * y + r20 * z, r01 * x + r11 * y + r21 * z, r02 * x + r12 * y + r22 * z
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._inertia_rows
+        ix, iy, iz = i00 * bx + i01 * by + i02 * bz, i10 * bx + i11 * by + i12 * bz, i20 * bx + i21 * by + i22 * bz
+        k = 3.0 * dist.EARTH_MU_M3_S2 / math.sqrt(bx * bx + by * by + bz * bz) ** 5
+        tx, ty, tz = k * (by * iz - bz * iy), k * (bz * ix - bx * iz), k * (bx * iy - by * ix)
+        return r00 * tx + r01 * ty + r02 * tz, r10 * tx + r11 * ty + r12 * tz, r20 * tx + r21 * ty + r22 * tz
 
     def _disturbance_torque_body(self) -> np.ndarray | None:
         c = self.config

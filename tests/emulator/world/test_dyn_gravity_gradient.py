@@ -71,3 +71,48 @@ def test_pitch_libration_frequency_matches_small_angle_theory():
     rel_err = abs(measured - period) / period
     assert rel_err < 0.01
     assert np.max(np.abs(pitch)) < 1.05 * theta0  # bounded oscillation about the stable equilibrium
+
+
+def test_applied_torque_matches_point_mass_sum_on_an_eccentric_orbit(rng):
+    # the torque the spacecraft hands MuJoCo (ICRF axes) at a tilted attitude on an eccentric,
+    # inclined orbit, against the Newtonian sum over a point-mass cloud with the same inertia
+    # (principal axes, so the cloud is 6 masses on the axes) and the orbit's position from
+    # Kepler's equation solved here by bisection
+    ix, iy, iz = 9.0, 14.0, 6.0
+    cfg = SpacecraftConfig(
+        inertia_kg_m2=np.diag([ix, iy, iz]), wheels=(), panels=(),
+        initial_body_from_icrf_xyzw=tuple(Rotation.from_rotvec([0.4, -0.7, 0.2]).as_quat()),
+        timestep_s=0.01, gravity_gradient=True,
+    )
+    a, e, inc, raan, argp, nu0 = 8.0e6, 0.15, 0.9, 0.3, 1.1, 0.2
+    sc = Spacecraft(cfg, orbit=OrbitConfig(a_m=a, e=e, i_rad=inc, raan_rad=raan, argp_rad=argp, nu_rad=nu0))
+    sc.step_to(1_234_000_000)
+    sc._apply_inputs(0.01)
+    applied = sc.data.xfrc_applied[sc._bus, 3:6].copy()
+    # position truth
+    n = math.sqrt(EARTH_MU_M3_S2 / a**3)
+    ea0 = 2 * math.atan(math.sqrt((1 - e) / (1 + e)) * math.tan(nu0 / 2))
+    mean = ea0 - e * math.sin(ea0) + n * 1.234
+    lo, hi = mean - 1.0, mean + 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mid - e * math.sin(mid) < mean else (lo, mid)
+    ea = 0.5 * (lo + hi)
+    perifocal = np.array([a * (math.cos(ea) - e), a * math.sqrt(1 - e * e) * math.sin(ea), 0.0])
+    r_icrf = (Rotation.from_euler("z", raan) * Rotation.from_euler("x", inc) * Rotation.from_euler("z", argp)).apply(
+        perifocal)
+    # a cloud of six masses on the body axes with the inertia diag(ix, iy, iz) about its centre
+    d = 0.5
+    second = np.array([iy + iz - ix, ix + iz - iy, ix + iy - iz]) / 2  # sum m x^2 per axis
+    masses = second / (2 * d * d)  # two masses at +-d on each axis
+    icrf_from_body = sc.attitude().inv()
+    torque = np.zeros(3)
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            p_body = np.zeros(3)
+            p_body[axis] = sign * d
+            p = icrf_from_body.apply(p_body)
+            q = r_icrf + p
+            torque += np.cross(p, -EARTH_MU_M3_S2 * masses[axis] * q / np.linalg.norm(q) ** 3)
+    assert np.linalg.norm(torque) > 1e-6
+    assert np.linalg.norm(applied - torque) < 1e-5 * np.linalg.norm(torque)
