@@ -16,6 +16,7 @@ and the pixel is ``x = cx + f a_d``, ``y = cy + f b_d`` with ``f`` the focal len
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -102,7 +103,7 @@ class Camera:
 
     # -- geometry -----------------------------------------------------------------------
 
-    @property
+    @cached_property  # the fields are frozen: computed once per camera (it is asked per star batch)
     def has_distortion(self) -> bool:
         return any(getattr(self, n) != 0.0 for n in ("k1", "k2", "k3", "p1", "p2"))
 
@@ -122,7 +123,7 @@ class Camera:
         ang = np.arccos(np.clip(self.unproject(edges)[:, 2], -1.0, 1.0))
         return float(np.degrees(ang[0] + ang[1])), float(np.degrees(ang[2] + ang[3]))
 
-    @property
+    @cached_property
     def half_diagonal_rad(self) -> float:
         """Angle from the boresight to the farthest point of the detector."""
         if not self.has_distortion:

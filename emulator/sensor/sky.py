@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ __all__ = [
     "BodyEnvironment",
     "BodyStatus",
     "BodyView",
+    "CANDIDATE_MARGIN_RAD",
     "Exclusion",
     "SPEED_OF_LIGHT_M_S",
     "Sky",
@@ -124,6 +126,8 @@ class Sky:
             raise ValueError("stars must hold at least one star, got an empty catalogue")
         self.stars = stars
         self._tree = cKDTree(np.asarray(stars.unit_icrf, dtype=float))
+        self._unit = np.asarray(stars.unit_icrf, dtype=float)
+        self._cache: tuple | None = None  # (boresight, chord radius, mag limit, candidate rows)
 
     def stars_in_view(
         self,
@@ -148,11 +152,7 @@ class Sky:
         angle = camera.half_diagonal_rad + max(margin_px, 0.0) / camera.focal_length_px \
             + 2.0 * speed / SPEED_OF_LIGHT_M_S + 1e-6
         angle = min(angle, np.pi)
-        rows = np.asarray(self._tree.query_ball_point(boresight_icrf, 2.0 * np.sin(angle / 2.0)),
-                          dtype=np.int64)
-        if mag_limit is not None and rows.size:
-            rows = rows[self.stars.mag[rows] <= mag_limit]
-        rows.sort()  # catalogue order is brightest first
+        rows = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
         u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
             u = aberrate(u, vel)
@@ -164,6 +164,31 @@ class Sky:
         order = np.argsort(mag, kind="stable")
         sel = np.flatnonzero(keep)[order]
         return StarsInView(self.stars.ids[rows][sel], v[sel], mag[order], xy[sel])
+
+
+    def _candidates(self, boresight_icrf: np.ndarray, chord: float, angle: float,
+                    mag_limit: float | None) -> np.ndarray:
+        """Catalogue rows (sorted) within ``chord`` (Euclidean, unit vectors) of the boresight: what
+        the tree query of that radius returns, taken from the rows of a cone ``CANDIDATE_MARGIN_RAD``
+        wider, queried once and reused while the boresight stays within that margin of the cone's
+        axis (a cone of half-angle ``angle`` about the new boresight then lies inside the wide one)."""
+        c = self._cache
+        if (c is None or c[1] != chord or c[2] != mag_limit
+                or float(boresight_icrf @ c[0]) < math.cos(CANDIDATE_MARGIN_RAD)):
+            wide = 2.0 * math.sin(min(angle + CANDIDATE_MARGIN_RAD, np.pi) / 2.0)
+            rows = np.asarray(self._tree.query_ball_point(boresight_icrf, wide), dtype=np.int64)
+            if mag_limit is not None and rows.size:
+                rows = rows[self.stars.mag[rows] <= mag_limit]
+            rows.sort()  # catalogue order is brightest first
+            c = self._cache = (boresight_icrf, chord, mag_limit, rows)
+        rows = c[3]
+        d = self._unit[rows] - boresight_icrf
+        return rows[np.einsum("ij,ij->i", d, d) <= chord * chord]
+
+
+CANDIDATE_MARGIN_RAD = math.radians(1.0)
+"""How far (rad) the boresight may move before :meth:`Sky.stars_in_view` queries the tree again
+(the candidate cone is this much wider than the field's)."""
 
 
 # -- bright bodies ------------------------------------------------------------------------

@@ -162,6 +162,13 @@ class Simulation:
         det = detect(image, **options)
         boxes = [(int(x) - 8, int(y) - 8, int(x) + 9, int(y) + 9) for x, y in det.xy[:16]]
         detect_windows(image, boxes or [(0, 0, 32, 32)], **options)  # the windowed path's work arrays
+        # the windowed renderer's compiled kernels (with and without stray light), on a twin:
+        # this renderer's state and bits are untouched, and the first TRACKING frame of the
+        # paced loop no longer loads ~0.2 s of kernels
+        twin = self.renderer.twin()
+        for lit in (bodies, None):
+            twin.render(stars, rng=np.random.default_rng(0), exposure_s=self.exposure_s, bodies=lit,
+                        windows=boxes or [(0, 0, 32, 32)])
 
     # -- control hooks (used by firmware_bridge and the scenario timeline) ------------------
     def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None,

@@ -38,6 +38,29 @@ def test_stars_in_view_equals_brute_force(sky):
         np.testing.assert_allclose(got.xy, cam.project(got.v_sensor))
 
 
+
+def test_stars_in_view_along_a_slew_equals_brute_force(sky):
+    # the candidate set is reused while the boresight moves less than CANDIDATE_MARGIN_RAD: along
+    # a 6 deg slew in 0.05 deg steps (re-queried every ~20 frames), then jumps, every frame's
+    # stars are exactly the catalogue stars that project on the detector, brightest first, with
+    # the same margin and magnitude cut switched between calls
+    cam = Camera.preset("paper")
+    start = Rotation.from_rotvec([0.3, -1.2, 0.5])
+    axis = np.array([0.6, 0.0, 0.8])
+    steps = [start * Rotation.from_rotvec(axis * np.radians(0.05 * k)) for k in range(120)]
+    steps += [Rotation.random(random_state=s) for s in range(3)]
+    u = np.array(sky.stars.unit_icrf)
+    for k, att in enumerate(steps):
+        margin, limit = (5.0, 5.5) if k % 7 == 3 else (0.0, None)
+        got = sky.stars_in_view(att, cam, margin_px=margin, mag_limit=limit)
+        xy = cam.project(att.apply(u))
+        keep = np.isfinite(xy[:, 0]) & cam.in_image(xy, -margin)
+        if limit is not None:
+            keep &= sky.stars.mag <= limit
+        order = np.argsort(sky.stars.mag[keep], kind="stable")
+        np.testing.assert_array_equal(got.ids, sky.stars.ids[keep][order])
+        np.testing.assert_allclose(got.xy, xy[keep][order], atol=1e-9)
+
 def test_aberration_moves_stars_by_v_over_c_toward_apex():
     v = np.array([30_000.0, 0, 0])
     u = np.array([[0, 1.0, 0], [0, 0, 1.0], [np.cos(1.0), np.sin(1.0), 0]])
