@@ -54,6 +54,17 @@ def check_rotation(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -
         raise ValueError(f"{name} must have a finite quaternion, got {sensor_from_icrf.as_quat()}")
 
 
+def _matrix(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -> np.ndarray:
+    """The rotation matrix of a checked ``sensor_from_icrf`` (one scipy call: matrix products on
+    a few vectors are ~10x cheaper than ``Rotation.apply``)."""
+    if not isinstance(sensor_from_icrf, Rotation) or not sensor_from_icrf.single:
+        raise ValueError(f"{name} must be a single scipy Rotation, got {type(sensor_from_icrf)!r}")
+    m = sensor_from_icrf.as_matrix()
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"{name} must have a finite quaternion, got {sensor_from_icrf.as_quat()}")
+    return m
+
+
 def _check_velocity(v: np.ndarray | None, name: str) -> np.ndarray | None:
     if v is None:
         return None
@@ -143,11 +154,11 @@ class Sky:
         ``observer_velocity_icrf_m_s`` (Earth's orbit plus the spacecraft's; ``None`` for none)
         switches on stellar aberration. ``mag_limit`` drops fainter stars.
         """
-        check_rotation(sensor_from_icrf)
+        m = _matrix(sensor_from_icrf)
         vel = _check_velocity(observer_velocity_icrf_m_s, "observer_velocity_icrf_m_s")
         if not (np.isfinite(margin_px) and -1e4 < margin_px < 1e4):
             raise ValueError(f"margin_px must be finite in (-1e4, 1e4), got {margin_px}")
-        boresight_icrf = sensor_from_icrf.inv().apply([0.0, 0.0, 1.0])
+        boresight_icrf = m[2].copy()  # the sensor's +Z in ICRF: the matrix's third row
         speed = 0.0 if vel is None else float(np.linalg.norm(vel))
         angle = camera.half_diagonal_rad + max(margin_px, 0.0) / camera.focal_length_px \
             + 2.0 * speed / SPEED_OF_LIGHT_M_S + 1e-6
@@ -156,8 +167,7 @@ class Sky:
         u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
             u = aberrate(u, vel)
-        v = sensor_from_icrf.apply(u) if rows.size else np.zeros((0, 3))
-        v = np.atleast_2d(v).reshape(-1, 3)
+        v = u @ m.T if rows.size else np.zeros((0, 3))
         xy = camera.project(v) if rows.size else np.zeros((0, 2))
         keep = np.isfinite(xy[:, 0]) & camera.in_image(xy, -margin_px)
         mag = self.stars.mag[rows][keep]
@@ -298,6 +308,9 @@ class BodyStatus:
         return names[0] if names else None
 
 
+_DEFAULT_EXCLUSION = Exclusion()
+
+
 def bright_body_check(
     sensor_from_icrf: Rotation, camera: Camera, env: BodyEnvironment, exclusion: Exclusion | None = None
 ) -> BodyStatus:
@@ -306,15 +319,16 @@ def bright_body_check(
     ``env`` is a :class:`BodyEnvironment` or any object with the same attributes (the dynamics'
     ``Environment``); ``exclusion`` defaults to :class:`Exclusion()`.
     """
-    check_rotation(sensor_from_icrf)
+    m = _matrix(sensor_from_icrf)
     if not isinstance(env, BodyEnvironment):
         env = _environment_from(env)
-    exclusion = Exclusion() if exclusion is None else exclusion
+    exclusion = _DEFAULT_EXCLUSION if exclusion is None else exclusion
     half_diag = camera.half_diagonal_rad
 
     def view(v_icrf: np.ndarray, radius: float, limit: float, limb_aware: bool) -> BodyView:
-        v = sensor_from_icrf.apply(v_icrf)
-        theta = float(np.arctan2(np.hypot(v[0], v[1]), v[2]))
+        v = m @ v_icrf
+        x, y, z = v.tolist()
+        theta = math.atan2(math.hypot(x, y), z)
         limb = theta - radius
         return BodyView(v, float(radius), theta, limb, bool((limb if limb_aware else theta) < limit),
                         bool(limb < half_diag))
