@@ -225,16 +225,17 @@ class Simulation:
         sc.step_to(t_ns)
         sensor_name = self.scenario.tracker.sensor
         body_from_icrf = sc.attitude()
-        body_from_sensor = sc.body_from_sensor(sensor_name)  # the fixed mount
-        sensor_from_icrf = body_from_sensor.inv() * body_from_icrf
+        sensor_from_body = sc.body_from_sensor(sensor_name).inv()  # the fixed mount
+        sensor_from_icrf = sensor_from_body * body_from_icrf
         env = sc.environment()
         velocity = None
         if self.scenario.tracker.aberration:
             velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
-        rate_sensor = body_from_sensor.inv().apply(sc.rate_body())
+        rate_body = sc.rate_body()
+        rate_sensor = sensor_from_body.apply(rate_body)
         return _Exposure(t_ns, effects, sensor_from_icrf, body_from_icrf, env, velocity, bodies, rate_sensor,
-                         _tuple(sc.rate_body()), _tuple(sc.wheel_speeds()), self.exposure_s)
+                         _tuple(rate_body), _tuple(sc.wheel_speeds()), self.exposure_s)
 
     def finish_frame(self, exp: _Exposure) -> FrameResult:
         """Render the exposure :meth:`begin_frame` prepared and run the tracker on it."""

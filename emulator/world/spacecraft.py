@@ -119,6 +119,7 @@ class Spacecraft:
         self._wheel_dof = np.array(self._wheel_dof, dtype=int)
         self._wheel_act = np.array(self._wheel_act, dtype=int)
         self._sites = {}
+        self._mounts: dict[int, tuple] = {}
         for s in self.config.sensors:
             sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, sensor_site(s.name))
             if sid < 0 or m.site_bodyid[sid] != self._bus:
@@ -280,7 +281,12 @@ class Spacecraft:
 
     def body_from_sensor(self, name: str = "tracker") -> Rotation:
         sid = self._site(name)
-        return Rotation.from_quat(xyzw_from_wxyz(self.model.site_quat[sid]))
+        q = self.model.site_quat[sid]
+        key = (sid, q.tobytes())
+        cached = self._mounts.get(sid)
+        if cached is None or cached[0] != key:  # the fixed mount, built once (asked every frame)
+            cached = self._mounts[sid] = (key, Rotation.from_quat(xyzw_from_wxyz(q)))
+        return cached[1]
 
     def sensor_from_icrf(self, name: str = "tracker") -> Rotation:
         return self.body_from_sensor(name).inv() * self.attitude()
