@@ -23,6 +23,8 @@ seconds where arithmetic needs them.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -49,6 +51,15 @@ ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
 def canonical_xyzw(q: np.ndarray) -> np.ndarray:
     """Return the unit scalar-last quaternion with ``w >= 0`` that represents ``q``."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):  # one quaternion (every frame, several times): the same arithmetic in floats
+        x, y, z, w = q.tolist()
+        if not all(math.isfinite(c) for c in (x, y, z, w)):
+            raise ValueError(f"quaternion must be 4 finite numbers (x, y, z, w), got {q!r}")
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        if n < 1e-12:
+            raise ValueError("quaternion has zero norm; expected a unit quaternion (x, y, z, w)")
+        x, y, z, w = x / n, y / n, z / n, w / n
+        return np.array([-x, -y, -z, -w] if w < 0.0 else [x, y, z, w])
     if q.shape[-1] != 4 or not np.all(np.isfinite(q)):
         raise ValueError(f"quaternion must be 4 finite numbers (x, y, z, w), got {q!r}")
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
