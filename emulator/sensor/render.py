@@ -81,6 +81,12 @@ class Renderer:
         self.stray_light = StrayLight(camera, sensor)
         self.background = BackgroundField(self.detector, self.stray_light)
         self.stars = StarImager(camera, sensor)
+        self.reuse_window_image = False
+        """True: a windowed frame's image is one buffer, reused (only the last frame's windows are
+        zeroed again), valid until the next :meth:`render`: for a caller that is done with each
+        image before it renders the next (the simulation without ``keep_images``). A fresh
+        2 MB zeroed image per frame cost ~0.3 ms (glibc serves it from the heap and clears it)."""
+        self._window_image: tuple[np.ndarray, np.ndarray] | None = None  # (image, its windows)
 
     def twin(self) -> Renderer:
         """A renderer of the same camera, sensor and fixed pattern (shared, read-only) with caches
@@ -92,6 +98,7 @@ class Renderer:
         other.camera, other.sensor, other.seed = self.camera, self.sensor, self.seed
         other.detector, other.stray_light, other.stars = self.detector, self.stray_light, self.stars
         other.background = BackgroundField(self.detector, self.stray_light, ahead=False)
+        other.reuse_window_image, other._window_image = False, None  # its images are kept
         return other
 
     # the detector's fixed pattern, as it has always been reachable
@@ -151,7 +158,7 @@ class Renderer:
         if boxes is None:
             image = digitise(frame, self.sensor.adc_max)
         else:
-            image = digitise_boxes(frame, boxes, self.sensor.adc_max, np.zeros(frame.shape, np.uint16))
+            image = digitise_boxes(frame, boxes, self.sensor.adc_max, self._window_buffer(frame.shape, boxes))
             if len(cr_xy):
                 cr_xy = cr_xy[_inside(cr_xy, boxes)]
         self.background.prefetch(rng)  # the next frame's field, if it asks alike
@@ -159,6 +166,20 @@ class Renderer:
         washed = bool(bodies is not None and bodies.sun.excluded)
         merged = None if boxes is None else tuple(tuple(b) for b in boxes.tolist())
         return RenderResult(image, truth, t_exp, cr_xy, washed, merged)
+
+    def _window_buffer(self, shape: tuple[int, int], boxes: np.ndarray) -> np.ndarray:
+        """A zero image for a windowed frame (see :attr:`reuse_window_image`)."""
+        if not self.reuse_window_image:
+            self._window_image = None
+            return np.zeros(shape, np.uint16)
+        if self._window_image is None or self._window_image[0].shape != shape:
+            self._window_image = (np.zeros(shape, np.uint16), boxes)
+        else:
+            image, last = self._window_image
+            for x0, y0, x1, y1 in last.tolist():
+                image[y0:y1, x0:x1] = 0
+            self._window_image = (image, boxes)
+        return self._window_image[0]
 
     def _check(self, stars: StarsInView, rng: object, rate_sensor_rad_s: object,
                exposure_s: object) -> tuple[float, np.ndarray]:

@@ -123,6 +123,8 @@ class Simulation:
                                        ("exposure_s", tcfg.exposure_s)) if v is not None}
         self.sensor_model = dataclasses.replace(sensor, **overrides)
         self.renderer = Renderer(self.camera, self.sensor_model, seed=scenario.seed)
+        # each image goes to the tracker and is dropped before the next render unless kept
+        self.renderer.reuse_window_image = not keep_images
         self.tracker = Tracker(
             self.nav_catalog, self.camera,
             TrackerSettings(

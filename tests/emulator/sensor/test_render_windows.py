@@ -205,3 +205,24 @@ def test_a_twin_renders_a_fresh_renderers_frames_without_disturbing_the_original
     assert np.array_equal(r.render(stars, rng=np.random.default_rng(2), bodies=bodies, windows=WINDOWS).image,
                           alone.render(stars, rng=np.random.default_rng(2), bodies=bodies, windows=WINDOWS).image)
     assert first.windows is not None
+
+
+def test_a_reused_window_image_equals_fresh_ones_frame_after_frame():
+    # reuse_window_image: one buffer for windowed frames, the last frame's windows zeroed again;
+    # through windows that move, shrink, grow and a full frame between, every image equals the
+    # one a renderer allocating fresh zero images renders from the same calls
+    cam = Camera.preset("paper")
+    stars, bodies = _stars(cam), _bodies(cam)
+    plans = [WINDOWS, WINDOWS[:3], [(x0 + 7, y0 - 5, x1 + 9, y1 - 5) for x0, y0, x1, y1 in WINDOWS[1:]], None,
+             WINDOWS[4:], [(0, 0, 1024, 40)], WINDOWS]
+    fresh, reused = _renderer(), _renderer()
+    reused.reuse_window_image = True
+    for k, windows in enumerate(plans):
+        a = fresh.render(stars, rng=np.random.default_rng(k), bodies=bodies, windows=windows).image.copy()
+        b = reused.render(stars, rng=np.random.default_rng(k), bodies=bodies, windows=windows).image
+        assert np.array_equal(a, b), k
+        if windows is not None:
+            inside = np.zeros(b.shape, bool)
+            for x0, y0, x1, y1 in merge_windows(windows, 1024, 1024):
+                inside[y0:y1, x0:x1] = True
+            assert not np.any(b[~inside])
