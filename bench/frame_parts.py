@@ -1,0 +1,75 @@
+"""Where a frame's time goes outside the firmware: thread CPU per part of ``Simulation.step_frame``.
+
+    PYTHONPATH=$PWD .venv/bin/python bench/frame_parts.py [--duration 20] [--root DIR]
+
+Runs the shipped slew scenario (``scenarios/slew.toml``: what ``make demo`` flies) open loop,
+the bus turning at 0.3 deg/s so that the attitude moves as in the demo's slew, and prints the
+frame thread's CPU (``thread_time``) per frame of each part: the dynamics (``step_to``), the
+environment (orbit, Sun, Moon), the bright-body check, the sky query, the render, and the
+firmware (``Tracker.plan`` + ``Tracker.process``, another part's work), with the total.
+``--root DIR`` measures the code in DIR instead (e.g. main, for a ratio in the same session).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap.add_argument("--duration", type=float, default=20.0)
+ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parent.parent)
+args = ap.parse_args()
+ROOT = args.root.resolve()
+sys.path.insert(0, str(ROOT))
+
+import emulator.firmware.tracker as trk  # noqa: E402
+import emulator.sensor.render as render  # noqa: E402
+import emulator.sensor.sky as sky  # noqa: E402
+import emulator.sim.loop as loop  # noqa: E402
+import emulator.world.spacecraft as spc  # noqa: E402
+from emulator.sim.scenario import load_scenario  # noqa: E402
+
+acc: dict[str, float] = collections.defaultdict(float)
+
+
+def wrap(owner, name: str, label: str) -> None:
+    f = getattr(owner, name)
+
+    def timed(*a, **k):
+        t = time.thread_time_ns()
+        try:
+            return f(*a, **k)
+        finally:
+            acc[label] += time.thread_time_ns() - t
+    setattr(owner, name, timed)
+
+
+wrap(spc.Spacecraft, "step_to", "dynamics (step_to)")
+wrap(spc.Spacecraft, "environment", "environment")
+wrap(sky, "bright_body_check", "bright-body check")
+wrap(sky.Sky, "stars_in_view", "sky query")
+wrap(render.Renderer, "render", "render")
+wrap(trk.Tracker, "plan", "firmware: plan")
+wrap(trk.Tracker, "process", "firmware: process")
+wrap(loop.Simulation, "step_frame", "whole step_frame")
+
+print(f"code: {ROOT}; load average {os.getloadavg()[0]:.2f}")
+scenario = dataclasses.replace(load_scenario(ROOT / "scenarios" / "slew.toml"), duration_s=args.duration)
+sim = loop.Simulation(scenario)
+sim.spacecraft.data.qvel[3:6] = np.radians([0.3, 0.0, 0.0])
+acc.clear()
+n = 0
+while not sim.done():
+    sim.step_frame()
+    n += 1
+firmware = acc["firmware: plan"] + acc["firmware: process"]
+for label, ns in sorted(acc.items(), key=lambda kv: -kv[1]):
+    print(f"  {label:20s} {ns / 1e6 / n:7.3f} ms/frame")
+print(f"  {'outside the firmware':20s} {(acc['whole step_frame'] - firmware) / 1e6 / n:7.3f} ms/frame ({n} frames)")
