@@ -16,6 +16,7 @@ and the pixel is ``x = cx + f a_d``, ``y = cy + f b_d`` with ``f`` the focal len
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -102,7 +103,7 @@ class Camera:
 
     # -- geometry -----------------------------------------------------------------------
 
-    @property
+    @cached_property  # the fields are frozen: computed once per camera (it is asked per star batch)
     def has_distortion(self) -> bool:
         return any(getattr(self, n) != 0.0 for n in ("k1", "k2", "k3", "p1", "p2"))
 
@@ -122,7 +123,7 @@ class Camera:
         ang = np.arccos(np.clip(self.unproject(edges)[:, 2], -1.0, 1.0))
         return float(np.degrees(ang[0] + ang[1])), float(np.degrees(ang[2] + ang[3]))
 
-    @property
+    @cached_property
     def half_diagonal_rad(self) -> float:
         """Angle from the boresight to the farthest point of the detector."""
         if not self.has_distortion:
@@ -185,6 +186,18 @@ class Camera:
         v = np.atleast_2d(np.asarray(v_sensor, dtype=float))
         if v.shape[-1] != 3:
             raise ValueError(f"v_sensor must have shape (N, 3), got {v.shape}")
+        if not self.has_distortion:  # the same arithmetic, without the error-state context
+            z = v[:, 2]
+            front = z > 0
+            out = np.full((len(v), 2), np.nan)
+            if front.all():
+                out[:, 0] = self.cx + self.focal_length_px * (v[:, 0] / z)
+                out[:, 1] = self.cy + self.focal_length_px * (v[:, 1] / z)
+            else:
+                zf = z[front]
+                out[front, 0] = self.cx + self.focal_length_px * (v[front, 0] / zf)
+                out[front, 1] = self.cy + self.focal_length_px * (v[front, 1] / zf)
+            return out
         with np.errstate(divide="ignore", invalid="ignore"):
             z = np.where(v[:, 2] > 0, v[:, 2], np.nan)
             ab = np.stack([v[:, 0] / z, v[:, 1] / z], axis=1)

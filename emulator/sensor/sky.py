@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ __all__ = [
     "BodyEnvironment",
     "BodyStatus",
     "BodyView",
+    "CANDIDATE_MARGIN_RAD",
     "Exclusion",
     "SPEED_OF_LIGHT_M_S",
     "Sky",
@@ -50,6 +52,17 @@ def check_rotation(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -
         raise ValueError(f"{name} must be a single scipy Rotation, got {type(sensor_from_icrf)!r}")
     if not np.all(np.isfinite(sensor_from_icrf.as_quat())):
         raise ValueError(f"{name} must have a finite quaternion, got {sensor_from_icrf.as_quat()}")
+
+
+def _matrix(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -> np.ndarray:
+    """The rotation matrix of a checked ``sensor_from_icrf`` (one scipy call: matrix products on
+    a few vectors are ~10x cheaper than ``Rotation.apply``)."""
+    if not isinstance(sensor_from_icrf, Rotation) or not sensor_from_icrf.single:
+        raise ValueError(f"{name} must be a single scipy Rotation, got {type(sensor_from_icrf)!r}")
+    m = sensor_from_icrf.as_matrix()
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"{name} must have a finite quaternion, got {sensor_from_icrf.as_quat()}")
+    return m
 
 
 def _check_velocity(v: np.ndarray | None, name: str) -> np.ndarray | None:
@@ -124,6 +137,10 @@ class Sky:
             raise ValueError("stars must hold at least one star, got an empty catalogue")
         self.stars = stars
         self._tree = cKDTree(np.asarray(stars.unit_icrf, dtype=float))
+        self._unit = np.asarray(stars.unit_icrf, dtype=float)
+        # (boresight, chord radius, mag limit, candidate rows), newest first: one per camera head
+        # that shares this sky (each head's boresight points elsewhere)
+        self._cache: list[tuple] = []
 
     def stars_in_view(
         self,
@@ -139,31 +156,56 @@ class Sky:
         ``observer_velocity_icrf_m_s`` (Earth's orbit plus the spacecraft's; ``None`` for none)
         switches on stellar aberration. ``mag_limit`` drops fainter stars.
         """
-        check_rotation(sensor_from_icrf)
+        m = _matrix(sensor_from_icrf)
         vel = _check_velocity(observer_velocity_icrf_m_s, "observer_velocity_icrf_m_s")
         if not (np.isfinite(margin_px) and -1e4 < margin_px < 1e4):
             raise ValueError(f"margin_px must be finite in (-1e4, 1e4), got {margin_px}")
-        boresight_icrf = sensor_from_icrf.inv().apply([0.0, 0.0, 1.0])
+        boresight_icrf = m[2].copy()  # the sensor's +Z in ICRF: the matrix's third row
         speed = 0.0 if vel is None else float(np.linalg.norm(vel))
         angle = camera.half_diagonal_rad + max(margin_px, 0.0) / camera.focal_length_px \
             + 2.0 * speed / SPEED_OF_LIGHT_M_S + 1e-6
         angle = min(angle, np.pi)
-        rows = np.asarray(self._tree.query_ball_point(boresight_icrf, 2.0 * np.sin(angle / 2.0)),
-                          dtype=np.int64)
-        if mag_limit is not None and rows.size:
-            rows = rows[self.stars.mag[rows] <= mag_limit]
-        rows.sort()  # catalogue order is brightest first
+        rows = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
         u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
             u = aberrate(u, vel)
-        v = sensor_from_icrf.apply(u) if rows.size else np.zeros((0, 3))
-        v = np.atleast_2d(v).reshape(-1, 3)
+        v = u @ m.T if rows.size else np.zeros((0, 3))
         xy = camera.project(v) if rows.size else np.zeros((0, 2))
         keep = np.isfinite(xy[:, 0]) & camera.in_image(xy, -margin_px)
         mag = self.stars.mag[rows][keep]
         order = np.argsort(mag, kind="stable")
         sel = np.flatnonzero(keep)[order]
         return StarsInView(self.stars.ids[rows][sel], v[sel], mag[order], xy[sel])
+
+
+    def _candidates(self, boresight_icrf: np.ndarray, chord: float, angle: float,
+                    mag_limit: float | None) -> np.ndarray:
+        """Catalogue rows (sorted) within ``chord`` (Euclidean, unit vectors) of the boresight: what
+        the tree query of that radius returns, taken from the rows of a cone ``CANDIDATE_MARGIN_RAD``
+        wider, queried once and reused while the boresight stays within that margin of the cone's
+        axis (a cone of half-angle ``angle`` about the new boresight then lies inside the wide one)."""
+        cos_margin = math.cos(CANDIDATE_MARGIN_RAD)
+        c = next((e for e in self._cache if e[1] == chord and e[2] == mag_limit
+                  and float(boresight_icrf @ e[0]) >= cos_margin), None)
+        if c is None:
+            wide = 2.0 * math.sin(min(angle + CANDIDATE_MARGIN_RAD, np.pi) / 2.0)
+            rows = np.asarray(self._tree.query_ball_point(boresight_icrf, wide), dtype=np.int64)
+            if mag_limit is not None and rows.size:
+                rows = rows[self.stars.mag[rows] <= mag_limit]
+            rows.sort()  # catalogue order is brightest first
+            c = (boresight_icrf, chord, mag_limit, rows)
+            self._cache = [c, *self._cache[:CANDIDATE_CACHE_SIZE - 1]]
+        rows = c[3]
+        d = self._unit[rows] - boresight_icrf
+        return rows[np.einsum("ij,ij->i", d, d) <= chord * chord]
+
+
+CANDIDATE_CACHE_SIZE = 8
+"""How many candidate cones :meth:`Sky.stars_in_view` keeps (tracker heads sharing one sky)."""
+
+CANDIDATE_MARGIN_RAD = math.radians(1.0)
+"""How far (rad) the boresight may move before :meth:`Sky.stars_in_view` queries the tree again
+(the candidate cone is this much wider than the field's)."""
 
 
 # -- bright bodies ------------------------------------------------------------------------
@@ -273,6 +315,9 @@ class BodyStatus:
         return names[0] if names else None
 
 
+_DEFAULT_EXCLUSION = Exclusion()
+
+
 def bright_body_check(
     sensor_from_icrf: Rotation, camera: Camera, env: BodyEnvironment, exclusion: Exclusion | None = None
 ) -> BodyStatus:
@@ -281,15 +326,16 @@ def bright_body_check(
     ``env`` is a :class:`BodyEnvironment` or any object with the same attributes (the dynamics'
     ``Environment``); ``exclusion`` defaults to :class:`Exclusion()`.
     """
-    check_rotation(sensor_from_icrf)
+    m = _matrix(sensor_from_icrf)
     if not isinstance(env, BodyEnvironment):
         env = _environment_from(env)
-    exclusion = Exclusion() if exclusion is None else exclusion
+    exclusion = _DEFAULT_EXCLUSION if exclusion is None else exclusion
     half_diag = camera.half_diagonal_rad
 
     def view(v_icrf: np.ndarray, radius: float, limit: float, limb_aware: bool) -> BodyView:
-        v = sensor_from_icrf.apply(v_icrf)
-        theta = float(np.arctan2(np.hypot(v[0], v[1]), v[2]))
+        v = m @ v_icrf
+        x, y, z = v.tolist()
+        theta = math.atan2(math.hypot(x, y), z)
         limb = theta - radius
         return BodyView(v, float(radius), theta, limb, bool((limb if limb_aware else theta) < limit),
                         bool(limb < half_diag))

@@ -126,6 +126,8 @@ class Simulation:
         self.camera, self.nav_catalog, self.sky = head0.camera, head0.nav_catalog, head0.sky
         self.sensor_model, self.renderer, self.tracker = head0.sensor_model, head0.renderer, head0.tracker
         self.rng = head0.rng
+        for head in self.heads:  # each image goes to its tracker and is dropped before the next render unless kept
+            head.renderer.reuse_window_image = not keep_images
         self.interval_ns = nanoseconds(tcfg.interval_s)
         self.exposure_s = tcfg.exposure_s
         self.frame_index = 0
@@ -156,6 +158,13 @@ class Simulation:
             det = detect(image, **options)
             boxes = [(int(x) - 8, int(y) - 8, int(x) + 9, int(y) + 9) for x, y in det.xy[:16]]
             detect_windows(image, boxes or [(0, 0, 32, 32)], **options)  # the windowed path's work arrays
+            # the windowed renderer's compiled kernels (with and without stray light), on a twin:
+            # this renderer's state and bits are untouched, and the first TRACKING frame of the
+            # paced loop no longer loads ~0.2 s of kernels
+            twin = head.renderer.twin()
+            for lit in (bodies, None):
+                twin.render(stars, rng=np.random.default_rng(0), exposure_s=self.exposure_s, bodies=lit,
+                            windows=boxes or [(0, 0, 32, 32)])
 
     # -- control hooks (used by firmware_bridge and the scenario timeline) ------------------
     def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None,
@@ -212,22 +221,23 @@ class Simulation:
         sc.step_to(t_ns)
         sensor_name = self.scenario.tracker.sensor
         body_from_icrf = sc.attitude()
-        body_from_sensor = sc.body_from_sensor(sensor_name)  # the fixed mount
-        sensor_from_icrf = body_from_sensor.inv() * body_from_icrf
+        sensor_from_body = sc.body_from_sensor(sensor_name).inv()  # the fixed mount
+        sensor_from_icrf = sensor_from_body * body_from_icrf
         env = sc.environment()
         velocity = None
         if self.scenario.tracker.aberration:
             velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
-        rate_sensor = body_from_sensor.inv().apply(sc.rate_body())
+        rate_body = sc.rate_body()
+        rate_sensor = sensor_from_body.apply(rate_body)
         others = []
         for head in self.heads[1:]:
             mount = sc.body_from_sensor(head.sensor)
             head_from_icrf = mount.inv() * body_from_icrf
             others.append((head_from_icrf, bright_body_check(head_from_icrf, head.camera, env),
-                           mount.inv().apply(sc.rate_body())))
+                           mount.inv().apply(rate_body)))
         return _Exposure(t_ns, effects, sensor_from_icrf, body_from_icrf, env, velocity, bodies, rate_sensor,
-                         _tuple(sc.rate_body()), _tuple(sc.wheel_speeds()), self.exposure_s, tuple(others))
+                         _tuple(rate_body), _tuple(sc.wheel_speeds()), self.exposure_s, tuple(others))
 
     def finish_frame(self, exp: _Exposure) -> FrameResult:
         """Render the exposure :meth:`begin_frame` prepared and run the tracker on it."""
