@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/realtime.py [--duration 60] [--device sagitta|st16|both] [--hog off|on|both]
                                        [--period-ms 37] [--baud 115200] [--pipeline full|truth]
+                                       [--trace] [--frame-policy session|fifo|fifo1|nice] [--frame-nice N]
 
 Each case runs ``emulator.app.session.run_session`` in real time (``stemu run ... --obc external``)
 with the tracker on a pty at ``--baud`` and a flight computer in a **separate process** that
@@ -25,6 +26,12 @@ Before the cases one line calibrates the machine: the median time of a 1-megapix
 GaussianBlur (5x5, float32), and the load average; absolute figures are only comparable
 between machines through it. ``--pipeline truth`` replaces the image pipeline by the true
 attitude (the transport alone).
+
+``--trace`` splits every reply's latency into where it went, from timestamps taken inside the
+emulator's process (``bench/realtime_trace.py``: the kernel's pty hop in, the interpreter lock,
+the loop lock, the device, the wire backlog, the wire pacer's lateness, the kernel's pty hop
+out). ``--frame-policy`` changes the scheduling of the frame thread and its workers for an
+experiment (the session's default is SCHED_FIFO 10, below the device I/O thread's 20).
 """
 
 from __future__ import annotations
@@ -145,6 +152,9 @@ def _classify(device: str, raw: bytes):
 def analyse(device: str, sent: list[int], frames: list[tuple[int, bytes]], byte_ns: int) -> dict:
     """Pair each request with its reply (in order); latency raw and beyond the wire."""
     raw_ms, beyond_ms = [], []
+    arrival = np.full(len(sent), np.nan)  # per request: when its reply's last byte arrived (client)
+    beyond_req = np.full(len(sent), np.nan)
+    index = {t: i for i, t in enumerate(sent)}
     pending = list(sent)
     prev_end = 0          # when the previous frame on the line finished arriving
     reply_bytes = 0       # bytes of the reply being assembled (ST-16: several frames)
@@ -164,13 +174,29 @@ def analyse(device: str, sent: list[int], frames: list[tuple[int, bytes]], byte_
             reply_bytes += len(raw)
             if final:
                 req = pending.pop(0)
+                arrival[index[req]] = t
                 raw_ms.append((t - req) / 1e6)
                 beyond_ms.append((t - reply_wait_from - reply_bytes * byte_ns) / 1e6)
+                beyond_req[index[req]] = beyond_ms[-1]
                 reply_bytes = 0
         prev_end = t
     unanswered += len(pending)
     return {"raw": np.asarray(raw_ms), "beyond": np.asarray(beyond_ms), "unanswered": unanswered,
-            "requests": len(sent)}
+            "requests": len(sent), "arrival": arrival,
+            "beyond_req": beyond_req}
+
+
+def _client_bytes(device: str) -> tuple[bytes, bytes]:
+    """What the client sends first (setup) and per poll (the request), as CLIENT does."""
+    if device == "sagitta":
+        from protocol import sagitta
+        from protocol.sagitta_params import Subscription
+
+        return (sagitta.encode_boot(1) + sagitta.encode_set_parameter(Subscription.of(24)),
+                sagitta.encode_request_telemetry(24))
+    from protocol import st16
+
+    return st16.encode_init(), st16.encode_combination(0x0B, 0x1F)
 
 
 def truth_finish(sim, exposure):
@@ -218,6 +244,21 @@ def run_case(device: str, hog: bool, args) -> dict:
                                         str(args.duration)], stdout=subprocess.PIPE, text=True, cwd=ROOT))
 
     loop_module.Simulation.finish_frame = timed_finish
+    import emulator.app.session as session_module
+
+    saved_priority = session_module.FRAME_PRIORITY, session_module.FRAME_NICE
+    if args.frame_policy == "fifo":  # the policy before issue 16's fix, for comparison
+        session_module.FRAME_PRIORITY, session_module.FRAME_NICE = 10, None
+    elif args.frame_policy == "fifo1":  # SCHED_FIFO 10 for the frame thread, --frame-nice for its workers
+        session_module.FRAME_PRIORITY, session_module.FRAME_NICE = 10, args.frame_nice
+    elif args.frame_policy == "nice":
+        session_module.FRAME_PRIORITY, session_module.FRAME_NICE = None, args.frame_nice
+    trace = None
+    if args.trace:
+        from realtime_trace import Trace
+
+        trace = Trace()
+        trace.install()
     try:
         with open(os.devnull, "w") as devnull:
             old_err = sys.stderr
@@ -228,6 +269,9 @@ def run_case(device: str, hog: bool, args) -> dict:
                 sys.stderr = old_err
     finally:
         loop_module.Simulation.finish_frame = orig_finish
+        session_module.FRAME_PRIORITY, session_module.FRAME_NICE = saved_priority
+        if trace is not None:
+            trace.uninstall()
         if hog_proc is not None:
             hog_proc.terminate()
             hog_proc.wait()
@@ -236,6 +280,12 @@ def run_case(device: str, hog: bool, args) -> dict:
     frames = [(t, bytes.fromhex(h)) for t, h in data["frames"]]
     result = analyse(device, data["sent"], frames, 10 * 10**9 // args.baud)
     result["client_fifo"] = data["fifo"]
+    if trace is not None:
+        from realtime_trace import report
+
+        setup, request = _client_bytes(device)
+        parts = trace.split(data["sent"], result["arrival"], len(setup), len(request), 10 * 10**9 // args.baud)
+        result["trace"] = report(parts, result["beyond_req"])
     p = summary.loop.pacing
     result.update(frames=summary.frames, skipped=summary.loop.skipped, overruns=p.overruns,
                   lateness_p50_ms=p.lateness_median_us / 1e3, lateness_p99_ms=p.lateness_p99_us / 1e3,
@@ -258,6 +308,13 @@ def main() -> int:
     p.add_argument("--period-ms", type=float, default=37.0)
     p.add_argument("--baud", type=int, default=115200)
     p.add_argument("--pipeline", choices=("full", "truth"), default="full")
+    p.add_argument("--frame-policy", choices=("session", "fifo", "fifo1", "nice"), default="session",
+                   help="the frame thread's scheduling: the session's, SCHED_FIFO 10 for all its threads, "
+                        "for the frame thread only (the others at --frame-nice), or the normal policy at "
+                        "--frame-nice")
+    p.add_argument("--frame-nice", type=int, default=0)
+    p.add_argument("--trace", action="store_true",
+                   help="split each reply's latency inside the emulator (bench/realtime_trace.py)")
     args = p.parse_args()
     print(calibration(), flush=True)
     devices = ("sagitta", "st16") if args.device == "both" else (args.device,)
@@ -266,8 +323,10 @@ def main() -> int:
         for hog in hogs:
             load0 = os.getloadavg()[0]
             r = run_case(device, hog, args)
+            policy = {"nice": f"normal, nice {args.frame_nice}", "fifo1": f"SCHED_FIFO 10 for the frame thread, "
+                      f"workers nice {args.frame_nice}", "fifo": "SCHED_FIFO 10"}.get(args.frame_policy, "session's")
             print(f"{device:7s} {'hog ' if hog else 'quiet'} {args.duration:.0f} s, poll every "
-                  f"{args.period_ms:.0f} ms, {args.baud} baud, {args.pipeline} pipeline; "
+                  f"{args.period_ms:.0f} ms, {args.baud} baud, {args.pipeline} pipeline, frame policy {policy}; "
                   f"load {load0:.1f} -> {os.getloadavg()[0]:.1f}", flush=True)
             print(f"    requests {r['requests']}, unanswered within 1 s: {r['unanswered']}, "
                   f"not answered (wire busy): {r['replies_dropped']}; client SCHED_FIFO 30: "
@@ -278,6 +337,8 @@ def main() -> int:
                   f"emission lateness p50 {r['lateness_p50_ms']:.1f} p99 {r['lateness_p99_ms']:.1f} ms, "
                   f"clock lag max {r['clock_lag_ms']:.1f} ms (interval 100 ms); frame processing "
                   f"{_pct(r['step_ms'])}", flush=True)
+            for line in r.get("trace", []):
+                print(line, flush=True)
     return 0
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import abc
 import logging
 import os
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -131,38 +132,61 @@ class RealTimePacer(Pacer):
     mode = "realtime"
 
     def __init__(self, spin_s: float = 0.0004, overrun_threshold_s: float = 0.0,
-                 priority: int | None = None) -> None:
+                 priority: int | None = None, nice: int | None = None) -> None:
         super().__init__()
         if not 0 <= spin_s <= 0.01:
             raise ValueError(f"spin_s must be in [0, 0.01] s, got {spin_s}")
         if priority is not None and not 1 <= priority <= 99:
             raise ValueError(f"priority must be None or a SCHED_FIFO priority 1..99, got {priority}")
+        if nice is not None and not -20 <= nice <= 19:
+            raise ValueError(f"nice must be None or a nice value -20..19, got {nice}")
         self.spin_ns = int(spin_s * 1e9)
         self.overrun_threshold_ns = int(overrun_threshold_s * 1e9)
         self.priority = priority
+        self.nice = nice
         self.priority_granted = False
         self._saved_policy: dict[int, tuple[int, os.sched_param]] = {}
+        self._saved_nice: dict[int, int] = {}
 
     def start(self, t_start_ns: int = 0) -> None:
-        """Fix the origin; with ``priority``, ask the OS for SCHED_FIFO (a shared, loaded machine
-        otherwise preempts the emitter for milliseconds). Refused -> one log line, normal policy.
+        """Fix the origin and ask the OS for the scheduling of the run's threads (refused -> one log
+        line, normal policy).
 
-        The priority goes to every thread of the process that runs the normal policy (the frame
-        thread, the noise worker): a worker holding the interpreter lock while preempted by other
-        programs would otherwise hold up the real-time threads waiting for it."""
-        if self.priority is not None and hasattr(os, "sched_setscheduler"):
-            try:
-                for tid in _thread_ids():
+        ``priority`` alone: SCHED_FIFO for every thread of the process that runs the normal policy
+        (the frame thread, the noise worker): a worker holding the interpreter lock while preempted
+        by other programs would otherwise hold up the real-time threads waiting for it.
+
+        ``nice`` alone: those threads stay in the normal policy with a larger share of the CPU
+        (``setpriority``, per thread on Linux). Real-time threads that compute for tens of
+        milliseconds starve the kernel's own normal-policy workers while they run, and one of them
+        carries every byte of a pty from one side to the other (``bench/pty_latency.py``): two
+        SCHED_FIFO threads busy on both cores delay the flight computer's bytes by up to a frame's
+        processing time (issue 16).
+
+        Both: SCHED_FIFO for the calling thread (the frame thread) only, ``nice`` for the others,
+        so at most one core is held by a computing real-time thread."""
+        if (self.priority is not None or self.nice is not None) and hasattr(os, "sched_setscheduler"):
+            self._set_policies()
+        super().start(t_start_ns)
+
+    def _set_policies(self) -> None:
+        caller = threading.get_native_id()
+        try:
+            for tid in _thread_ids():
+                if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+                    continue  # already real time (the device I/O thread): keep its priority
+                fifo = self.priority is not None and (self.nice is None or tid == caller)
+                if fifo:
                     saved = (os.sched_getscheduler(tid), os.sched_getparam(tid))
-                    if saved[0] != os.SCHED_OTHER:
-                        continue  # already real time (the device I/O thread): keep its priority
                     os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
                     self._saved_policy[tid] = saved
-                self.priority_granted = True
-            except (PermissionError, OSError) as exc:
-                log.warning("real-time priority %d refused (%s); pacing with the normal scheduler",
-                            self.priority, exc)
-        super().start(t_start_ns)
+                elif self.nice is not None and os.getpriority(os.PRIO_PROCESS, tid) > self.nice:
+                    self._saved_nice[tid] = os.getpriority(os.PRIO_PROCESS, tid)
+                    os.setpriority(os.PRIO_PROCESS, tid, self.nice)
+            self.priority_granted = self.priority is not None or self.nice is not None
+        except (PermissionError, OSError) as exc:
+            log.warning("real-time priority %s / nice %s refused (%s); pacing with the normal scheduler",
+                        self.priority, self.nice, exc)
 
     def stop(self) -> None:
         for tid, (policy, param) in self._saved_policy.items():
@@ -171,6 +195,12 @@ class RealTimePacer(Pacer):
             except OSError:  # the thread has ended
                 pass
         self._saved_policy = {}
+        for tid, value in self._saved_nice.items():
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid, value)
+            except OSError:  # the thread has ended
+                pass
+        self._saved_nice = {}
 
     def deadline_ns(self, t_ns: int) -> int:
         """``perf_counter_ns`` value at which scenario time ``t_ns`` happens."""

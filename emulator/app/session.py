@@ -54,8 +54,13 @@ MAX_REPLY_WAIT_S = 0.05
 longer than this: a flood gets answers at wire speed, a starved-then-woken device still answers
 the few requests that queued up meanwhile."""
 IO_PRIORITY = 20
-FRAME_PRIORITY = 10
+FRAME_PRIORITY: int | None = 10
 """The frame thread's SCHED_FIFO priority in real time (below the I/O thread's), when granted."""
+FRAME_NICE: int | None = None
+"""Instead (or, with both, for the frame thread's workers): a nice value in the normal policy.
+A SCHED_FIFO frame thread starves the kernel worker that carries pty bytes (``bench/pty_latency.py``),
+but in the normal policy the frame thread, preempted while it holds the interpreter lock, holds
+up the device I/O thread instead: measured in BENCHMARKS.md (issue 16), FIFO stays the default."""
 """SCHED_FIFO priority the real-time device I/O thread asks for (it sleeps in select; its work
 per wake-up is bounded by the wire rate)."""
 
@@ -321,7 +326,8 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
             pacer: LockstepPacer | RealTimePacer = InProcessPacer(in_process, timeout)
         else:
             pacer = LockstepPacer(timeout) if pacing == "lockstep" else RealTimePacer(
-                priority=FRAME_PRIORITY if io_priority is not None else None)
+                priority=FRAME_PRIORITY if io_priority is not None else None,
+                nice=FRAME_NICE if io_priority is not None else None)
         reply = None if kind != "none" else "none"
         # The first step also waits for the flight computer to start (unless told otherwise).
         first = reply_timeout_s if reply_timeout_s is not None else max(30.0, timeout)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import pytest
@@ -51,7 +52,8 @@ def test_lockstep_returns_when_the_reply_arrives():
     assert state["n"] == 3
 
 
-@pytest.mark.parametrize("kwargs, match", [({"spin_s": 1.0}, "spin_s"), ({"priority": 500}, "priority")])
+@pytest.mark.parametrize("kwargs, match", [({"spin_s": 1.0}, "spin_s"), ({"priority": 500}, "priority"),
+                                           ({"nice": -21}, "nice"), ({"nice": 20}, "nice")])
 def test_pacer_arguments_are_checked(kwargs, match):
     with pytest.raises(ValueError, match=match):
         RealTimePacer(**kwargs)
@@ -97,3 +99,43 @@ def test_byte_pacer_refuses_a_write_that_does_not_fit_whole():
     assert pacer.pending == 8
     assert pacer.send(b"zz")
     assert pacer.pending == 10
+
+
+class _FakeScheduler:
+    """Threads 1 (the caller), 2 (a worker) in the normal policy at nice 0, 3 already SCHED_FIFO 20."""
+
+    def __init__(self, monkeypatch) -> None:
+        import firmware_bridge.pacing as pacing
+
+        self.policy = {1: os.SCHED_OTHER, 2: os.SCHED_OTHER, 3: os.SCHED_FIFO}
+        self.param = {1: 0, 2: 0, 3: 20}
+        self.nice = {1: 0, 2: 0, 3: 0}
+        monkeypatch.setattr(pacing, "_thread_ids", lambda: [1, 2, 3])
+        monkeypatch.setattr(pacing.threading, "get_native_id", lambda: 1)
+        monkeypatch.setattr(pacing.os, "sched_getscheduler", lambda tid: self.policy[tid])
+        monkeypatch.setattr(pacing.os, "sched_getparam", lambda tid: os.sched_param(self.param[tid]))
+        monkeypatch.setattr(pacing.os, "sched_setscheduler", self._set)
+        monkeypatch.setattr(pacing.os, "getpriority", lambda which, tid: self.nice[tid])
+        monkeypatch.setattr(pacing.os, "setpriority", lambda which, tid, v: self.nice.__setitem__(tid, v))
+
+    def _set(self, tid, policy, param) -> None:
+        self.policy[tid], self.param[tid] = policy, param.sched_priority
+
+
+@pytest.mark.parametrize("priority, nice, fifo, niced", [
+    (10, None, {1, 2}, set()),   # SCHED_FIFO for every normal-policy thread
+    (None, -10, set(), {1, 2}),  # the normal policy, niced (the kernel's pty worker is not starved)
+    (10, -10, {1}, {2}),         # SCHED_FIFO for the calling (frame) thread only, its workers niced
+])
+def test_realtime_pacer_scheduling_goes_to_the_right_threads_and_is_restored(monkeypatch, priority, nice,
+                                                                            fifo, niced):
+    fake = _FakeScheduler(monkeypatch)
+    pacer = RealTimePacer(priority=priority, nice=nice)
+    pacer.start(0)
+    assert pacer.priority_granted
+    assert {t for t in (1, 2) if fake.policy[t] == os.SCHED_FIFO and fake.param[t] == 10} == fifo
+    assert {t for t in (1, 2, 3) if fake.nice[t] == -10} == niced
+    assert fake.policy[3] == os.SCHED_FIFO and fake.param[3] == 20  # the I/O thread keeps its own
+    pacer.stop()
+    assert fake.policy == {1: os.SCHED_OTHER, 2: os.SCHED_OTHER, 3: os.SCHED_FIFO}
+    assert fake.nice == {1: 0, 2: 0, 3: 0}
