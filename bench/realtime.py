@@ -20,7 +20,8 @@ reply's own wire time (its bytes x 10 bits / baud) and minus any wait for the wi
 a frame that was already on it (the Solution push) — the emulator's own part; requests with no
 reply within 1 s; from the session: frames, skipped frames, overruns (late frames) and the
 emission lateness, and the clock lag (how far the frame pipeline ever trailed the wall clock).
-``--hog on`` runs a ``yes > /dev/null`` process (one core kept busy) for the whole case.
+``--link tcp`` puts the tracker on a loopback TCP socket instead of a pty (the client connects
+with pyserial's ``socket://``). ``--hog on`` runs a ``yes > /dev/null`` process (one core kept busy) for the whole case.
 
 Before the cases one line calibrates the machine: the median time of a 1-megapixel OpenCV
 GaussianBlur (5x5, float32), and the load average; absolute figures are only comparable
@@ -59,7 +60,7 @@ CLIENT = textwrap.dedent(r"""
     except (PermissionError, OSError):
         fifo = False
     FEND = 0xC0
-    port = serial.Serial(path, 115200, timeout=0)
+    port = serial.serial_for_url(path, 115200, timeout=0)  # a pty's path or socket://host:port
     buf = bytearray()
     frames = []  # (arrival monotonic ns, raw frame bytes)
 
@@ -222,7 +223,8 @@ def run_case(device: str, hog: bool, args) -> dict:
         "name": f"realtime-bench-{device}", "seed": 11, "duration_s": args.duration + 6.0,
         "spacecraft": {"initial_attitude_xyzw": [-0.66907604, 0.07268492, 0.0, 0.73963109]},
         "tracker": {"device": device, "camera": "paper", "interval_s": 0.1},
-        "links": {"tracker": f"pty://?baud={args.baud}"},
+        "links": {"tracker": f"pty://?baud={args.baud}" if args.link == "pty" else
+                  f"tcp://127.0.0.1:0?baud={args.baud}"},
         "flight_computer": {"kind": "external"},
     })
     hog_proc = subprocess.Popen(["yes"], stdout=subprocess.DEVNULL) if hog else None
@@ -239,7 +241,8 @@ def run_case(device: str, hog: bool, args) -> dict:
             frame_step_ms.append((time.perf_counter_ns() - t) / 1e6)
 
     def print_links(line: str) -> None:
-        path = line.split("-> ")[1].split(" ")[0]
+        after = line.split("-> ")[1]
+        path = after.split("(pyserial: ")[1].split(")")[0] if "pyserial: " in after else after.split(" ")[0]
         client.append(subprocess.Popen([sys.executable, "-c", CLIENT, path, device, str(args.period_ms / 1e3),
                                         str(args.duration)], stdout=subprocess.PIPE, text=True, cwd=ROOT))
 
@@ -253,6 +256,11 @@ def run_case(device: str, hog: bool, args) -> dict:
         session_module.FRAME_PRIORITY, session_module.FRAME_NICE = 10, args.frame_nice
     elif args.frame_policy == "nice":
         session_module.FRAME_PRIORITY, session_module.FRAME_NICE = None, args.frame_nice
+    import firmware_bridge.closed_loop as closed_loop_module
+
+    saved_switch = closed_loop_module.SWITCH_INTERVAL_S
+    if args.switch_ms is not None:
+        closed_loop_module.SWITCH_INTERVAL_S = args.switch_ms / 1e3
     trace = None
     if args.trace:
         from realtime_trace import Trace
@@ -270,6 +278,7 @@ def run_case(device: str, hog: bool, args) -> dict:
     finally:
         loop_module.Simulation.finish_frame = orig_finish
         session_module.FRAME_PRIORITY, session_module.FRAME_NICE = saved_priority
+        closed_loop_module.SWITCH_INTERVAL_S = saved_switch
         if trace is not None:
             trace.uninstall()
         if hog_proc is not None:
@@ -313,6 +322,10 @@ def main() -> int:
                         "for the frame thread only (the others at --frame-nice), or the normal policy at "
                         "--frame-nice")
     p.add_argument("--frame-nice", type=int, default=0)
+    p.add_argument("--link", choices=("pty", "tcp"), default="pty",
+                   help="the tracker's transport: a pty (default) or a loopback TCP socket (socket:// client)")
+    p.add_argument("--switch-ms", type=float, default=None,
+                   help="the interpreter's switch interval in real time (default: the loop's, 0.2 ms)")
     p.add_argument("--trace", action="store_true",
                    help="split each reply's latency inside the emulator (bench/realtime_trace.py)")
     args = p.parse_args()
@@ -326,7 +339,9 @@ def main() -> int:
             policy = {"nice": f"normal, nice {args.frame_nice}", "fifo1": f"SCHED_FIFO 10 for the frame thread, "
                       f"workers nice {args.frame_nice}", "fifo": "SCHED_FIFO 10"}.get(args.frame_policy, "session's")
             print(f"{device:7s} {'hog ' if hog else 'quiet'} {args.duration:.0f} s, poll every "
-                  f"{args.period_ms:.0f} ms, {args.baud} baud, {args.pipeline} pipeline, frame policy {policy}; "
+                  f"{args.period_ms:.0f} ms, {args.baud} baud over {args.link}, {args.pipeline} pipeline, "
+                  f"frame policy {policy}, switch interval "
+                  f"{args.switch_ms if args.switch_ms is not None else 'default'} ms; "
                   f"load {load0:.1f} -> {os.getloadavg()[0]:.1f}", flush=True)
             print(f"    requests {r['requests']}, unanswered within 1 s: {r['unanswered']}, "
                   f"not answered (wire busy): {r['replies_dropped']}; client SCHED_FIFO 30: "

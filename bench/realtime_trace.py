@@ -1,7 +1,7 @@
 """``bench/realtime.py --trace``: where a reply's time goes, per request, inside the emulator.
 
-Wraps (in the benchmark's process only, the emulator's code is unchanged) the pty's reads and
-writes, the :class:`~firmware_bridge.wire.WireLink` queue and the device I/O thread's wake-ups,
+Wraps (in the benchmark's process only, the emulator's code is unchanged) the pty's (or TCP
+socket's) reads and writes, the :class:`~firmware_bridge.wire.WireLink` queue and the device I/O thread's wake-ups,
 and stamps each with ``time.monotonic_ns`` (CLOCK_MONOTONIC, the client's clock too). Per request
 it then splits the client-measured latency into:
 
@@ -15,7 +15,8 @@ it then splits the client-measured latency into:
 * ``backlog``: wire time still owed to bytes queued before it (a Solution push);
 * ``pace``: how late the WireLink handed the reply's last byte to the pty against its due time
   (queued + backlog + its own wire time);
-* ``kernel``: the pty's last write -> the client's read of it (kernel tty + the client's loop).
+* ``kernel``: the last write to the pty (socket) -> the client's read of it (the kernel's hop and
+  the client's loop).
 """
 
 from __future__ import annotations
@@ -106,24 +107,27 @@ class Trace:
         import firmware_bridge.closed_loop as cl
         import firmware_bridge.device_io as dio
         from firmware_bridge.pty_link import PtyLink
+        from firmware_bridge.tcp_link import TcpLink
         from firmware_bridge.wire import WireLink
 
         tr = self
         clock = time.monotonic_ns
 
-        orig_read, orig_write = PtyLink._read_some, PtyLink._write_some
+        def reader(orig):
+            def read_some(self, size, timeout_s):
+                data = orig(self, size, timeout_s)
+                if data:
+                    tr.reads.append((clock(), len(data)))
+                return data
+            return read_some
 
-        def read_some(self, size, timeout_s):
-            data = orig_read(self, size, timeout_s)
-            if data:
-                tr.reads.append((clock(), len(data)))
-            return data
-
-        def write_some(self, data):
-            t0 = clock()
-            n = orig_write(self, data)
-            tr.writes.append((t0, clock(), len(data)))
-            return n
+        def writer(orig):
+            def write_some(self, data):
+                t0 = clock()
+                n = orig(self, data)
+                tr.writes.append((t0, clock(), len(data)))
+                return n
+            return write_some
 
         orig_queue = WireLink.write
 
@@ -155,7 +159,10 @@ class Trace:
         if fn is not None:
             self._undo.append((link_module, "select", link_module.select))
             link_module.select = _Select(fn, link_module.select, self.kwakes)
-        for owner, name, new in ((PtyLink, "_read_some", read_some), (PtyLink, "_write_some", write_some),
+        for owner, name, new in ((PtyLink, "_read_some", reader(PtyLink._read_some)),
+                                 (PtyLink, "_write_some", writer(PtyLink._write_some)),
+                                 (TcpLink, "_read_some", reader(TcpLink._read_some)),
+                                 (TcpLink, "_write_some", writer(TcpLink._write_some)),
                                  (WireLink, "write", queue), (dio, "wait_readable", wait),
                                  (cl.ClosedLoop, "serve", serve)):
             self._undo.append((owner, name, getattr(owner, name)))

@@ -62,6 +62,13 @@ log = logging.getLogger("firmware_bridge")
 
 REPLIES = ("wheels", "tracker", "none")
 
+SWITCH_INTERVAL_S = 0.0002
+"""The interpreter's switch interval while a real-time loop runs (``ClosedLoop(switch_interval_s=)``
+overrides it): how long the device I/O thread, back from a system call, waits before the frame
+thread must hand it the interpreter lock. It pays that wait at every system call of a reply
+(read, poll, write): 0.2 ms against 0.5 ms took the replies' p99 beyond the wire over TCP from
+4.9-5.1 to 3.3-3.7 ms (0.1 ms: 3.0-3.1, at some cost in frame time; BENCHMARKS.md, issue 16)."""
+
 
 @dataclass
 class LoopSummary:
@@ -113,7 +120,7 @@ class ClosedLoop:
                  on_frame: Callable[[object, int], None] | None = None,
                  first_reply_timeout_s: float = 30.0, device_factory: Callable[[], object] | None = None,
                  on_event: Callable[[str, int, dict], None] | None = None,
-                 stop: StopRequest | None = None, switch_interval_s: float = 0.0005,
+                 stop: StopRequest | None = None, switch_interval_s: float | None = None,
                  io_priority: int | None = None, gyros: list | None = None) -> None:
         reply = reply or ("wheels" if wheels else "none")
         if reply not in REPLIES:
@@ -289,7 +296,7 @@ class ClosedLoop:
         if realtime:
             # a request arriving while the frame thread runs Python waits for the interpreter lock
             # at most this long (the default 5 ms would be most of a reply's latency budget)
-            sys.setswitchinterval(self.switch_interval_s)
+            sys.setswitchinterval(self.switch_interval_s or SWITCH_INTERVAL_S)
             self._io = DeviceIO(self._links, self._wires, self.lock, self.serve,
                                 self._fault_due_ns if self._faulty else None, priority=self.io_priority)
         self.pacer.start(sim.next_frame_time_ns())

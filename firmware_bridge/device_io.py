@@ -99,10 +99,10 @@ class DeviceIO:
         self._next_due = next_due_ns
         self._on_error = on_error
         self._waker = _Waker()
-        for wire in wires:
-            wire.on_queued = self._waker.wake
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="stemu-device-io", daemon=True)
+        for wire in wires:
+            wire.on_queued = self._wake_from_elsewhere
         self.wakeups = 0
         self.error: BaseException | None = None
 
@@ -120,6 +120,13 @@ class DeviceIO:
             wire.on_queued = None
         if not self._waker.closed:
             self._waker.close()
+
+    def _wake_from_elsewhere(self) -> None:
+        """A write queued by another thread wakes this one; its own replies need no wake-up (it
+        pumps right after serving), and each system call here hands the interpreter lock to the
+        frame thread, to be waited for again."""
+        if threading.current_thread() is not self._thread:
+            self._waker.wake()
 
     def _timeout_s(self) -> float:
         dues = [d for d in (w.next_due_ns() for w in self.wires) if d is not None]
