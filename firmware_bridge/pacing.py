@@ -164,7 +164,12 @@ class RealTimePacer(Pacer):
         processing time (issue 16).
 
         Both: SCHED_FIFO for the calling thread (the frame thread) only, ``nice`` for the others,
-        so at most one core is held by a computing real-time thread."""
+        so at most one core is held by a computing real-time thread (measured no better than
+        ``priority`` alone: the kernel worker is woken on the real-time thread's core).
+
+        The session uses ``priority`` alone; in the normal policy the frame thread, preempted by
+        other programs while it holds the interpreter lock, holds up the I/O thread instead
+        (BENCHMARKS.md, issue 16)."""
         if (self.priority is not None or self.nice is not None) and hasattr(os, "sched_setscheduler"):
             self._set_policies()
         super().start(t_start_ns)
