@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import shutil
 import subprocess
 import tempfile
 import threading
@@ -60,9 +61,11 @@ def _ppoll_ts():
         f.write(_C)
     try:
         subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", lib, src], check=True, capture_output=True)
+        fn = ctypes.CDLL(lib).ppoll_ts  # a CDLL call releases the interpreter lock for its duration
     except (OSError, subprocess.CalledProcessError):
         return None
-    fn = ctypes.CDLL(lib).ppoll_ts  # a CDLL call releases the interpreter lock for its duration
+    finally:
+        shutil.rmtree(d, ignore_errors=True)  # loaded (or failed): the files are no longer needed
     fn.argtypes = [ctypes.POINTER(_PollFd), ctypes.c_int, ctypes.c_int64, ctypes.POINTER(ctypes.c_int64)]
     fn.restype = ctypes.c_int
     return fn
