@@ -178,8 +178,9 @@ class ClosedLoop:
                 timeout_s = max(0.0, min(timeout_s, (min(dues) - self.now_ns()) / 1e9))
         ready = wait_readable(self._links, timeout_s) if timeout_s > 0 else self._links
         self.serve(ready)
-        for gyro in self.gyros:  # free-running: its datagrams due by now go out at every service point
-            gyro.service(self.now_ns())
+        lockstep = self.pacer.mode == "lockstep"
+        for gyro in self.gyros:  # lockstep: datagrams go out only before each push (see _frame)
+            gyro.service(self.now_ns(), emit=not lockstep)
 
     def serve(self, ready: list[Link]) -> None:
         """Answer the links in ``ready`` at the service time (the device I/O thread calls it locked)."""
@@ -198,10 +199,24 @@ class ClosedLoop:
                     with self.world_lock:
                         while ep.service(t_ns, prepare=self._advance_dynamics):
                             pass
+        if self._io is not None:  # real time: the gyro streams at its own rate, between the frames too
+            self._serve_gyros(t_ns)
 
-    def _fault_due_ns(self) -> int | None:
-        """``perf_counter_ns`` time of the next held fault-link write (real time, under the lock)."""
+    def _serve_gyros(self, t_ns: int) -> None:
+        for gyro in self.gyros:
+            due = gyro.next_due_ns()
+            if due is not None and due <= t_ns:
+                with self.world_lock:  # sampled at the current simulation time (never past the next frame)
+                    self._advance_dynamics()
+                    gyro.service(t_ns)
+            else:
+                gyro.service(t_ns, emit=False)
+
+    def _next_due_ns(self) -> int | None:
+        """``perf_counter_ns`` time of the next held fault-link write or gyro datagram (real time,
+        under the lock): the device I/O thread wakes for it."""
         dues = [d for d in (link.next_due_ns() for link in self._faulty) if d is not None]
+        dues += [d for d in (g.next_due_ns() for g in self.gyros) if d is not None]
         if not dues:
             return None
         return time.perf_counter_ns() + max(0, min(dues) - self.now_ns())
@@ -291,7 +306,8 @@ class ClosedLoop:
             # at most this long (the default 5 ms would be most of a reply's latency budget)
             sys.setswitchinterval(self.switch_interval_s)
             self._io = DeviceIO(self._links, self._wires, self.lock, self.serve,
-                                self._fault_due_ns if self._faulty else None, priority=self.io_priority)
+                                self._next_due_ns if self._faulty or self.gyros else None,
+                                priority=self.io_priority)
         self.pacer.start(sim.next_frame_time_ns())
         try:
             if self._io is not None:

@@ -49,14 +49,19 @@ class GyroEndpoint:
         self.datagrams_out = 0
         self.stale_readings = 0
 
-    def service(self, t_ns: int) -> bool:
-        """Take the flight computer's commands, then send the datagrams due; True if bytes arrived."""
+    def service(self, t_ns: int, *, emit: bool = True) -> bool:
+        """Take the flight computer's commands, then (if ``emit``) send the datagrams due; True
+        if bytes arrived. ``emit=False`` only reads: in lockstep the closed loop sends the
+        datagrams at one point of each step (before the tracker's telemetry), never while the
+        flight computer takes its turn, so which cycle a datagram reaches does not depend on how
+        fast the flight computer reads."""
         data = self.link.read(_READ_CHUNK, timeout=0)
         if data:
             self.device.receive(data, t_ns)
-        for _, datagram in self.device.poll(t_ns, self._measure):
-            self._write(datagram)
-            self.datagrams_out += 1
+        if emit:
+            for _, datagram in self.device.poll(t_ns, self._measure):
+                self._write(datagram)
+                self.datagrams_out += 1
         self._check()
         return bool(data)
 

@@ -55,9 +55,11 @@ def gyro_endpoint(scenario, link: Link, spacecraft) -> GyroEndpoint:
     return GyroEndpoint(cfg.link, link, device, model, MeanBodyRate(spacecraft))
 
 
-def gyro_obc_config(scenario) -> dict:
+def gyro_obc_config(scenario, pacing: str = "lockstep") -> dict:
     """What the reference flight computer is told about the gyro: its datasheet noise (the
-    filter's tuning), its mount and how old a Solution is against the gyro sample of its cycle."""
+    filter's tuning), its mount, how old a Solution is against the gyro sample of its cycle and,
+    in real time, never to wait for a datagram (in lockstep it waits for the bytes of an
+    expected one: ``gyro_stellar``)."""
     cfg, tracker = scenario.gyro, scenario.tracker
     e = cfg.errors
     return {
@@ -68,4 +70,5 @@ def gyro_obc_config(scenario) -> dict:
         # lockstep: the gyro samples at each frame's output time, the Solution is mid-exposure
         "solution_age_s": tracker.exposure_s / 2 + tracker.latency_s,
         "initial_bias_sigma_rad_s": max(3.0 * float(np.max(np.abs(e.bias_rad_s))), math.radians(1 / 3600)),
+        **({} if pacing == "lockstep" else {"gyro_wait_s": 0.0}),
     }

@@ -181,16 +181,21 @@ def far_end_link(link: Link) -> Link:
 
 
 def _in_process_obc(tracker: TrackerEndpoint, endpoints: list[WheelEndpoint], config: dict, stderr,
-                    far_ends: list[Link]) -> InProcessObc:
+                    far_ends: list[Link], gyro_link: Link | None = None) -> InProcessObc:
     """The reference flight computer on the far ends of the links (wheel links as ``--wheels``)."""
     tracker_end = far_end_link(tracker.link)
     far_ends.append(tracker_end)
+    gyro_end = None
+    if gyro_link is not None:
+        gyro_end = far_end_link(gyro_link)
+        far_ends.append(gyro_end)
     wheel_ends: list[Link] = []
     for ep in endpoints:
         end = far_end_link(ep.link)
         far_ends.append(end)
         wheel_ends += [end] * (len(ep.wheels) if len(endpoints) > 1 else 1)
-    return InProcessObc(tracker_end, wheel_ends, config, stderr=stderr if hasattr(stderr, "write") else None)
+    return InProcessObc(tracker_end, wheel_ends, config, stderr=stderr if hasattr(stderr, "write") else None,
+                        gyro=gyro_end)
 
 
 def _spawn_obc(tracker_url: str, wheel_urls: list[str], config: dict, stderr,
@@ -292,9 +297,6 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
                 print_links(f"{name:8s} {device:8s} {link.url} -> {link.description}{wire}")
         if obc_in_process and kind != "reference":
             raise BridgeError(f"obc_in_process runs the reference flight computer; this run's is {kind!r}")
-        if obc_in_process and gyros:
-            raise BridgeError("obc_in_process does not fly the gyro yet: run the reference flight computer "
-                              "as its own process (the default) for a scenario with a [gyro] table")
         if kind == "reference":
             if tracker is None or not endpoints:
                 raise BridgeError("the reference flight computer needs a 'tracker' link and wheel links")
@@ -305,11 +307,12 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
             if gyros:
                 from emulator.app.gyro import gyro_obc_config
 
-                cfg["gyro"] = gyro_obc_config(scenario)
-                gyro_url = far_end_url(gyros[0].link)
+                cfg["gyro"] = gyro_obc_config(scenario, pacing)
+                gyro_url = None if obc_in_process else far_end_url(gyros[0].link)
             cfg.update(obc_overrides or {})
             if obc_in_process:
-                in_process = _in_process_obc(tracker, endpoints, cfg, obc_stderr, far_ends)
+                in_process = _in_process_obc(tracker, endpoints, cfg, obc_stderr, far_ends,
+                                             gyros[0].link if gyros else None)
                 if on_obc is not None:
                     on_obc(in_process)
             else:

@@ -2,12 +2,22 @@
 into the :class:`~firmware_bridge.reference_obc.mekf.Mekf`.
 
 Each cycle (one tracker Solution), :meth:`GyroStellar.cycle` first takes every gyro datagram
-that has arrived (waiting up to ``gyro_wait_s`` for one once the gyro has sent any: in lockstep
-the emulator writes the datagram of the cycle before the Solution), propagates the filter with
-each (the interval from the counter, or the nominal 0.1 s: the flight format has none), then
-updates it with the Solution if it is valid. The Solution is ``solution_age_s`` older than the
-cycle's gyro sample (mid-exposure against the output time: exposure / 2 + the tracker's
-latency); the filter carries it forward on the stored gyro samples.
+that has arrived, propagates the filter with each (the interval from the counter, or the
+nominal 0.1 s: the flight format has none), then updates it with the Solution if it is valid.
+The Solution is ``solution_age_s`` older than the cycle's gyro sample (mid-exposure against the
+output time: exposure / 2 + the tracker's latency); the filter carries it forward on the stored
+gyro samples.
+
+Waiting for the gyro (``gyro_wait_s``). In lockstep the emulator writes the datagrams due by
+a frame's output time before that frame's Solution, and none while the flight computer takes
+its turn. So once the gyro streams, a cycle whose Solution is at least one datagram interval
+(``interval_s``) after the cycle that last got a datagram *expects* one: it waits for its bytes
+(up to ``gyro_wait_s``, a safety bound, not a pacing delay), and a cycle that expects none does
+not wait. Which cycle a datagram reaches then depends on the bytes, not on how fast the flight
+computer reads (the pty can hand the gyro's bytes over a little after the tracker's). If an
+expected datagram does not come within ``gyro_wait_s`` (the gyro stopped), the flight computer
+stops expecting until one comes. ``gyro_wait_s = 0`` (real time, the in-process flight
+computer) never waits: the cycle takes what has arrived.
 
 Datagrams flagged "start-up" (status bit 6, the first ~5 s after power-on) or with an error bit
 set are not used: the gyro's data are not valid then. The rate the controller gets is gyro -
@@ -36,7 +46,7 @@ GYRO_DEFAULTS: dict = {
     "initial_bias_sigma_rad_s": 1e-3,
     "solution_age_s": 0.045,
     "interval_s": 0.1,         # nominal datagram interval (resolves the counter's 128 ms wrap)
-    "gyro_wait_s": 0.5,        # wall-clock wait for the cycle's datagram once the gyro has sent any
+    "gyro_wait_s": 2.0,        # longest wait for an expected datagram's bytes (lockstep); 0: never wait
     "stale_after_s": 0.5,      # tracker time without a gyro sample before the rate is not trusted
     "cross_boresight_sigma_arcsec": 5.0,
     "roll_sigma_arcsec": 40.0,
@@ -65,6 +75,9 @@ class GyroStellar:
         self._counter: int | None = None
         self._last_sample_cycle = -1
         self._cycle = 0
+        self._t_last_datagram_s: float | None = None  # Solution time of the cycle that last got one
+        self.waits = 0            # cycles that waited for an expected datagram
+        self.missed = 0           # expected datagrams that did not come within gyro_wait_s
 
     def configure(self) -> None:
         """The flight start-up sequence (service mode, format, average rate, ``m 0``, ``x N``)."""
@@ -75,15 +88,29 @@ class GyroStellar:
         """Attitude initialised by a Solution and the gyro streaming (sampled this cycle or the last)."""
         return self.mekf.initialised and self.samples > 0 and self._cycle - self._last_sample_cycle <= 2
 
-    def _datagrams(self) -> list[Stim210Datagram]:
+    def _expects(self, t_s: float | None) -> bool:
+        """Whether this cycle's Solution (tracker time ``t_s``) should have a datagram before it."""
+        if t_s is None or self._t_last_datagram_s is None or self.cfg["gyro_wait_s"] <= 0:
+            return False
+        return t_s - self._t_last_datagram_s >= self.cfg["interval_s"] - 1e-3
+
+    def _datagrams(self, t_s: float | None = None) -> list[Stim210Datagram]:
         port = self.client.port
         waiting = port.in_waiting
         got = self.client.reader.feed(port.read(waiting)) if waiting else []
-        if got or self.samples + self.skipped == 0:  # wait only once the gyro has started sending
-            return got
-        deadline = time.monotonic() + self.cfg["gyro_wait_s"]
-        while not got and time.monotonic() < deadline:
-            got = self.client.poll()
+        if not got and self._expects(t_s):
+            self.waits += 1
+            deadline = time.monotonic() + self.cfg["gyro_wait_s"]
+            while not got and time.monotonic() < deadline:
+                got = self.client.poll()
+            if got:  # and whatever else has arrived with it
+                waiting = port.in_waiting
+                got += self.client.reader.feed(port.read(waiting)) if waiting else []
+            else:
+                self.missed += 1
+                self._t_last_datagram_s = None  # the gyro stopped: expect nothing until one comes
+        if got and t_s is not None:
+            self._t_last_datagram_s = t_s
         return got
 
     def _propagate(self, dg: Stim210Datagram) -> None:
@@ -98,10 +125,11 @@ class GyroStellar:
         self.samples += 1
         self._last_sample_cycle = self._cycle
 
-    def cycle(self, solution_xyzw, valid: bool) -> None:
-        """Take the gyro's datagrams, then the Solution (``body_from_icrf`` x y z w, if ``valid``)."""
+    def cycle(self, solution_xyzw, valid: bool, t_s: float | None = None) -> None:
+        """Take the gyro's datagrams, then the Solution (``body_from_icrf`` x y z w, if ``valid``;
+        ``t_s``: its tracker time, which tells whether a datagram is due before it)."""
         self._cycle += 1
-        for dg in self._datagrams():
+        for dg in self._datagrams(t_s):
             self._propagate(dg)
         if not valid or self.samples == 0:  # no filter without the gyro: the first Solution after it starts
             return

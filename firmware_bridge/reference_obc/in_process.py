@@ -44,6 +44,7 @@ from firmware_bridge.pacing import LockstepPacer
 from . import wire
 from .drivers import NspBus, NspWheel, SagittaClient
 from .obc import DEFAULT_CONFIG, FlightComputer
+from .stim210_client import Stim210Client
 
 __all__ = ["InProcessObc", "InProcessPacer", "LinkPort"]
 
@@ -123,13 +124,19 @@ class InProcessObc:
 
     ``tracker`` is the flight computer's end of the tracker link; ``wheel_links`` one end per
     wheel address (the same link repeated for a multi-drop bus, as ``--wheels`` is given to the
-    process); ``config`` overrides :data:`~firmware_bridge.reference_obc.obc.DEFAULT_CONFIG`.
+    process); ``gyro`` its end of a STIM210 link (``--gyro``: it flies the gyro-stellar MEKF);
+    ``config`` overrides :data:`~firmware_bridge.reference_obc.obc.DEFAULT_CONFIG`.
     The flight computer's console lines go to ``stderr`` (default: discarded).
+
+    With a gyro, the cycle never waits for a datagram (``gyro_wait_s = 0``): the emulator wrote
+    the step's datagrams before its Solution, and a ``mem://`` link holds them at once.
     """
 
     def __init__(self, tracker: Link, wheel_links: list[Link], config: dict | None = None, *,
-                 stderr: io.TextIOBase | None = None) -> None:
+                 stderr: io.TextIOBase | None = None, gyro: Link | None = None) -> None:
         cfg = {**DEFAULT_CONFIG, **(config or {})}
+        if gyro is not None:
+            cfg["gyro"] = {**(cfg.get("gyro") or {}), "gyro_wait_s": 0.0}
         self.cfg = cfg
         self._service: Callable[[float], None] | None = None
         self._outer_stderr = sys.stderr
@@ -143,7 +150,8 @@ class InProcessObc:
             buses.setdefault(id(link), _Bus(LinkPort(link, self._pump)))
         wheels = [NspWheel(buses[id(link)], a, cfg["wheel_profile"])
                   for link, a in zip(wheel_links, addresses, strict=True)]
-        self.fc = FlightComputer(_Client(LinkPort(tracker, self._pump)), wheels, cfg)
+        client = None if gyro is None else Stim210Client(LinkPort(gyro, self._pump))
+        self.fc = FlightComputer(_Client(LinkPort(tracker, self._pump)), wheels, cfg, client)
         self.started = False
         self.stopped = False
         self._stderr = stderr if stderr is not None else io.StringIO()

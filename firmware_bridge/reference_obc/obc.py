@@ -170,7 +170,7 @@ class FlightComputer:
         if solution.valid:
             self.filter.update(t_s, solution.body_from_icrf)
         if self.gyro is not None:
-            self.gyro.cycle(xyzw_from_matrix(solution.body_from_icrf), bool(solution.valid))
+            self.gyro.cycle(xyzw_from_matrix(solution.body_from_icrf), bool(solution.valid), t_s)
         est = self.gyro if self.gyro is not None and self.gyro.ready else self.filter
         if est is self.filter and (self.filter.body_from_icrf is None or not self.filter.locked):
             u = np.zeros(len(self.wheels))  # nothing to control on: hold the wheels

@@ -135,3 +135,29 @@ def test_the_flight_computers_console_lines_go_to_the_stream_given():
     assert summary.loop.timed_out is None and summary.frames == 4
     lines = console.getvalue().splitlines()
     assert "obc: wheel 0x20: " in lines[0] and "obc: ready" in lines and len(lines) >= 6
+
+
+def test_gyro_slew_is_identical_in_process_and_over_ptys():
+    """The gyro-stellar flight computer (STIM210 on its own link, MEKF) in process: the same
+    frames and the same bytes at the same simulation times on every link, the gyro's included,
+    through the gyro's start-up and into the 5 deg/s slew."""
+    scenario = load_scenario(ROOT / "scenarios" / "gyro-slew.toml")
+    quiet = {"obc_overrides": {"recover_after_s": 4.0}, "reply_timeout_s": 30.0, "duration_s": 9.0}
+    with open(os.devnull, "w") as devnull:
+        ref, ref_frames, ref_bytes = _fly(scenario, None, obc_stderr=devnull, **quiet)
+    got, frames, got_bytes = _fly(scenario, {"tracker": "mem://ipg-tracker?baud=115200",
+                                             "wheels": "mem://ipg-wheels?baud=115200",
+                                             "gyro": "mem://ipg-gyro?baud=460800"},
+                                  obc_in_process=True, **quiet)
+    assert ref.loop.timed_out is None and got.loop.timed_out is None
+    assert len(frames) == len(ref_frames) == 91
+    assert frames == ref_frames
+    assert got_bytes.keys() == ref_bytes.keys() == {(n, d) for n in ("tracker", "wheels", "gyro")
+                                                    for d in ("rx", "tx")}
+    for key in ref_bytes:
+        assert got_bytes[key] == ref_bytes[key], key
+    # the gyro streamed (one 18-byte flight datagram per 100 ms from 1 s on) and the slew began
+    assert len(ref_bytes[("gyro", "tx")]) == 18 * 81  # 1.045 s .. 9.045 s, at the output times
+    rates = [sum(w * w for w in f[3]) ** 0.5 for f in frames]
+    assert max(rates) > 0.05  # rad/s: about 3 deg/s, above the tracker's limit by 9 s
+    assert open_names() == []

@@ -249,12 +249,6 @@ def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, tmp
         check_faults(scenario, frames, recording, decoded)
     else:
         CHECKS[name](scenario, frames)
-    if name == "gyro-slew":
-        # Known limit, issue 18 (open): the gyro-stellar reference flight computer waits on the
-        # wall clock (up to 0.5 s) for each cycle's gyro datagram, so under load its lockstep
-        # turns can land on other service times and the recording is not always reproducible
-        # byte for byte. Its closed-loop figures (above) are asserted; its replay is not, yet.
-        return
     result = verify_recording(recording)
     assert result.ok, "\n".join(result.lines())
     assert result.frames == len(frames) + summary.loop.dropped
