@@ -88,16 +88,6 @@ def check_sun_exclusion(scenario, frames) -> None:
     assert all(not o.valid and o.reason == "sun_in_fov" for o in near)
 
 
-def check_high_rate(scenario, frames) -> None:
-    start, end = _rate_deg_s(frames[0][1]), _rate_deg_s(frames[-1][1])
-    assert start > 3.0 and end < start - 0.1
-    first, last = frames[:30], frames[-20:]
-    lost = [o for o, _ in first if not o.valid]
-    assert len(lost) >= 10 and {o.reason for o in lost} <= {"rate_too_high", "no_match", "too_few_stars"}
-    assert "rate_too_high" in {o.reason for o in lost}
-    assert np.mean([o.valid for o, _ in last]) > np.mean([o.valid for o, _ in first])
-
-
 def check_st16_poll(scenario, frames, polled) -> None:
     from protocol.st16 import ReturnCode
 
@@ -151,8 +141,8 @@ def check_faults(scenario, frames, recording, decoded_t_ns) -> None:
 
 def check_gyro_slew(scenario, frames) -> None:
     """Through the 5 deg/s part the tracker has no valid frame; 30 s after it, and to the end of
-    the run, the truth is within 30 arcsec of the commanded target."""
-    target = Rotation.from_quat(scenario.timeline[0].params["target_xyzw"])
+    the run, the truth is within 30 arcsec of the commanded target (``gyro-slew``, ``high-rate``)."""
+    target = Rotation.from_quat(scenario.timeline[-1].params["target_xyzw"])
     t = np.array([tr.t_ns for _, tr in frames]) * 1e-9
     rate = np.array([_rate_deg_s(tr) for _, tr in frames])
     err = np.array([_deg(Rotation.from_quat(tr.body_from_icrf_xyzw) * target.inv()) * 3600 for _, tr in frames])
@@ -171,7 +161,7 @@ def check_gyro_slew(scenario, frames) -> None:
 
 
 CHECKS = {"hold": check_hold, "gyro-slew": check_gyro_slew, "slew": check_slew, "detumble": check_detumble,
-          "sun-exclusion": check_sun_exclusion, "high-rate": check_high_rate}
+          "sun-exclusion": check_sun_exclusion, "high-rate": check_gyro_slew}
 
 
 class _St16Poller(threading.Thread):
@@ -282,3 +272,29 @@ def test_unopenable_link_fails_before_anything_starts(tmp_path, capsys):
     with pytest.raises(BridgeError, match="no-such-tty"):
         record_session(scenario, path, print_links=None)
     assert Recording(path).message_count == 0  # nothing ran: no frame, no byte
+
+
+def test_high_rate_needs_the_gyro():
+    """What the gyro buys in ``high-rate``: the same scenario and flight computer without the
+    gyro (tracker only, in process) has no measurement while the tracker is lost above 3 deg/s;
+    its model-based coast with the 10 % inertia error overshoots the commanded 5 deg/s, the
+    tracker never gets it back, and the pointing never settles (with the gyro it settles, see
+    the shipped-scenario test)."""
+    import tomllib
+
+    from emulator.app.session import run_session
+    from emulator.sim.scenario import scenario_from_dict
+
+    data = tomllib.loads((SCENARIOS / "high-rate.toml").read_text())
+    del data["gyro"], data["links"]["gyro"]
+    scenario = scenario_from_dict(data, "high-rate without the gyro")
+    assert scenario.gyro is None and "gyro" not in scenario.links
+    rows = []
+    run_session(scenario, {"tracker": "mem://hr-tracker?baud=115200", "wheels": "mem://hr-wheels?baud=115200"},
+                "lockstep", obc_in_process=True, print_links=None,
+                on_frame=lambda r, t: rows.append((r.truth, r.output)))
+    target = Rotation.from_quat(scenario.timeline[-1].params["target_xyzw"])
+    rate = np.array([_rate_deg_s(tr) for tr, _ in rows])
+    err = np.array([_deg(Rotation.from_quat(tr.body_from_icrf_xyzw) * target.inv()) * 3600 for tr, _ in rows])
+    assert rate.max() > 6.0  # the commanded limit is 5 deg/s: the coast lost the rate
+    assert err[-1] > 3600.0 and np.all(err[-50:] > 30.0)  # more than a degree off at the end
