@@ -8,14 +8,26 @@ The error model (``emulator.sensor.gyro``) is stepped in lockstep at the flight 
 (10 Hz, one sample per 100 ms datagram), seeded, with the spacecraft at rest, exactly as the
 emulator samples it for each datagram. ``--wire`` also sends every sample through the STIM210
 device model in the flight configuration (``d j``, ``u m``, ``m 0``) and decodes the bytes, so
-the curve is the one a flight computer would measure. The fit is IEEE 952's
-AVAR = N^2/tau + (2 ln2/pi) B^2 + K^2 tau/3 on the ADEV pooled over the three axes, tau from
-1 s to a quarter of the record (``emulator.sensor.allan``), once with K free and once with
-K = 0 (a 1 h record does not resolve the configured RRW; a free K trades off against B). Runs also print a check of each
-noise term alone (the other terms switched off) so a generator fault shows apart from the
-statistical limit of a short record: with ARW 0.10 deg/sqrt(h), the ARW line crosses the
-bias-instability floor 0.664 B = 0.2 deg/h only near tau = (N / 0.664 B)^2 = 900 s, a quarter of
-an hour, where a 1 h record has four independent clusters.
+the curve is the one a flight computer would measure.
+
+The estimator (``emulator.sensor.allan.fit_noise_terms``): the overlapping AVAR at log-spaced
+taus from 3 s to half the record, pooled over the three axes (below ~2 s the emulated flicker,
+a sum of Gauss-Markov processes with correlation times from 0.1 s, is 3-13 % under its floor:
+the band's edge; so quantisation, a 0.1 s term, is not resolved and fits to ~0), fitted with the full IEEE
+952 / 1554 model AVAR = 3 Q^2/tau^2 + N^2/tau + (2 ln2/pi) B^2 + K^2 tau/3 by iteratively
+reweighted non-negative least squares, each point weighted by its AVAR variance under the
+current model (equivalent degrees of freedom per noise type and cluster count). Two variants:
+"Q, N, B, K" (every term free) and "Q, N, B" (K = 0: a 1 h record hardly resolves the
+configured RRW, which at tau = 1800 s is 0.06 deg/h against the 0.2 deg/h flicker floor). With
+``--seeds`` it prints each estimate's mean, its seed spread (the honest 1-sigma of one 1 h run;
+the fit's formal sigma is optimistic because neighbouring taus are correlated) and the
+standard error of the mean.
+
+What 1 h can resolve: the ARW line N/sqrt(tau) meets the bias-instability floor 0.664 B only
+near tau = (N / 0.664 B)^2 = 900 s, where 1 h holds four independent clusters; B is then known
+to about 20 % (1 sigma) from one 1 h run, whatever the estimator. The model's B is a flicker
+coefficient (the floor is 0.664 B); a first-order Gauss-Markov bias of sigma s and correlation
+time T instead has an Allan peak of 0.617 s at tau = 1.89 T (printed below).
 """
 
 from __future__ import annotations
@@ -35,7 +47,15 @@ sys.path.insert(0, str(ROOT))
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from emulator.sensor.allan import FLICKER_FLOOR, NoiseFit, allan_deviation, fit_noise_terms  # noqa: E402
+from emulator.sensor.allan import (  # noqa: E402
+    FLICKER_FLOOR,
+    GM_PEAK_ADEV,
+    GM_PEAK_TAU,
+    NoiseFit,
+    allan_deviation,
+    cluster_sizes,
+    fit_noise_terms,
+)
 from emulator.sensor.gyro import GyroErrorConfig, GyroModel  # noqa: E402
 from protocol.stim210 import FORMAT_BY_LETTER, decode_datagram, encode_command  # noqa: E402
 from protocol.stim210_device import GyroReading, Stim210Config, Stim210Device  # noqa: E402
@@ -47,6 +67,7 @@ RAD = 180.0 / math.pi
 ARW_UNIT = RAD * 60.0  # rad/sqrt(s) -> deg/sqrt(h)
 B_UNIT = RAD * 3600.0  # rad/s -> deg/h
 K_UNIT = RAD * 3600.0 * 60.0  # rad/s/sqrt(s) -> deg/h/sqrt(h)
+FIT_FROM_S = 3.0  # below ~2 s the model's flicker band (correlation times from 0.1 s) has not reached its floor
 
 
 def emulate(cfg: GyroErrorConfig, seed: int, n: int, wire: bool) -> tuple[np.ndarray, float]:
@@ -80,10 +101,12 @@ def emulate(cfg: GyroErrorConfig, seed: int, n: int, wire: bool) -> tuple[np.nda
 
 
 def fit(rates: np.ndarray, rrw: bool = True) -> tuple[np.ndarray, np.ndarray, NoiseFit, list[NoiseFit]]:
-    tau, adev = allan_deviation(rates, TAU0_S)
-    pooled = np.sqrt((adev**2).mean(axis=1))
-    sel = tau >= 1.0
     n = rates.shape[0]
+    m = cluster_sizes(n, per_decade=10, max_fraction=0.5)
+    m = m[2 * m < n]
+    tau, adev = allan_deviation(rates, TAU0_S, m)
+    pooled = np.sqrt((adev**2).mean(axis=1))
+    sel = tau >= FIT_FROM_S
     per_axis = [fit_noise_terms(tau[sel], adev[sel, a], n, TAU0_S, rrw=rrw) for a in range(3)]
     return tau, adev, fit_noise_terms(tau[sel], pooled[sel], n, TAU0_S, rrw=rrw), per_axis
 
@@ -93,7 +116,8 @@ def _line(label: str, f: NoiseFit, want: tuple[float, float, float]) -> tuple[fl
     verdict = ["within 10 %" if abs(g / w - 1.0) <= 0.10 else "NOT within 10 %"
                for g, w in zip((arw, b), want[:2], strict=True)]
     print(f"  {label}: ARW {arw:.4f} ({_pct(arw, want[0])}, {verdict[0]})  "
-          f"B {b:.4f} ({_pct(b, want[1])}, {verdict[1]})  RRW {f.rrw * K_UNIT:.4f}")
+          f"B {b:.4f} +- {f.sigma[2] * B_UNIT:.4f} formal ({_pct(b, want[1])}, {verdict[1]})  "
+          f"RRW {f.rrw * K_UNIT:.4f}")
     return arw, b
 
 
@@ -113,14 +137,14 @@ def main() -> None:
     print(f"gyro Allan bench: {args.hours:g} h at 10 Hz lockstep ({n} samples/axis), default STIM210 config, "
           f"{'via the wire (flight format 0xA0, u m)' if args.wire else 'error model directly'}")
     print(f"configured: ARW {want[0]:.4f} deg/sqrt(h)  B {want[1]:.4f} deg/h  RRW {want[2]:.4f} deg/h/sqrt(h)")
-    results: dict[str, list[tuple[float, float]]] = {"N, B, K": [], "N, B": []}
+    results: dict[str, list[tuple[float, float]]] = {"Q, N, B, K": [], "Q, N, B": []}
     first = None
     for seed in range(args.seeds):
         rates, per_sample = emulate(cfg, seed, n, args.wire)
         print(f"seed {seed} ({per_sample * 1e6:.0f} us/sample wall), pooled over X, Y, Z:")
-        for label, rrw in (("N, B, K", True), ("N, B", False)):
+        for label, rrw in (("Q, N, B, K", True), ("Q, N, B", False)):
             tau, adev, pooled, axes = fit(rates, rrw)
-            results[label].append(_line(f"fit {label:7s}", pooled, want))
+            results[label].append(_line(f"fit {label:10s}", pooled, want))
             print("      per axis: " + "  ".join(f"{'XYZ'[a]}: ARW {f.arw * ARW_UNIT:.4f} B "
                                                f"{f.bias_instability * B_UNIT:.4f}" for a, f in enumerate(axes)))
             if first is None:
@@ -130,9 +154,12 @@ def main() -> None:
             r = np.array(rows)
             for name, col, w in (("ARW", 0, want[0]), ("B", 1, want[1])):
                 inside = np.mean(np.abs(r[:, col] / w - 1.0) <= 0.10)
-                print(f"over {args.seeds} seeds, fit {label}: {name} mean {r[:, col].mean():.4f}, std "
-                      f"{r[:, col].std(ddof=1):.4f} ({100 * r[:, col].std(ddof=1) / w:.1f} % of configured), "
-                      f"within 10 % in {100 * inside:.0f} % of runs")
+                mean, std = r[:, col].mean(), r[:, col].std(ddof=1)
+                print(f"over {args.seeds} seeds, fit {label}: {name} mean {mean:.4f} ({_pct(mean, w)}) "
+                      f"+- {std / math.sqrt(args.seeds):.4f} (standard error), one run's spread {std:.4f} "
+                      f"({100 * std / w:.1f} % of configured), within 10 % in {100 * inside:.0f} % of runs")
+    print(f"Gauss-Markov relation: a GM rate of sigma s, correlation time T peaks at ADEV {GM_PEAK_ADEV:.4f} s "
+          f"at tau = {GM_PEAK_TAU:.3f} T; flicker of coefficient B has the floor {FLICKER_FLOOR:.4f} B")
     print("each term alone (seed 0, same length; checks the generators apart from the ARW/B overlap):")
     quiet = dict(arw_deg_sqrt_h=0.0, bias_instability_deg_h=0.0, rrw_deg_h_sqrt_h=0.0, quantum_deg_s=0.0)
     for name, key, idx in (("ARW", "arw_deg_sqrt_h", 0), ("B", "bias_instability_deg_h", 1)):
@@ -147,7 +174,7 @@ def main() -> None:
         ax.loglog(tau, adev[:, a] * B_UNIT, lw=1.0, alpha=0.7, label=f"emulated, axis {'XYZ'[a]}")
     configured = NoiseFit(want[0] / ARW_UNIT, want[1] / B_UNIT, want[2] / K_UNIT)
     ax.loglog(tau, configured.adev(tau) * B_UNIT, "k--", lw=1.5, label="configured (N, B, K)")
-    ax.loglog(tau, pooled.adev(tau) * B_UNIT, "r:", lw=1.5, label="fit N, B, K (pooled, tau >= 1 s)")
+    ax.loglog(tau, pooled.adev(tau) * B_UNIT, "r:", lw=1.5, label="fit Q, N, B, K (pooled)")
     ax.axhline(FLICKER_FLOOR * want[1], color="grey", lw=0.8, label="0.664 B")
     ax.set_xlabel("tau [s]")
     ax.set_ylabel("Allan deviation [deg/h]")

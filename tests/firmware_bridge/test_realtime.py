@@ -302,3 +302,47 @@ def _read_reply(read, fd) -> bool:
         if any(isinstance(m, sagitta.TelemetryReply) and not m.asynchronous for m in reader.feed(data)):
             return True
     return False
+
+
+class _Spacecraft:
+    t_ns = 0
+
+    def step_to(self, t_ns: int) -> None:
+        self.t_ns = t_ns
+
+
+def test_the_gyro_streams_at_its_own_rate_between_sparse_frames():
+    """Frames every 0.5 s, the STIM210 free-running at 10 Hz: its datagrams leave at their own
+    times (the device I/O thread wakes for them), not in bursts at the frame pushes."""
+    import numpy as np
+
+    from emulator.sensor.gyro import GyroErrorConfig, GyroModel
+    from firmware_bridge.gyro_endpoint import GyroEndpoint
+    from protocol.stim210_device import Stim210Config, Stim210Device
+
+    sim = FakeSimulation(7, interval_ns=500_000_000)
+    sim.spacecraft = _Spacecraft()
+    inner = open_link("mem://rt-gyro", name="gyro")
+    far = open_link("mem://rt-gyro", name="far")
+    far.write(b"SERVICEMODE\rd j\ru m\rm 0\rf 16\rx N\r")
+    stamps: list[int] = []
+    loop_ref: list[ClosedLoop] = []
+
+    def write(data: bytes) -> int:
+        stamps.append(loop_ref[0].now_ns())
+        return inner.write(data)
+
+    model = GyroModel(GyroErrorConfig(), np.random.default_rng(0))
+    gyro = GyroEndpoint("gyro", inner, Stim210Device(Stim210Config(trigger_wired=False), power_on_ns=0), model,
+                        lambda t_ns: np.zeros(3), write=write)
+    loop = ClosedLoop(sim, None, [], RealTimePacer(), reply="none", gyros=[gyro])
+    loop_ref.append(loop)
+    loop.run()
+    received = far.read(65536, timeout=0.2)
+    inner.close()
+    far.close()
+    # 3.0 s of frames (7 at 0.5 s, the last one's output at 3.04 s): datagrams due 1.0 s .. 3.0 s
+    assert len(stamps) >= 18 and len(received) == 18 * len(stamps)
+    outputs = {k * 500_000_000 + 10_000_000 + 20_000_000 for k in range(7)}  # t_k + exposure/2 + latency
+    between = [t for t in stamps if all(abs(t - o) > 20_000_000 for o in outputs)]
+    assert len(set(stamps)) >= 12 and len(between) >= 10  # one burst per frame would give <= 7 times
