@@ -93,3 +93,48 @@ def test_the_solution_age_matters_on_a_turning_body():
         gs.cycle(_truth(0.1 * k - AGE).as_quat(), True)
     err = Rotation.from_quat(gs.mekf.body_from_icrf_xyzw) * _truth(10.0).inv()
     assert err.magnitude() * 206265 == pytest.approx(np.linalg.norm(W) * AGE * 206265, rel=0.02)
+
+
+class _LatePort(_Port):
+    """The pty hands the gyro's bytes over a little after the tracker's: the first look at
+    ``in_waiting`` in a cycle sees nothing, the bytes show up once the reader waits."""
+
+    def __init__(self):
+        super().__init__()
+        self.late = bytearray()
+        self.looks = 0
+
+    @property
+    def in_waiting(self):
+        self.looks += 1
+        if self.looks % 2 == 0:  # the second look in a cycle finds the late bytes
+            self.rx += self.late
+            self.late.clear()
+        return len(self.rx)
+
+    def read(self, n=1):
+        self.rx += self.late
+        self.late.clear()
+        return super().read(n)
+
+
+def test_an_expected_datagram_is_waited_for_and_reaches_its_own_cycle():
+    port = _LatePort()
+    gs = GyroStellar(Stim210Client(port), (0.0, 0.0, 0.0, 1.0), {"solution_age_s": AGE, "gyro_wait_s": 1.0})
+    port.rx += _datagram(W)  # the first datagram: nothing expected yet, it is simply there
+    gs.cycle(_truth(0.1 - AGE).as_quat(), True, t_s=0.1)
+    assert (gs.samples, gs.waits) == (1, 0)
+    for k in range(2, 6):    # then one per 0.1 s cycle, each late on the port: waited for, not deferred
+        port.looks = 0
+        port.late += _datagram(W)
+        gs.cycle(_truth(0.1 * k - AGE).as_quat(), True, t_s=0.1 * k)
+        assert gs.samples == k and gs.waits == k - 1 and port.late == b""
+    # a Solution only 0.05 s after the last datagram's cycle expects none: no wait
+    gs.cycle(_truth(0.55 - AGE).as_quat(), True, t_s=0.55)
+    assert gs.waits == 4 and gs.samples == 5
+    # the gyro stops: one bounded wait, counted, then no more waiting until it sends again
+    gs.cfg["gyro_wait_s"] = 0.01
+    gs.cycle(_truth(0.6 - AGE).as_quat(), True, t_s=0.65)
+    assert (gs.waits, gs.missed) == (5, 1)
+    gs.cycle(_truth(0.7 - AGE).as_quat(), True, t_s=0.75)
+    assert (gs.waits, gs.missed) == (5, 1)

@@ -32,7 +32,8 @@ BLIND_FROM_S, COAST_S = 25.0, 60.0
 def _flicker_drift_variance(b: float, t: float, band_s: tuple[float, float]) -> float:
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("coast", ROOT / "tests" / "emulator" / "sensor" / "test_gyro_coast.py")
+    path = ROOT / "tests" / "emulator" / "sensor" / "test_gyro_coast.py"
+    spec = importlib.util.spec_from_file_location("coast", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod.flicker_drift_variance(b, t, band_s)
@@ -74,7 +75,8 @@ def test_sixty_second_sun_blinding_coasts_on_the_gyro_then_reacquires():
     n = e.arw_deg_sqrt_h * math.pi / 180 / 60
     b = e.bias_instability_deg_h * math.pi / 180 / 3600
     k_rrw = e.rrw_deg_h_sqrt_h * math.pi / 180 / 3600 / 60
-    v_coast = n * n * COAST_S + k_rrw**2 * COAST_S**3 / 3 + _flicker_drift_variance(b, COAST_S, e.bias_instability_band_s)
+    v_flicker = _flicker_drift_variance(b, COAST_S, e.bias_instability_band_s)
+    v_coast = n * n * COAST_S + k_rrw**2 * COAST_S**3 / 3 + v_flicker
     p = rows[k0][5]
     start = np.diag(p[:3, :3] - COAST_S * (p[:3, 3:] + p[3:, :3]) + COAST_S**2 * p[3:, 3:])
     sigma = np.sqrt(start + v_coast)
