@@ -235,7 +235,7 @@ class FlightComputer:
         if valid:  # the first valid head (all are in body axes: each has its mounting)
             self.filter.update(t_s, solutions[valid[0]].body_from_icrf)
         if self.gyro is not None:
-            self.gyro.cycle(xyzw_from_matrix(solution.body_from_icrf), bool(solution.valid),
+            self.gyro.cycle(xyzw_from_matrix(solution.body_from_icrf), bool(solution.valid), t_s,
                             [None if s is None else (xyzw_from_matrix(s.body_from_icrf), bool(s.valid))
                              for s in solutions[1:]])
         est = self.gyro if self.gyro is not None and self.gyro.ready else self.filter
