@@ -128,7 +128,9 @@ class Simulation:
             TrackerSettings(
                 identifier=tcfg.identifier, boot_time_s=tcfg.boot_time_s,
                 detect_options={"gain_e_per_adu": self.sensor_model.gain_e_per_adu},
-                max_windows=default_max_windows(tcfg.camera), exposure_s=tcfg.exposure_s,
+                max_windows=tcfg.max_windows or default_max_windows(tcfg.camera), exposure_s=tcfg.exposure_s,
+                windowed=tcfg.windowed, search_interval=tcfg.search_interval, max_window_px=tcfg.max_window_px,
+                lost_after=tcfg.lost_after,
             ),
         )
         self.tracker.warm_up()

@@ -95,6 +95,12 @@ class TrackerConfig:
     aberration: bool = True
     occlusion: bool = True
     sensor: str = "tracker"
+    # windowed TRACKING (issue 17; emulator.firmware.readout, TrackerSettings)
+    windowed: bool = True
+    search_interval: int = 10
+    max_windows: int | None = None  # None: the camera preset's default (DEFAULT_MAX_WINDOWS)
+    max_window_px: int = 96
+    lost_after: int = 3
 
     def __post_init__(self) -> None:
         if self.device not in DEVICES:
@@ -109,6 +115,14 @@ class TrackerConfig:
             raise ValueError(f"tracker.latency_s must be in [0, interval_s), got {self.latency_s!r}")
         if not -2 <= self.mag_limit <= 9 or not -2 <= self.render_mag_limit <= 12:
             raise ValueError("tracker.mag_limit must be in [-2, 9] and render_mag_limit in [-2, 12]")
+        for name, lo, hi, unit in (("search_interval", 0, 100000, " frames (0: never)"),
+                                   ("max_windows", 1, 1000, ""), ("max_window_px", 16, 4096, " px"),
+                                   ("lost_after", 1, 1000, " frames")):
+            value = getattr(self, name)
+            if value is None and name == "max_windows":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                raise ValueError(f"tracker.{name} must be an integer in [{lo}, {hi}]{unit}, got {value!r}")
 
 
 @dataclass(frozen=True)

@@ -71,3 +71,35 @@ def test_missing_file_is_a_scenario_error(tmp_path):
 def test_exposure_longer_than_interval_is_rejected():
     with pytest.raises(ScenarioError, match="exposure_s"):
         scenario_from_dict({"name": "x", "tracker": {"interval_s": 0.1, "exposure_s": 0.2}})
+
+
+@pytest.mark.parametrize(
+    ("table", "needle"),
+    [
+        ({"windowed": 1}, "tracker.windowed must be a bool"),
+        ({"search_interval": -1}, "tracker.search_interval must be an integer in [0, 100000] frames"),
+        ({"search_interval": 2.5}, "tracker.search_interval must be an integer"),
+        ({"max_windows": 0}, "tracker.max_windows must be an integer in [1, 1000]"),
+        ({"max_window_px": 8}, "tracker.max_window_px must be an integer in [16, 4096] px"),
+        ({"lost_after": 0}, "tracker.lost_after must be an integer in [1, 1000] frames"),
+    ],
+)
+def test_bad_windowing_keys_name_the_key(table, needle):
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict({"name": "x", "tracker": table})
+    assert needle in str(info.value)
+
+
+def test_windowing_keys_reach_the_tracker():
+    from emulator.sim.loop import Simulation
+
+    s = scenario_from_dict({"name": "x", "duration_s": 0.3, "flight_computer": {"kind": "external"},
+                            "tracker": {"windowed": False, "search_interval": 4, "max_windows": 7,
+                                        "max_window_px": 64, "lost_after": 5}})
+    cfg = Simulation(s).tracker.settings
+    assert (cfg.windowed, cfg.search_interval, cfg.max_windows, cfg.max_window_px, cfg.lost_after) == (
+        False, 4, 7, 64, 5)
+    # unset: the camera preset's window cap (paper: 16) and the firmware's defaults
+    d = Simulation(scenario_from_dict({"name": "y", "duration_s": 0.3, "flight_computer": {"kind": "external"}}))
+    assert (d.tracker.settings.windowed, d.tracker.settings.search_interval, d.tracker.settings.max_windows,
+            d.tracker.settings.max_window_px, d.tracker.settings.lost_after) == (True, 10, 16, 96, 3)
