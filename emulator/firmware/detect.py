@@ -54,7 +54,8 @@ import numpy as np
 from scipy.special import ndtri
 
 from emulator.firmware.background import axis_weights, estimate_background, tile_map
-from emulator.firmware.psf_fit import gauss_newton
+from emulator.firmware.detect_kernels import fit_spots, label_boxes, unique_positions
+from emulator.firmware.psf_fit import _ABS_TOL, _LOWER, _REL_TOL, _UPPER
 
 __all__ = ["Detections", "detect", "estimate_background", "snr_for_false_alarms"]
 
@@ -151,11 +152,9 @@ def detect(
             one is the same star (a split blob, or a second fit of it) and is dropped.
     """
     img = _check_image(image)
-    _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
-                   max_peak_fraction, min_sigma_px, streak_min_px, iterations)
-    if not (np.isfinite(max_sigma_px) and min_sigma_px < max_sigma_px <= 20.0):
-        raise ValueError(f"max_sigma_px must be in (min_sigma_px, 20], got {max_sigma_px}")
-    _check_decision(false_alarms_per_frame, min_sigma_fraction, merge_radius_sigma)
+    opts = _options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
+                    max_peak_fraction, min_sigma_px, max_sigma_px, streak_min_px, saturation_adu, iterations,
+                    false_alarms_per_frame, min_sigma_fraction, merge_radius_sigma)
     h, w = img.shape
     bg_tiles, bg_med, noise = estimate_background(img)
     flat = float(bg_tiles.max() - bg_tiles.min()) < 0.25 * noise
@@ -174,29 +173,62 @@ def detect(
         level = tile_map(bg_tiles + np.float32(thr), (h, w), b, (hb, wb),
                           out=_scratch("level", (hb, wb), np.float32))  # the weights sum to 1
         mask = np.greater(binned, level, out=_scratch("mask", (hb, wb), bool))
-    n_on = cv2.countNonZero(mask.view(np.uint8))
-    if n_on == 0:
+    if cv2.countNonZero(mask.view(np.uint8)) == 0:
         return _no_detections(bg_med, noise, 0)
-    labels, stats, cents = _components(mask.view(np.uint8), n_on)
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_pixels
+    labels = _scratch("labels", (hb, wb), np.int32)
+    stats, cents, _ = label_boxes(mask.view(np.uint8), np.array([[0, 0, wb, hb]], np.int64), labels)
+    return _from_components(img, stats, cents, labels, opts, bg_tiles, bg_med, noise)
+
+
+def _options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu, max_peak_fraction,
+             min_sigma_px, max_sigma_px, streak_min_px, saturation_adu, iterations, false_alarms_per_frame,
+             min_sigma_fraction, merge_radius_sigma) -> dict:
+    """The detectors' options, checked (ValueError naming the option and its accepted range)."""
+    _check_options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
+                   max_peak_fraction, min_sigma_px, streak_min_px, iterations)
+    if not (np.isfinite(max_sigma_px) and min_sigma_px < max_sigma_px <= 20.0):
+        raise ValueError(f"max_sigma_px must be in (min_sigma_px, 20], got {max_sigma_px}")
+    _check_decision(false_alarms_per_frame, min_sigma_fraction, merge_radius_sigma)
+    return {"threshold_sigma": threshold_sigma, "min_pixels": min_pixels, "max_stars": max_stars,
+            "bin_factor": bin_factor, "psf_sigma_px": psf_sigma_px, "gain": gain_e_per_adu,
+            "max_peak_fraction": max_peak_fraction, "min_sigma_px": min_sigma_px, "max_sigma_px": max_sigma_px,
+            "streak_min_px": streak_min_px, "saturation_adu": saturation_adu, "iterations": iterations,
+            "false_alarms": false_alarms_per_frame, "min_sigma_fraction": min_sigma_fraction,
+            "merge_radius_sigma": merge_radius_sigma}
+
+
+def _from_components(img, stats, cents, labels, o: dict, bg_tiles, bg_med: float, noise: float,
+                     bounds: np.ndarray | None = None, cand_bg: np.ndarray | None = None) -> Detections:
+    """The decision, the same for the full frame and the readout windows: from the labelled
+    components (``label_boxes``) to the detections. ``bounds`` (K, 4) each component's readout
+    window (None: the image); ``cand_bg`` (K) each component's background (None: the frame's map)."""
+    keep = stats[:, cv2.CC_STAT_AREA] >= o["min_pixels"]
     label_ids = np.flatnonzero(keep) + 1
-    stats, cents = stats[keep], cents[keep]
+    if not keep.all():
+        stats, cents = stats[keep], cents[keep]
+        bounds = None if bounds is None else bounds[keep]
+        cand_bg = None if cand_bg is None else cand_bg[keep]
     if len(stats) == 0:
         return _no_detections(bg_med, noise, 0)
-    cand = _Candidates(img, bg_tiles, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels, max_sigma_px)
-    if saturation_adu is None:
-        saturation_adu = _auto_saturation(img, cand.peak_val, cand.box)
-    cand.reject_sharp(max_peak_fraction)
-    points = _fit_brightest(cand, max_stars, psf_sigma_px, gain_e_per_adu, saturation_adu, iterations,
-                            min_sigma_px, max_sigma_px, min_sigma_fraction, false_alarms_per_frame)
-    streaks = _streak_centroids(cand, gain_e_per_adu)
+    cand = _Candidates(img, bg_tiles, bg_med, noise, stats, cents, label_ids, o["bin_factor"], o["streak_min_px"],
+                       labels, o["max_sigma_px"], bounds, cand_bg)
+    sat_adu = o["saturation_adu"]
+    if sat_adu is None:
+        sat_adu = _auto_saturation(img, cand.peak_val, cand.box)
+    cand.reject_sharp(o["max_peak_fraction"])
+    points = _fit_brightest(cand, o["max_stars"], o["psf_sigma_px"], o["gain"], sat_adu, o["iterations"],
+                            o["min_sigma_px"], o["max_sigma_px"], o["min_sigma_fraction"], o["false_alarms"])
+    streaks = _streak_centroids(cand, o["gain"])
     rows = [r for r in (points, streaks) if r is not None]
     if not rows:
         return _no_detections(bg_med, noise, cand.n_rejected)
-    xy, flux, snr, sig, streak, sat, n_bad = (np.concatenate([r[i] for r in rows]) if i < 6 else
-                                               sum(r[6] for r in rows) for i in range(7))
+    if len(rows) == 1:
+        xy, flux, snr, sig, streak, sat, n_bad = rows[0]
+    else:
+        xy, flux, snr, sig, streak, sat, n_bad = (np.concatenate([r[i] for r in rows]) if i < 6 else
+                                                   sum(r[6] for r in rows) for i in range(7))
     order = np.argsort(-flux, kind="stable")
-    order = order[_unique_positions(xy[order], max(1.0, merge_radius_sigma * cand.psf_sigma))][:max_stars]
+    order = order[_unique_positions(xy[order], max(1.0, o["merge_radius_sigma"] * cand.psf_sigma))][:o["max_stars"]]
     return Detections(xy[order], flux[order], snr[order], sig[order], streak[order].astype(bool),
                       sat[order].astype(bool), bg_med, noise, cand.n_rejected + int(n_bad))
 
@@ -204,35 +236,6 @@ def detect(
 def _no_detections(background: float, noise: float, n_rejected: int) -> Detections:
     return Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
                       np.zeros(0, bool), background, noise, n_rejected)
-
-
-def _components(mask: np.ndarray, n_on: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """8-connected components of a uint8 mask with ``n_on`` set pixels: labels, and per label
-    1, 2, ... the ``connectedComponentsWithStats`` statistics (K, 5) and centroids (K, 2).
-
-    OpenCV labels the image (the same labels as ``connectedComponentsWithStats``); the
-    statistics come from the set pixels only (``findNonZero``), which on a sparse star mask is
-    several times cheaper than OpenCV's pass over every pixel.
-    """
-    ltype = cv2.CV_16U if n_on < 65000 else cv2.CV_32S
-    labels = _scratch("labels", mask.shape, np.uint16 if ltype == cv2.CV_16U else np.int32)
-    n_lab, labels = cv2.connectedComponents(mask, labels, 8, ltype)
-    xy = cv2.findNonZero(mask).reshape(-1, 2)  # row-major order
-    x, y = xy[:, 0], xy[:, 1]
-    lab = labels[y, x]
-    area = np.bincount(lab, minlength=n_lab)[1:]  # every label 1..n-1 has pixels
-    cents = np.column_stack([np.bincount(lab, x, n_lab)[1:], np.bincount(lab, y, n_lab)[1:]])
-    cents /= area[:, None]
-    order = np.argsort(lab, kind="stable")
-    x, y = x[order], y[order]
-    starts = np.concatenate(([0], np.cumsum(area[:-1])))
-    left, top = np.minimum.reduceat(x, starts), np.minimum.reduceat(y, starts)
-    width = np.maximum.reduceat(x, starts) - left + 1
-    height = np.maximum.reduceat(y, starts) - top + 1
-    stats = np.empty((n_lab - 1, 5), np.int32)
-    stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP] = left, top
-    stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT], stats[:, cv2.CC_STAT_AREA] = width, height, area
-    return labels, stats, cents
 
 
 _SCRATCH = threading.local()
@@ -272,15 +275,7 @@ def _unique_positions(xy: np.ndarray, min_separation_px: float = 1.0) -> np.ndar
     """Mask keeping each detection (brightest first) unless a brighter one lies within
     ``min_separation_px``: two fits that converged on the same star, or the two halves of a
     star's blob split by the noise, are one star."""
-    keep = np.ones(len(xy), dtype=bool)
-    if len(xy) < 2:
-        return keep
-    x, y = xy[:, 0], xy[:, 1]
-    close = np.square(x[:, None] - x) + np.square(y[:, None] - y) < min_separation_px ** 2
-    for j in np.flatnonzero(np.count_nonzero(close, axis=0) > 1):  # near another detection
-        if np.any(close[:j, j] & keep[:j]):  # ... that is brighter and kept
-            keep[j] = False
-    return keep
+    return unique_positions(np.ascontiguousarray(xy, dtype=np.float64), float(min_separation_px))
 
 
 def _auto_saturation(img: np.ndarray, peaks: np.ndarray, boxes: np.ndarray | None = None) -> float:
@@ -339,8 +334,9 @@ class _Candidates:
     """Connected components mapped back to full resolution."""
 
     def __init__(self, img, bg_tiles, bg_med, noise, stats, cents, label_ids, b, streak_min_px, labels,
-                 max_sigma_px, bounds: np.ndarray | None = None) -> None:
+                 max_sigma_px, bounds: np.ndarray | None = None, cand_bg: np.ndarray | None = None) -> None:
         self.img, self.bg_tiles, self.bg_med, self.noise = img, bg_tiles, bg_med, noise
+        self.cand_bg = None if cand_bg is None else np.asarray(cand_bg, dtype=float)  # (K) per candidate
         self.labels, self.b = labels, b
         h, w = img.shape
         if bg_tiles is not None:  # the map is Wy @ tiles @ Wx.T with per-axis weights for every pixel
@@ -363,7 +359,7 @@ class _Candidates:
         for i in big:  # streak length from the intensity-weighted second moments of the component
             ya, yb = max(y0[i] - 3, ay0[i]), min(y1[i] + 3, ay1[i])
             xa, xb = max(x0[i] - 3, ax0[i]), min(x1[i] + 3, ax1[i])
-            sub = np.maximum(img[ya:yb, xa:xb] - self.bg_window(xa, ya, xb, yb), 0.0)
+            sub = np.maximum(img[ya:yb, xa:xb] - self.bg_window(i, xa, ya, xb, yb), 0.0)
             mom = cv2.moments(sub)
             tot = mom["m00"]
             if tot <= 0:
@@ -416,20 +412,26 @@ class _Candidates:
         return (np.where(bx0 > 0, bx0 + m, 0.0), np.where(by0 > 0, by0 + m, 0.0),
                 np.where(bx1 < w, bx1 - 1 - m, w - 1.0), np.where(by1 < h, by1 - 1 - m, h - 1.0))
 
-    def bg_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Background (ADU) at full-resolution pixels (x, y) (1-D integer arrays, on the image)."""
+    def bg_at(self, idx, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Background (ADU) for candidates ``idx`` at full-resolution pixels (x, y) (1-D integer
+        arrays, on the image): their readout window's, or the frame's map there."""
+        if self.cand_bg is not None:
+            return self.cand_bg[idx]
         if self.bg_tiles is None:
             return np.full(np.shape(x), self.bg_med, dtype=float)
         return ((self._wy[y] @ self._tiles) * self._wx[x]).sum(axis=1)
 
-    def bg_window(self, xa: int, ya: int, xb: int, yb: int) -> np.ndarray | float:
-        """Background over the full-resolution window [ya:yb, xa:xb] (a scalar on flat frames)."""
+    def bg_window(self, i: int, xa: int, ya: int, xb: int, yb: int) -> np.ndarray | float:
+        """Background of candidate ``i`` over the full-resolution window [ya:yb, xa:xb] (a scalar
+        on flat frames and in readout windows)."""
+        if self.cand_bg is not None:
+            return float(self.cand_bg[i])
         if self.bg_tiles is None:
             return self.bg_med
         return self._wy[ya:yb] @ self._tiles @ self._wx[xa:xb].T
 
     def _keep(self, keep: np.ndarray) -> None:
-        for name in ("box", "is_streak", "major", "peak", "peak_val", "flux3", "label_ids", "bounds"):
+        for name in ("box", "is_streak", "major", "peak", "peak_val", "flux3", "label_ids", "bounds", "cand_bg"):
             if getattr(self, name) is not None:
                 setattr(self, name, getattr(self, name)[keep])
 
@@ -439,7 +441,7 @@ class _Candidates:
         bx0, by0, bx1, by1 = self.bounds_of(np.arange(len(self.peak)))
         px = _clamp(self.peak[:, 0], bx0 + 1, bx1 - 2)
         py = _clamp(self.peak[:, 1], by0 + 1, by1 - 2)
-        bg = self.bg_at(px, py)
+        bg = self.bg_at(slice(None), px, py)
         s3 = _gather(self.img, py - 1, px - 1, 3)
         s3 = s3.reshape(len(px), 9).sum(axis=1, dtype=float) - 9.0 * bg
         peak = self.peak_val - bg
@@ -452,16 +454,6 @@ class _Candidates:
 def _clamp(a: np.ndarray, lo, hi) -> np.ndarray:
     """``np.clip(a, lo, hi)`` for lo <= hi, without its per-call overhead."""
     return np.minimum(np.maximum(a, lo), hi)
-
-
-def _windows(cand: _Candidates, idx: np.ndarray, r: int):
-    """Stacked (M, n, n) windows centred on the peaks (shifted to stay on the image)."""
-    h, w = cand.img.shape
-    n = 2 * r + 1
-    bx0, by0, bx1, by1 = cand.bounds_of(idx)  # the fit window stays on the readable area
-    x0 = _clamp(_clamp(cand.peak[idx, 0] - r, bx0, bx1 - n), 0, w - n)
-    y0 = _clamp(_clamp(cand.peak[idx, 1] - r, by0, by1 - n), 0, h - n)
-    return _gather(cand.img, y0, x0, n).astype(float), x0, y0
 
 
 def _gather(img: np.ndarray, y0: np.ndarray, x0: np.ndarray, n: int) -> np.ndarray:
@@ -493,7 +485,7 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
     if idx.size == 0:
         return None
     idx = idx[np.argsort(-cand.flux3[idx], kind="stable")]
-    bg0 = cand.bg_at(cand.peak[idx, 0], cand.peak[idx, 1])
+    bg0 = cand.bg_at(idx, cand.peak[idx, 0], cand.peak[idx, 1])
     s_est = _psf_sigma_estimate(cand, idx[: max_stars + 20], bg0[: max_stars + 20], sat_adu) \
         if psf_sigma is None else psf_sigma
     # windows of +-3.5 sigma; components more than 1.5x wider than the PSF (blends, short or broad
@@ -515,21 +507,26 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
             return None
     batch = max_stars + max(10, max_stars // 4)
     rows, n_ok, start = [], 0, 0
+    h, w = cand.img.shape
     while start < idx.size and n_ok < max_stars:
-        sl = np.arange(start, min(start + batch, idx.size))
-        if cand.bounds is None:
-            wide = r_own[sl] > r0
-            parts = [(group, r) for group, r in ((sl[~wide], r0), (sl[wide], int(r_own[sl].max()))) if group.size]
-        else:  # one group per window radius (each within its readout window)
-            parts = [(sl[r_own[sl] == r], int(r)) for r in np.unique(r_own[sl])]
-        groups = [_fit_start(cand, idx[group], bg0[group], s_est, r, sat_adu) for group, r in parts]
-        fitted = gauss_newton([(g[0], g[3], g[4]) for g in groups], cand.noise, gain, psf_sigma is None, iterations)
-        row = _fit_finish(cand, [g[0].shape[1] for g in groups], [g[1] for g in groups], [g[2] for g in groups],
-                          fitted, [g[4] for g in groups], gain, min_sig, max_sigma_px,
-                          np.concatenate([idx[group] for group, _ in parts]), min_snr)
+        sl = slice(start, min(start + batch, idx.size))
+        ii, r = idx[sl], r_own[sl]
+        if cand.bounds is None:  # the wide ones share the widest window of the batch
+            if r.max() > r0:
+                r = np.where(r > r0, r.max(), r0)
+            bounds = np.broadcast_to(np.array([0, 0, w, h], np.int64), (len(ii), 4))
+        else:  # each within its readout window
+            bounds = cand.bounds[ii]
+        p, x0, y0, sat = fit_spots(cand.img, np.ascontiguousarray(cand.peak[ii], dtype=np.int64),
+                                   np.ascontiguousarray(bounds, dtype=np.int64), bg0[sl].astype(np.float64),
+                                   r.astype(np.int64), float(s_est), float(sat_adu), float(cand.noise), float(gain),
+                                   psf_sigma is None, int(iterations), _ABS_TOL, _REL_TOL, _LOWER, _UPPER)
+        row = _fit_finish(cand, 2 * r + 1, x0, y0, p, sat, gain, min_sig, max_sigma_px, ii, min_snr)
         rows.append(row)
         n_ok += len(row[0])
         start += batch
+    if len(rows) == 1:
+        return rows[0]
     return tuple(np.concatenate([r[i] for r in rows]) for i in range(6)) + (sum(r[6] for r in rows),)
 
 
@@ -574,30 +571,9 @@ _CROSS_DY = np.array([0, 0, 0, 0, 0, -1, 1, -2, 2])
 _CROSS_INNER = np.array([0, 1, 2, 5, 6])  # the centre and the +-1 pixels
 
 
-def _fit_start(cand, idx, bg0, s_est, r, sat_adu):
-    """Windows (M, n, n), their origins, start parameters (M, 5: x, y, flux, background, sigma;
-    window coordinates) and saturated-pixel masks for the candidates ``idx``."""
-    win, x0, y0 = _windows(cand, idx, r)
-    sat = win >= sat_adu
-    # start: the intensity-weighted centre of the 3x3 pixels around the peak
-    px, py = cand.peak[idx, 0] - x0, cand.peak[idx, 1] - y0
-    m = len(idx)
-    off = np.arange(-1, 2)
-    yy = _clamp(py[:, None] + off, 0, 2 * r)
-    xx = _clamp(px[:, None] + off, 0, 2 * r)
-    s3 = np.maximum(win[np.arange(m)[:, None, None], yy[:, :, None], xx[:, None, :]] - bg0[:, None, None], 0.0)
-    t3 = s3.sum(axis=(1, 2)) + 1e-9
-    mx = (s3.sum(axis=1) * xx).sum(axis=1) / t3
-    my = (s3.sum(axis=2) * yy).sum(axis=1) / t3
-    p = np.empty((m, 5))
-    p[:, 0], p[:, 1], p[:, 3], p[:, 4] = mx, my, bg0, s_est
-    np.maximum((win - bg0[:, None, None]).sum(axis=(1, 2)), 1.0, out=p[:, 2])
-    return win, x0, y0, p, sat
-
-
-def _fit_finish(cand, ns, x0s, y0s, ps, sats, gain, min_sigma_px, max_sigma_px, idx, min_snr):
-    """Accepted fits as detection rows, and the rejected count, for the window groups (window
-    sizes ``ns``, origins, fitted parameters, saturation masks, candidate indices ``idx``) together.
+def _fit_finish(cand, n, x0, y0, p, sat, gain, min_sigma_px, max_sigma_px, idx, min_snr):
+    """Accepted fits as detection rows, and the rejected count, for the fitted candidates ``idx``
+    (window sizes ``n``, origins ``x0``, ``y0``, fitted parameters ``p``, saturated ``sat``).
 
     A fit is accepted when it converged inside its fit window, its width is within limits, its
     SNR is at least ``min_snr`` and its centre lies on the readable area (the image, or the
@@ -605,11 +581,6 @@ def _fit_finish(cand, ns, x0s, y0s, ps, sats, gain, min_sigma_px, max_sigma_px, 
     the outer half of the border pixel, or beyond, has a third or more of its flux off the
     readable area and is rejected by that rule; closer in, the partial PSF is fitted on the
     pixels that exist (the model is pixel-integrated, so the cut-off costs precision, not bias)."""
-    n = np.concatenate([np.full(len(p), k) for k, p in zip(ns, ps, strict=True)]) if len(ps) > 1 else ns[0]
-    p = np.concatenate(ps) if len(ps) > 1 else ps[0]
-    x0 = np.concatenate(x0s) if len(ps) > 1 else x0s[0]
-    y0 = np.concatenate(y0s) if len(ps) > 1 else y0s[0]
-    sat = np.concatenate([s.any(axis=(1, 2)) for s in sats]) if len(ps) > 1 else sats[0].any(axis=(1, 2))
     xy = np.column_stack([x0 + p[:, 0], y0 + p[:, 1]])
     flux, sig = p[:, 2], p[:, 4]
     ok = (np.isfinite(xy).all(axis=1) & (flux > 0) & (sig >= min_sigma_px) & (sig <= max_sigma_px)
@@ -655,7 +626,7 @@ def _streak_centroids(cand, gain):
             k = ring.size // 2
             bg = float(ring[k]) if ring.size % 2 else 0.5 * (float(ring[k - 1]) + float(ring[k]))
         else:
-            bg = float(cand.bg_at(np.array([x0]), np.array([y0]))[0])
+            bg = float(cand.bg_at(np.array([i]), np.array([x0]), np.array([y0]))[0])
         s = (sub - bg) * lab
         mom = cv2.moments(s)  # intensity-weighted sums over the trail pixels
         tot = mom["m00"]

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
-from emulator.firmware.attitude import rotvec_matrix
+from emulator.firmware.attitude import quaternion_from_matrix, rotation_from_quaternion, rotvec_matrix
 from emulator.firmware.readout import Readout, plan_windows
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, canonical_xyzw
 from emulator.sensor.camera import Camera
@@ -365,11 +365,16 @@ class Tracker:
 
     def _accept(self, solution, strategy, t_ns, xy, flux, n_det, centroids) -> TrackerOutput:
         st, cfg = self._state, self.settings
-        rot = solution.sensor_from_icrf
         rows = self._id_order[np.searchsorted(self._sorted_ids, solution.matches[:, 1])]  # catalogue rows
+        obs_idx = solution.matches[:, 0].astype(int)
         if self._velocity is not None:
-            rot = self._deaberrated(solution, xy, rows)
-        m = rot.as_matrix()
+            m = self._deaberrated(xy[obs_idx], rows)
+            q = quaternion_from_matrix(m)  # unit, w >= 0
+            rot = rotation_from_quaternion(q)
+        else:
+            rot = solution.sensor_from_icrf
+            m = rot.as_matrix()
+            q = canonical_xyzw(rot.as_quat())
         if st.mode != "TRACKING" or st.last_rotation is None:
             st.history = []
         st.history = [*st.history[-(cfg.rate_window - 1):], (t_ns, m)]
@@ -378,22 +383,21 @@ class Tracker:
         st.last_rotation, st.last_matrix, st.last_t_ns = rot, m, t_ns
         st.mode, st.misses = "TRACKING", 0
         st.stable += 1
-        obs_idx = solution.matches[:, 0].astype(int)
         self._calibrate(rows, obs_idx, flux)
-        predicted = self.camera.project(self.catalog.unit_icrf[rows] @ m.T)
+        predicted = self.camera.project(self.catalog.unit_icrf[rows[:16]] @ m.T)
         matched = tuple(
             (int(cid), float(xy[i, 0]), float(xy[i, 1]), float(xy[i, 0] - p[0]), float(xy[i, 1] - p[1]))
             for i, cid, p in zip(obs_idx[:16], solution.matches[:16, 1], predicted[:16], strict=True)
         )
-        sigma_rad = np.sqrt(np.clip(np.diag(solution.covariance_rad2), 0, None))
-        st.sigma_rad = tuple(float(v) for v in sigma_rad)
-        sigma = sigma_rad * ARCSEC_PER_RAD
-        rate_ok = np.degrees(np.linalg.norm(st.rate)) <= cfg.max_rate_deg_s
-        q = canonical_xyzw(rot.as_quat())
+        cov = solution.covariance_rad2
+        st.sigma_rad = tuple(math.sqrt(max(float(cov[i, i]), 0.0)) for i in range(3))
+        sigma = [v * ARCSEC_PER_RAD for v in st.sigma_rad]
+        wx, wy, wz = st.rate.tolist()
+        rate_ok = math.degrees(math.sqrt(wx * wx + wy * wy + wz * wz)) <= cfg.max_rate_deg_s
         return TrackerOutput(
             t_ns=t_ns, frame=st.frame, mode="TRACKING", valid=bool(rate_ok),
             reason="ok" if rate_ok else "rate_too_high",
-            quaternion_xyzw=tuple(float(v) for v in q), rate_rad_s=tuple(float(v) for v in st.rate),
+            quaternion_xyzw=tuple(q.tolist()), rate_rad_s=(wx, wy, wz),
             confidence=float(max(0.0, 1.0 - solution.false_match_probability)),
             n_detected=n_det, n_identified=len(solution.matches),
             n_removed=max(0, len(xy) - len(solution.matches)), stable_count=st.stable,
@@ -423,22 +427,31 @@ class Tracker:
         return TrackerOutput(t_ns=t_ns, frame=self._state.frame, mode=self._state.mode, valid=False, reason=reason)
 
     # -- helpers ----------------------------------------------------------------------------
-    def _deaberrated(self, solution, xy: np.ndarray, rows: np.ndarray) -> Rotation:
-        """The attitude re-solved against the catalogue directions as the moving observer sees them."""
-        from emulator.firmware.attitude import rotation_from_matrix, wahba_matrix
+    def _deaberrated(self, xy: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The attitude (sensor_from_icrf matrix) solved from the matched centroids ``xy`` against
+        their catalogue directions (rows ``rows``) as the moving observer sees them."""
+        from emulator.firmware.attitude import wahba_matrix
         from emulator.sensor.sky import aberrate
 
-        obs = self.camera.unproject(xy[solution.matches[:, 0].astype(int)])
+        if self.camera.has_distortion:
+            obs = self.camera.unproject(xy)
+        else:  # pinhole: (x - cx, y - cy, f) normalised
+            obs = np.empty((len(xy), 3))
+            obs[:, 0] = xy[:, 0] - self.camera.cx
+            obs[:, 1] = xy[:, 1] - self.camera.cy
+            obs[:, 2] = self.camera.focal_length_px
+            obs /= np.sqrt(np.einsum("ij,ij->i", obs, obs))[:, None]
         apparent = aberrate(self.catalog.unit_icrf[rows], np.asarray(self._velocity, dtype=float))
-        return rotation_from_matrix(wahba_matrix(obs, apparent))
+        return wahba_matrix(obs, apparent)
 
     def _calibrate(self, rows: np.ndarray, obs_idx: np.ndarray, flux: np.ndarray) -> None:
         """The magnitude zero point from the matched stars' fluxes and catalogue magnitudes."""
         f = flux[obs_idx]
         good = f > 0
-        if np.any(good):
-            zp = np.median(self.catalog.mag[rows][good] + 2.5 * np.log10(f[good]))
-            self._zero_point = float(zp)
+        if good.any():
+            zp = np.sort(self.catalog.mag[rows][good] + 2.5 * np.log10(f[good])).tolist()
+            k = len(zp)
+            self._zero_point = zp[k // 2] if k % 2 else 0.5 * (zp[k // 2 - 1] + zp[k // 2])
 
     def _magnitudes(self, flux: np.ndarray) -> np.ndarray:
         zp = self._zero_point if self._zero_point is not None else 20.0

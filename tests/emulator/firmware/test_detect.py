@@ -226,23 +226,62 @@ def test_background_reads_match_the_stencil():
                             np.zeros((h // 2, w // 2), np.uint16), 3.0)
     for xa, ya, xb, yb in ((0, 0, 17, 9), (1000, 700, 1024, 768), (300, 200, 341, 230)):
         ref = _bg._interp_tiles(tiles, (h, w), np.arange(xa, xb)[None, :], np.arange(ya, yb)[:, None])
-        np.testing.assert_allclose(cand.bg_window(xa, ya, xb, yb), ref, rtol=1e-12)
+        np.testing.assert_allclose(cand.bg_window(0, xa, ya, xb, yb), ref, rtol=1e-12)
     px, py = rng.integers(0, w, 50), rng.integers(0, h, 50)
-    np.testing.assert_allclose(cand.bg_at(px, py), _bg._interp_tiles(tiles, (h, w), px, py), rtol=1e-12)
+    np.testing.assert_allclose(cand.bg_at(None, px, py), _bg._interp_tiles(tiles, (h, w), px, py), rtol=1e-12)
+
+
+def _same_labelling(mine, theirs, my_stats, their_stats, my_cents, their_cents, first=0):
+    """Two labellings of one mask equal up to the numbering (OpenCV's block scan numbers in its
+    own order; ours is raster order of each component's first pixel), with equal statistics."""
+    on = theirs > 0
+    assert np.array_equal(mine > 0, on)
+    pairs = np.unique(np.stack([mine[on] - first, theirs[on]], axis=1), axis=0)
+    assert len(np.unique(pairs[:, 0])) == len(np.unique(pairs[:, 1])) == len(pairs)  # one to one
+    to_theirs = dict(pairs.tolist())
+    order = np.array([to_theirs[k] for k in range(1, len(pairs) + 1)]) - 1
+    assert np.array_equal(my_stats, their_stats[order])
+    np.testing.assert_allclose(my_cents, their_cents[order], rtol=0, atol=1e-12)
 
 
 def test_component_statistics_match_opencv():
+    """The compiled labelling (one box: the whole mask) against OpenCV's on random masks."""
+    from emulator.firmware.detect_kernels import label_boxes
+
     rng = np.random.default_rng(13)
     for _ in range(100):
         h, w = rng.integers(1, 90, 2)
         mask = (rng.random((h, w)) < rng.uniform(0.005, 0.7)).astype(np.uint8)
         if not mask.any():
             continue
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_16U)
-        lab2, stats2, cents2 = _det._components(mask, int(mask.sum()))
-        assert np.array_equal(lab2, labels)
-        assert np.array_equal(stats2, stats[1:])
-        np.testing.assert_allclose(cents2, cents[1:], rtol=0, atol=1e-12)
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+        lab2 = np.full((h, w), -1, np.int32)
+        stats2, cents2, box_of = label_boxes(mask, np.array([[0, 0, w, h]], np.int64), lab2)
+        _same_labelling(lab2, labels, stats2, stats[1:], cents2, cents[1:])
+        assert not box_of.any()
+
+
+def test_components_stay_inside_their_boxes():
+    """Boxes label apart (a component touching two boxes is two), each as OpenCV labels its crop;
+    labels outside the boxes are not written."""
+    from emulator.firmware.detect_kernels import label_boxes
+
+    rng = np.random.default_rng(14)
+    mask = (rng.random((60, 80)) < 0.3).astype(np.uint8)
+    boxes = np.array([[0, 0, 20, 30], [20, 0, 45, 30], [50, 40, 80, 60]], np.int64)
+    lab = np.full(mask.shape, -1, np.int32)
+    stats, cents, box_of = label_boxes(mask, boxes, lab)
+    first = 0
+    for k, (x0, y0, x1, y1) in enumerate(boxes.tolist()):
+        n, labels, st, ce = cv2.connectedComponentsWithStats(mask[y0:y1, x0:x1], connectivity=8, ltype=cv2.CV_32S)
+        mine = box_of == k
+        assert np.count_nonzero(mine) == n - 1
+        st = st[1:].copy()
+        st[:, 0] += x0
+        st[:, 1] += y0
+        _same_labelling(lab[y0:y1, x0:x1], labels, stats[mine], st, cents[mine], ce[1:] + [x0, y0], first)
+        first += n - 1
+    assert (lab[30:40] == -1).all() and (lab[:30, 45:] == -1).all()
 
 
 def test_normal_equations_match_pixel_psf_and_its_finite_differences():
@@ -354,3 +393,23 @@ def test_a_strided_view_gives_the_same_detections_as_its_copy():
     assert len(d_view) == 3
     np.testing.assert_array_equal(d_view.xy, d_copy.xy)
     np.testing.assert_array_equal(d_view.flux, d_copy.flux)
+
+
+def test_window_background_is_each_windows_median_and_the_pooled_mad():
+    """Per window the upper median of its pixels (np.partition's), and the upper median of all
+    windows' absolute deviations from their own window's median, on integer and float images."""
+    from emulator.firmware.detect_kernels import window_background
+
+    rng = np.random.default_rng(15)
+    boxes = np.array([[0, 0, 7, 5], [10, 3, 30, 23], [40, 40, 41, 41], [5, 30, 19, 44]], np.int64)
+    for img in (rng.integers(0, 4096, (64, 64)).astype(np.uint16), rng.normal(100, 5, (64, 64)).astype(np.float32),
+                np.full((64, 64), 7, np.uint16)):
+        med, mad = window_background(img, boxes)
+        devs = []
+        for k, (x0, y0, x1, y1) in enumerate(boxes.tolist()):
+            px = img[y0:y1, x0:x1].astype(np.float32).ravel()
+            ref = np.partition(px, px.size // 2)[px.size // 2]
+            assert med[k] == ref
+            devs.append(np.abs(px - ref))
+        dev = np.concatenate(devs)
+        assert mad == np.partition(dev, dev.size // 2)[dev.size // 2]
