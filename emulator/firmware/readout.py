@@ -26,6 +26,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from emulator.firmware.attitude import rotvec_matrix
@@ -95,33 +96,60 @@ def merge_windows(boxes: Sequence[Sequence[int]], width: int, height: int, align
     if arr.ndim != 2 or arr.shape[1] != 4 or arr.dtype.kind not in "iu":
         raise ValueError(f"windows must be (x0, y0, x1, y1) integer boxes, got an array of shape {arr.shape} "
                          f"and dtype {arr.dtype}")
-    arr = arr.astype(np.int64)
-    if inward:
-        lo = np.maximum(-(-arr[:, :2] // align) * align, 0)
-        hi = np.minimum(arr[:, 2:] // align * align, (width, height))
-    else:
-        lo = np.maximum(arr[:, :2] // align * align, 0)
-        hi = np.minimum(-(-arr[:, 2:] // align) * align, (width, height))
-    arr = np.concatenate([lo, hi], axis=1)[np.all(hi > lo, axis=1)]
-    while True:  # merge the connected groups of overlapping boxes; repeat while merged boxes overlap
-        x0, y0, x1, y1 = arr.T
-        overlap = (x0[:, None] < x1) & (x0 < x1[:, None]) & (y0[:, None] < y1) & (y0 < y1[:, None])
-        n = len(arr)
-        if np.count_nonzero(overlap) == n:  # each box overlaps itself only
-            break
-        group = np.arange(n)
-        while True:  # each box takes the smallest group number among those it overlaps
-            smaller = np.where(overlap, group[None, :], n).min(axis=1)
-            if np.array_equal(smaller, group):
-                break
-            group = smaller[smaller]
-        _, inv = np.unique(group, return_inverse=True)
-        lo = np.full((inv.max() + 1, 2), np.iinfo(np.int64).max)
-        hi = np.full((inv.max() + 1, 2), np.iinfo(np.int64).min)
-        np.minimum.at(lo, inv, arr[:, :2])
-        np.maximum.at(hi, inv, arr[:, 2:])
-        arr = np.concatenate([lo, hi], axis=1)
-    return tuple(map(tuple, arr[np.lexsort((arr[:, 0], arr[:, 1]))].tolist()))
+    return tuple(map(tuple, _merge(arr.astype(np.int64), width, height, align, inward).tolist()))
+
+
+@numba.njit(cache=True, nogil=True)
+def _merge(arr: np.ndarray, width: int, height: int, align: int, inward: bool) -> np.ndarray:
+    """:func:`merge_windows` on an (N, 4) int64 array: clip, align, drop empty boxes, then
+    replace any two overlapping boxes by their bounding box until none overlap (the connected
+    groups of overlapping boxes, repeated while merged boxes overlap: the same fixpoint); sorted
+    by (y0, x0)."""
+    n = arr.shape[0]
+    out = np.empty((n, 4), np.int64)
+    k = 0
+    for i in range(n):
+        if inward:
+            x0, y0 = max(-(-arr[i, 0] // align) * align, 0), max(-(-arr[i, 1] // align) * align, 0)
+            x1, y1 = min(arr[i, 2] // align * align, width), min(arr[i, 3] // align * align, height)
+        else:
+            x0, y0 = max(arr[i, 0] // align * align, 0), max(arr[i, 1] // align * align, 0)
+            x1, y1 = min(-(-arr[i, 2] // align) * align, width), min(-(-arr[i, 3] // align) * align, height)
+        if x1 > x0 and y1 > y0:
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x0, y0, x1, y1
+            k += 1
+    merged = True
+    while merged:
+        merged = False
+        for i in range(k):
+            j = i + 1
+            while j < k:
+                if out[i, 0] < out[j, 2] and out[j, 0] < out[i, 2] and out[i, 1] < out[j, 3] and out[j, 1] < out[i, 3]:
+                    out[i, 0], out[i, 1] = min(out[i, 0], out[j, 0]), min(out[i, 1], out[j, 1])
+                    out[i, 2], out[i, 3] = max(out[i, 2], out[j, 2]), max(out[i, 3], out[j, 3])
+                    out[j] = out[k - 1]
+                    k -= 1
+                    merged = True
+                else:
+                    j += 1
+    res = out[:k]
+    key = res[:, 1] * (np.int64(1) << 32) + res[:, 0]
+    return res[np.argsort(key, kind="mergesort")].copy()
+
+
+def project(camera: Camera, v: np.ndarray) -> np.ndarray:
+    """``camera.project(v)`` for (N, 3) float64 directions, the same numbers, in a few array
+    operations for a pinhole camera (NaN behind the camera)."""
+    if camera.has_distortion:
+        return camera.project(v)
+    out = np.empty((len(v), 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(v[:, 2] > 0, v[:, 2], np.nan)
+        np.divide(v[:, 0], z, out=out[:, 0])
+        np.divide(v[:, 1], z, out=out[:, 1])
+    out *= camera.focal_length_px
+    out += (camera.cx, camera.cy)
+    return out
 
 
 def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_from_icrf: np.ndarray,
@@ -161,7 +189,7 @@ def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_
     half = 0.5 * exposure_s * rate
     ends = [rotvec_matrix(*(-s * half).tolist()) @ m for s in (1.0, -1.0)]  # exposure start, end
     k = len(near)  # mid-exposure, start and end positions in one projection
-    xy = camera.project(np.concatenate([v_mid, unit_icrf[near] @ ends[0].T, unit_icrf[near] @ ends[1].T]))
+    xy = project(camera, np.concatenate([v_mid, unit_icrf[near] @ ends[0].T, unit_icrf[near] @ ends[1].T]))
     xy = xy.reshape(3, k, 2)
     xy_mid = xy[0]
     on = (xy_mid[:, 0] >= -0.5) & (xy_mid[:, 0] <= w - 0.5) & (xy_mid[:, 1] >= -0.5) & (xy_mid[:, 1] <= h - 0.5)

@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
 from emulator.firmware.attitude import quaternion_from_matrix, rotation_from_quaternion, rotvec_matrix
-from emulator.firmware.readout import Readout, plan_windows
+from emulator.firmware.readout import Readout, plan_windows, project
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, canonical_xyzw
 from emulator.sensor.camera import Camera
 
@@ -384,7 +384,7 @@ class Tracker:
         st.mode, st.misses = "TRACKING", 0
         st.stable += 1
         self._calibrate(rows, obs_idx, flux)
-        predicted = self.camera.project(self.catalog.unit_icrf[rows[:16]] @ m.T)
+        predicted = project(self.camera, self.catalog.unit_icrf[rows[:16]] @ m.T)
         matched = tuple(
             (int(cid), float(xy[i, 0]), float(xy[i, 1]), float(xy[i, 0] - p[0]), float(xy[i, 1] - p[1]))
             for i, cid, p in zip(obs_idx[:16], solution.matches[:16, 1], predicted[:16], strict=True)

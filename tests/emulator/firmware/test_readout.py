@@ -113,3 +113,40 @@ def test_device_defaults():
 def test_inward_alignment_keeps_boxes_inside_what_was_asked():
     assert merge_windows([(3, 5, 17, 12)], 100, 100, align=2, inward=True) == ((4, 6, 16, 12),)
     assert merge_windows([(3, 5, 4, 12)], 100, 100, align=2, inward=True) == ()
+
+
+def test_merged_windows_cover_their_inputs_and_never_overlap():
+    """Random boxes: no two results overlap, each clipped and aligned input lies in exactly one
+    result, and each result is the bounding box of the inputs inside it (nothing merged that
+    did not have to be, as far as overlap chains go)."""
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        n = int(rng.integers(1, 25))
+        lo = rng.integers(-10, 120, (n, 2))
+        boxes = np.concatenate([lo, lo + rng.integers(1, 30, (n, 2))], axis=1)
+        out = np.array(merge_windows(boxes, 128, 100, 2)).reshape(-1, 4)
+        x0, y0, x1, y1 = out.T
+        assert np.all((x0 % 2 == 0) & (y0 % 2 == 0) & (x0 >= 0) & (y0 >= 0) & (x1 <= 128) & (y1 <= 100))
+        overlap = (x0[:, None] < x1) & (x0 < x1[:, None]) & (y0[:, None] < y1) & (y0 < y1[:, None])
+        assert np.count_nonzero(overlap) == len(out)
+        assert list(map(tuple, out.tolist())) == sorted(map(tuple, out.tolist()), key=lambda b: (b[1], b[0]))
+        c = np.concatenate([np.maximum(boxes[:, :2] // 2 * 2, 0),
+                            np.minimum(-(-boxes[:, 2:] // 2) * 2, (128, 100))], axis=1)
+        c = c[(c[:, 2] > c[:, 0]) & (c[:, 3] > c[:, 1])]
+        inside = ((c[:, None, 0] >= x0) & (c[:, None, 1] >= y0) & (c[:, None, 2] <= x1) & (c[:, None, 3] <= y1))
+        assert np.all(inside.sum(axis=1) == 1)
+        for k in range(len(out)):
+            mine = c[inside[:, k]]
+            assert (mine[:, 0].min(), mine[:, 1].min(), mine[:, 2].max(), mine[:, 3].max()) == tuple(out[k])
+
+
+def test_fast_projection_is_the_cameras():
+    from emulator.firmware.readout import project
+
+    rng = np.random.default_rng(8)
+    v = rng.normal(size=(500, 3))
+    v[:, 2] = np.abs(v[:, 2]) * 4
+    v[:7, 2] = -1.0  # behind the camera: NaN
+    for name in ("paper", "st16rt2", "sagitta"):
+        cam = Camera.preset(name)
+        np.testing.assert_array_equal(project(cam, v), cam.project(v))
