@@ -43,6 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--pacing", choices=("realtime", "lockstep"), default=None)
     run.add_argument("--record", metavar="FILE.mcap", default=None, help="record truth, outputs and bytes to MCAP")
     run.add_argument("--images", action="store_true", help="also record the rendered images (compressed)")
+    run.add_argument("--full-image-every", type=int, default=None, metavar="N",
+                     help="with --images: a windowed tracking frame is recorded as a full frame (rendered "
+                          "beside it, the windows' pixels as read) at least every N frames; 0: as read "
+                          "(zeros outside the windows); default: the tracker's search interval")
     run.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     run.add_argument("--obc", choices=("reference", "external", "none"), default=None,
                      help="who reads the tracker: the reference flight computer, yours, or nobody")

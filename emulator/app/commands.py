@@ -73,7 +73,8 @@ def cli_run(args) -> int:
 
                 summary = record_session(scenario, record, images=bool(getattr(args, "images", False)),
                                          pacing=pacing, links=_parse_links(args.link), duration_s=args.duration,
-                                         obc=args.obc, on_frame=on_frame, stop=stop, **extra)
+                                         obc=args.obc, on_frame=on_frame, stop=stop,
+                                         full_image_every=getattr(args, "full_image_every", None), **extra)
                 print(f"recorded to {record}" + (" (with images)" if getattr(args, "images", False) else ""))
             else:
                 if getattr(args, "images", False):

@@ -62,6 +62,11 @@ class ViewWriter:
 def record_session(scenario, path: str | Path, *, images: bool = False, pacing: str = "lockstep", **kwargs):
     """:func:`~emulator.app.session.run_session` with a recorder on every link and frame.
 
+    With ``images`` every frame's image is recorded; ``full_image_every`` (N, a keyword of
+    ``run_session``) makes a windowed TRACKING frame's image a full frame (rendered beside the
+    windowed one, with the windows' pixels as the tracker read them) at least every N frames
+    (default: the tracker's search interval; 0: windowed frames as read, zeros outside the windows).
+
     The recording is closed (its summary written) however the run ends, Ctrl-C included.
     Returns the session summary.
     """

@@ -215,13 +215,14 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
                 reply_timeout_s: float | None = None, obc_stderr=None, obc_overrides: dict | None = None,
                 print_links: Callable[[str], None] | None = print,
                 on_event: Callable[[str, int, dict], None] | None = None,
-                keep_images: bool = False, obc_in_process: bool = False,
+                keep_images: bool = False, full_image_every: int | None = None, obc_in_process: bool = False,
                 on_obc: Callable[[InProcessObc], None] | None = None, stop: StopRequest | None = None,
                 io_priority: int | None = IO_PRIORITY) -> SessionSummary:
     """Run ``scenario`` against its flight computer; ``links`` overrides the scenario's URLs.
 
     ``on_event(name, t_ns, fields)`` gets every timeline event and fault effect (a recorder's
-    ``on_event``); ``keep_images`` keeps each frame's image in the ``FrameResult``; ``stop`` (set
+    ``on_event``); ``keep_images`` keeps each frame's image in the ``FrameResult`` (a full frame
+    at least every ``full_image_every`` frames: ``Simulation``); ``stop`` (set
     by a signal handler) ends the run cleanly at the next wait, with its summary.
     ``obc_in_process``: the reference flight computer runs in this process (lockstep, ``mem://``
     links); ``on_obc`` gets it before the first frame.
@@ -241,7 +242,8 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
     urls = {**scenario.links, **(links or {})}
     kind = obc or scenario.flight_computer.kind
     # the simulated rotors are the wheel device's (one wheel: protocol.wheel.PROFILES)
-    sim = Simulation(scenario, keep_images=keep_images, wheel=wheel_config_overrides(wheel_profile))
+    sim = Simulation(scenario, keep_images=keep_images, wheel=wheel_config_overrides(wheel_profile),
+                     full_image_every=full_image_every)
     events = [on_event] if on_event is not None else []
     sim.event_listeners.extend(events)
     opened: dict[str, Link] = {}

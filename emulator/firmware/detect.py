@@ -54,7 +54,14 @@ import numpy as np
 from scipy.special import ndtri
 
 from emulator.firmware.background import axis_weights, estimate_background, tile_map
-from emulator.firmware.detect_kernels import fit_spots, label_boxes, unique_positions
+from emulator.firmware.detect_kernels import (
+    decide_fits,
+    fit_spots,
+    label_boxes,
+    peaks,
+    psf_sigma_estimate,
+    unique_positions,
+)
 from emulator.firmware.psf_fit import _ABS_TOL, _LOWER, _REL_TOL, _UPPER
 
 __all__ = ["Detections", "detect", "estimate_background", "snr_for_false_alarms"]
@@ -373,14 +380,8 @@ class _Candidates:
             self.is_streak[i] = math.sqrt(12.0 * max(lam1 - lam0, 0.0)) > streak_min_px and width <= 1.75
             extended[i] = width > max_sigma_px  # glow, not a trail
         # full-resolution peak: the brightest pixel within b + 1 px of the component's centroid
-        r = b + 1
-        n = 2 * r + 1
-        cx = _clamp(_clamp(np.rint((cents[:, 0] + 0.5) * b - 0.5).astype(np.int64) - r, ax0, ax1 - n), 0, w - n)
-        cy = _clamp(_clamp(np.rint((cents[:, 1] + 0.5) * b - 0.5).astype(np.int64) - r, ay0, ay1 - n), 0, h - n)
-        win = _gather(img, cy, cx, n)
-        k = np.argmax(win.reshape(len(cx), -1), axis=1)
-        self.peak = np.stack([cx + k % n, cy + k // n], axis=1)
-        self.peak_val = win.reshape(len(cx), -1)[np.arange(len(cx)), k].astype(float)
+        self.peak, self.peak_val = peaks(img, np.ascontiguousarray(cents, dtype=np.float64), int(b),
+                                         self.readable(len(stats)))
         self.flux3 = self.peak_val.copy()
         self.n_rejected = int(np.count_nonzero(extended))
         if self.n_rejected:
@@ -389,6 +390,14 @@ class _Candidates:
     bounds: np.ndarray | None = None  # (K, 4) readout window of each candidate; None: the image
     psf_sigma: float = 1.0
 
+    def readable(self, k: int, idx=None) -> np.ndarray:
+        """(K, 4) int64 readable area (x0, y0, x1, y1) of candidates ``idx`` (all ``k``: None)."""
+        if self.bounds is None:
+            h, w = self.img.shape
+            return np.broadcast_to(np.array([0, 0, w, h], np.int64), (k if idx is None else len(idx), 4))
+        b = self.bounds if idx is None else self.bounds[idx]
+        return np.ascontiguousarray(b, dtype=np.int64)
+
     def bounds_of(self, idx: np.ndarray) -> tuple:
         """x0, y0, x1, y1 (half-open) of the readable area around candidates ``idx``."""
         if self.bounds is None:
@@ -396,21 +405,6 @@ class _Candidates:
             return 0, 0, w, h
         b = self.bounds[idx]
         return b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-
-    def centre_range(self, idx: np.ndarray) -> tuple:
-        """Lowest x, y and highest x, y of an accepted centre for candidates ``idx`` (the border rule).
-
-        At the image's edges a centre must lie half a pixel inside the outer edge of the border
-        pixels; at a readout window's edge inside the image, two PSF sigmas inside it: the plan
-        centres its stars in their windows, so a fit that close to a window's edge is the wing of
-        a star the readout did not read (its centre biased towards the window)."""
-        h, w = self.img.shape
-        if self.bounds is None:
-            return 0.0, 0.0, w - 1.0, h - 1.0
-        bx0, by0, bx1, by1 = self.bounds_of(idx)
-        m = 2.0 * self.psf_sigma - 0.5
-        return (np.where(bx0 > 0, bx0 + m, 0.0), np.where(by0 > 0, by0 + m, 0.0),
-                np.where(bx1 < w, bx1 - 1 - m, w - 1.0), np.where(by1 < h, by1 - 1 - m, h - 1.0))
 
     def bg_at(self, idx, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Background (ADU) for candidates ``idx`` at full-resolution pixels (x, y) (1-D integer
@@ -531,44 +525,11 @@ def _fit_brightest(cand, max_stars, psf_sigma, gain, sat_adu, iterations, min_si
 
 
 def _psf_sigma_estimate(cand, idx, bg, sat_adu) -> float:
-    """The PSF sigma from the brightest unsaturated candidates: Gaussian (log-parabola) curvature
-    through the peak along each axis, from the pixels +-1 away, or +-2 away where the PSF is broad
-    (variance > 1 px^2: the +-1 contrast is then too small for the noise), corrected for the
-    pixel width (var + 1/12); the median over the candidates."""
-    img = cand.img
-    h, w = img.shape
-    bx0, by0, bx1, by1 = cand.bounds_of(idx)
-    px = _clamp(cand.peak[idx, 0], bx0 + 2, bx1 - 3)
-    py = _clamp(cand.peak[idx, 1], by0 + 2, by1 - 3)
-    # the cross through the peak: centre, x -1 +1 -2 +2, y -1 +1 -2 +2 (one gather)
-    v = img.ravel().take((py * w + px)[:, None] + (_CROSS_DY * w + _CROSS_DX)) - bg[:, None] \
-        if img.flags.c_contiguous else img[py[:, None] + _CROSS_DY, px[:, None] + _CROSS_DX] - bg[:, None]
-    c = v[:, 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lv = np.log(np.maximum(v, 1e-30))
-        curv = 2.0 * lv[:, :1] - (lv[:, 1::2] + lv[:, 2::2])  # (M, 4): x1, x2, y1, y2
-        var1 = 0.5 * (1.0 / curv[:, 0] + 1.0 / curv[:, 2])
-        var2 = 2.0 * (1.0 / curv[:, 1] + 1.0 / curv[:, 3])
-    pos = v > 0
-    unsat = img[py, px] < sat_adu
-    ok1 = pos[:, _CROSS_INNER].all(axis=1) & unsat & np.isfinite(var1) & (var1 > 0)
-    ok2 = pos.all(axis=1) & unsat & np.isfinite(var2) & (var2 > 0)
-    broad = ~(ok1 & (var1 <= 1.0))  # failed or broad: the +-2 stencil where it works
-    var = np.where(broad & ok2, var2, np.where(ok1, var1, np.nan))
-    good = np.isfinite(var)
-    bright = good & (c > 20.0 * cand.noise)
-    if np.count_nonzero(bright) >= 3:
-        good = bright
-    if not np.any(good):
-        return 1.0
-    vs = np.sort(var[good])
-    median = 0.5 * (vs[(vs.size - 1) // 2] + vs[vs.size // 2])
-    return min(max(math.sqrt(max(median - 1.0 / 12.0, 0.0)), 0.4), 8.0)
-
-
-_CROSS_DX = np.array([0, -1, 1, -2, 2, 0, 0, 0, 0])
-_CROSS_DY = np.array([0, 0, 0, 0, 0, -1, 1, -2, 2])
-_CROSS_INNER = np.array([0, 1, 2, 5, 6])  # the centre and the +-1 pixels
+    """The PSF sigma from the brightest unsaturated candidates ``idx`` (backgrounds ``bg``):
+    ``detect_kernels.psf_sigma_estimate`` (log-parabola curvature through each peak)."""
+    return float(psf_sigma_estimate(cand.img, np.ascontiguousarray(cand.peak[idx], dtype=np.int64),
+                                    cand.readable(0, idx), np.ascontiguousarray(bg, dtype=np.float64),
+                                    float(sat_adu), float(cand.noise)))
 
 
 def _fit_finish(cand, n, x0, y0, p, sat, gain, min_sigma_px, max_sigma_px, idx, min_snr):
@@ -581,22 +542,12 @@ def _fit_finish(cand, n, x0, y0, p, sat, gain, min_sigma_px, max_sigma_px, idx, 
     the outer half of the border pixel, or beyond, has a third or more of its flux off the
     readable area and is rejected by that rule; closer in, the partial PSF is fitted on the
     pixels that exist (the model is pixel-integrated, so the cut-off costs precision, not bias)."""
-    xy = np.column_stack([x0 + p[:, 0], y0 + p[:, 1]])
-    flux, sig = p[:, 2], p[:, 4]
-    ok = (np.isfinite(xy).all(axis=1) & (flux > 0) & (sig >= min_sigma_px) & (sig <= max_sigma_px)
-          & (p[:, 0] > -0.5) & (p[:, 0] < n - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < n - 0.5))
-    n_eff = 4.0 * np.pi * sig ** 2
-    with np.errstate(invalid="ignore"):
-        snr = flux / np.sqrt(np.maximum(flux, 0.0) / gain + n_eff * cand.noise ** 2)
-        lx, ly, hx, hy = cand.centre_range(idx)
-        # the decision on the matched filter of the frame's PSF (a noise blob fitted narrow would
-        # otherwise claim a smaller noise footprint than a star's)
-        snr_psf = flux / np.sqrt(np.maximum(flux, 0.0) / gain + 4.0 * np.pi * max(cand.psf_sigma, 0.3) ** 2
-                                 * cand.noise ** 2)
-        ok &= (snr_psf >= min_snr) & (xy[:, 0] >= lx) & (xy[:, 0] <= hx) & (xy[:, 1] >= ly) & (xy[:, 1] <= hy)
-    return (xy[ok], flux[ok], snr[ok], sig[ok], np.zeros(ok.sum(), bool), sat[ok], int(np.count_nonzero(~ok)))
-
-
+    h, w = cand.img.shape
+    ok, xy, snr = decide_fits(p, np.ascontiguousarray(n, dtype=np.int64), x0, y0, cand.readable(0, idx), w, h,
+                              float(cand.psf_sigma), float(cand.noise), float(gain), float(min_sigma_px),
+                              float(max_sigma_px), float(min_snr))
+    n_ok = int(np.count_nonzero(ok))
+    return (xy[ok], p[ok, 2], snr[ok], p[ok, 4], np.zeros(n_ok, bool), sat[ok], len(ok) - n_ok)
 
 
 _KERNEL3 = np.ones((3, 3), np.uint8)

@@ -26,7 +26,8 @@ import numpy as np
 
 from emulator.firmware.psf_fit import _fit_stars
 
-__all__ = ["fit_spots", "label_boxes", "threshold_windows", "unique_positions", "window_background"]
+__all__ = ["decide_fits", "fit_spots", "label_boxes", "peaks", "psf_sigma_estimate", "threshold_windows",
+           "unique_positions", "window_background"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -236,3 +237,121 @@ def unique_positions(xy: np.ndarray, min_separation_px: float) -> np.ndarray:
                     keep[j] = False
                     break
     return keep
+
+
+@numba.njit(cache=True, nogil=True)
+def peaks(img: np.ndarray, cents: np.ndarray, b: int, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each component's full-resolution peak: the brightest pixel (the first in raster order)
+    of the ``2 (b + 1) + 1`` square around its binned centroid ``cents`` (x, y), shifted to stay
+    on its readable area ``bounds`` (x0, y0, x1, y1) and on the image. Returns (K, 2) x, y and
+    the peak values."""
+    h, w = img.shape
+    k = cents.shape[0]
+    r = b + 1
+    n = 2 * r + 1
+    pk = np.empty((k, 2), np.int64)
+    val = np.empty(k)
+    for i in range(k):
+        cx = np.int64(np.rint((cents[i, 0] + 0.5) * b - 0.5)) - r
+        cy = np.int64(np.rint((cents[i, 1] + 0.5) * b - 0.5)) - r
+        cx = min(max(min(max(cx, bounds[i, 0]), bounds[i, 2] - n), 0), w - n)
+        cy = min(max(min(max(cy, bounds[i, 1]), bounds[i, 3] - n), 0), h - n)
+        best, bx, by = img[cy, cx], cx, cy
+        for y in range(cy, cy + n):
+            for x in range(cx, cx + n):
+                if img[y, x] > best:
+                    best, bx, by = img[y, x], x, y
+        pk[i, 0], pk[i, 1], val[i] = bx, by, float(best)
+    return pk, val
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def psf_sigma_estimate(img: np.ndarray, peak: np.ndarray, bounds: np.ndarray, bg: np.ndarray, sat_adu: float,
+                       noise: float) -> float:
+    """The frame's PSF sigma from candidates (peaks (M, 2), their readable areas, backgrounds):
+    per candidate the Gaussian (log-parabola) curvature through the peak along each axis from
+    the pixels +-1 away, or +-2 away where the PSF is broad (variance > 1 px^2) or the +-1
+    stencil fails, corrected for the pixel width (var - 1/12 after the median); the median over
+    the candidates (over those brighter than 20 noise sigmas when there are >= 3), clipped to
+    [0.4, 8] px; 1.0 px when no candidate gives one. Saturated peaks are left out."""
+    m = peak.shape[0]
+    var = np.empty(m)
+    bright = np.zeros(m, np.bool_)
+    n_good = 0
+    n_bright = 0
+    v = np.empty(9)
+    lv = np.empty(9)
+    for i in range(m):
+        px = min(max(peak[i, 0], bounds[i, 0] + 2), bounds[i, 2] - 3)
+        py = min(max(peak[i, 1], bounds[i, 1] + 2), bounds[i, 3] - 3)
+        b = bg[i]
+        v[0] = img[py, px] - b
+        v[1], v[2], v[3], v[4] = img[py, px - 1] - b, img[py, px + 1] - b, img[py, px - 2] - b, img[py, px + 2] - b
+        v[5], v[6], v[7], v[8] = img[py - 1, px] - b, img[py + 1, px] - b, img[py - 2, px] - b, img[py + 2, px] - b
+        for q in range(9):
+            lv[q] = np.log(max(v[q], 1e-30))
+        var1 = 0.5 * (1.0 / (2.0 * lv[0] - (lv[1] + lv[2])) + 1.0 / (2.0 * lv[0] - (lv[5] + lv[6])))
+        var2 = 2.0 * (1.0 / (2.0 * lv[0] - (lv[3] + lv[4])) + 1.0 / (2.0 * lv[0] - (lv[7] + lv[8])))
+        unsat = img[py, px] < sat_adu
+        inner = v[0] > 0 and v[1] > 0 and v[2] > 0 and v[5] > 0 and v[6] > 0
+        outer = inner and v[3] > 0 and v[4] > 0 and v[7] > 0 and v[8] > 0
+        ok1 = inner and unsat and np.isfinite(var1) and var1 > 0
+        ok2 = outer and unsat and np.isfinite(var2) and var2 > 0
+        broad = not (ok1 and var1 <= 1.0)
+        if broad and ok2:
+            var[i] = var2
+        elif ok1:
+            var[i] = var1
+        else:
+            var[i] = np.nan
+        if np.isfinite(var[i]):
+            n_good += 1
+            if v[0] > 20.0 * noise:
+                bright[i] = True
+                n_bright += 1
+    if n_good == 0:
+        return 1.0
+    sel = np.empty(n_bright if n_bright >= 3 else n_good)
+    k = 0
+    for i in range(m):
+        if np.isfinite(var[i]) and (bright[i] or n_bright < 3):
+            sel[k] = var[i]
+            k += 1
+    sel.sort()
+    median = 0.5 * (sel[(k - 1) // 2] + sel[k // 2])
+    return min(max(np.sqrt(max(median - 1.0 / 12.0, 0.0)), 0.4), 8.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def decide_fits(p: np.ndarray, n: np.ndarray, x0: np.ndarray, y0: np.ndarray, bounds: np.ndarray, width: int,
+                height: int, psf_sigma: float, noise: float, gain: float, min_sigma: float, max_sigma: float,
+                min_snr: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The acceptance rules of fitted spots (parameters ``p`` in windows of ``n`` px at
+    ``x0``, ``y0``; readable areas ``bounds``): converged inside the fit window, flux > 0,
+    sigma within [min_sigma, max_sigma], the matched-filter SNR of the frame's PSF at least
+    ``min_snr``, the centre on the readable area half a pixel inside an image edge and two PSF
+    sigmas inside a readout window's edge within the image (the plan centres its stars in their
+    windows, so a fit that close to a window's edge is the wing of a star the readout did not
+    read, its centre biased towards the window). Returns accepted (M), centres (M, 2) and each
+    fit's own SNR (M)."""
+    m = p.shape[0]
+    ok = np.zeros(m, np.bool_)
+    xy = np.empty((m, 2))
+    snr = np.empty(m)
+    noise2 = noise * noise
+    n_psf = 4.0 * np.pi * max(psf_sigma, 0.3) ** 2
+    mg = 2.0 * psf_sigma - 0.5
+    for i in range(m):
+        x, y, flux, sig = x0[i] + p[i, 0], y0[i] + p[i, 1], p[i, 2], p[i, 4]
+        xy[i, 0], xy[i, 1] = x, y
+        fpos = max(flux, 0.0) / gain
+        snr[i] = flux / np.sqrt(fpos + 4.0 * np.pi * sig * sig * noise2)
+        snr_psf = flux / np.sqrt(fpos + n_psf * noise2)
+        lx = bounds[i, 0] + mg if bounds[i, 0] > 0 else 0.0
+        ly = bounds[i, 1] + mg if bounds[i, 1] > 0 else 0.0
+        hx = bounds[i, 2] - 1 - mg if bounds[i, 2] < width else width - 1.0
+        hy = bounds[i, 3] - 1 - mg if bounds[i, 3] < height else height - 1.0
+        ok[i] = (np.isfinite(x) and np.isfinite(y) and flux > 0 and sig >= min_sigma and sig <= max_sigma
+                 and p[i, 0] > -0.5 and p[i, 0] < n[i] - 0.5 and p[i, 1] > -0.5 and p[i, 1] < n[i] - 0.5
+                 and snr_psf >= min_snr and lx <= x <= hx and ly <= y <= hy)
+    return ok, xy, snr

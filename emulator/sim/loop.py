@@ -92,15 +92,21 @@ def julian_year(epoch_utc: str | datetime) -> float:
 class Simulation:
     """The emulator's world for one scenario, advanced one tracker frame at a time."""
 
-    def __init__(self, scenario: Scenario, *, keep_images: bool = False, wheel: dict | None = None) -> None:
+    def __init__(self, scenario: Scenario, *, keep_images: bool = False, wheel: dict | None = None,
+                 full_image_every: int | None = None) -> None:
         """``wheel``: WheelConfig fields for every rotor (the session passes the wheel device's own
-        inertia and limits, so the simulated motor is the wheel the flight computer talks to)."""
+        inertia and limits, so the simulated motor is the wheel the flight computer talks to).
+        ``full_image_every``: with ``keep_images``, a kept image is a full frame at least every
+        this many frames (:meth:`_kept_image`; None: the tracker's search interval, 0: never)."""
         from emulator.sensor.render import Renderer, SensorModel
         from emulator.sensor.sky import Sky
         from emulator.world import OrbitConfig, Spacecraft
 
         self.scenario = scenario
         self.keep_images = keep_images
+        if full_image_every is not None and not (isinstance(full_image_every, int) and full_image_every >= 0):
+            raise ValueError(f"full_image_every must be an integer >= 0 frames, got {full_image_every!r}")
+        self.full_image_every, self._since_full_image, self._twin = full_image_every, 0, None
         tcfg = scenario.tracker
         self.rng = np.random.default_rng(scenario.seed)
         self.spacecraft = Spacecraft(
@@ -277,7 +283,34 @@ class Simulation:
         if effects is not None:
             names = tuple(n for n, on in (("sun_in_fov", effects.sun), ("false_stars", len(effects.false_mag) > 0),
                                           ("frame_drop", effects.drop), ("tracker_reboot", effects.reboot)) if on)
-        return FrameResult(output, truth, result.image if self.keep_images else None, names)
+        return FrameResult(output, truth, self._kept_image(result, shown, exp, bodies) if self.keep_images else None,
+                           names)
+
+    def _kept_image(self, result, stars, exp: _Exposure, bodies):
+        """The frame's image as kept (``keep_images``, e.g. an ``--images`` recording). A windowed
+        frame is zeros outside its windows; at least every ``full_image_every`` frames a full frame
+        is kept instead: rendered beside the windowed one by a twin renderer
+        (``Renderer.twin``, with its own noise stream, so the simulated frames, the tracker and
+        every RNG stream of the run are untouched) with the windows' pixels, as the tracker read
+        them, pasted in. The full frames the tracker reads itself (lost-in-space, search) count."""
+        every = self.full_image_every
+        if every is None:
+            every = self.tracker.settings.search_interval or 10
+        if result.windows is None:
+            self._since_full_image = 0
+            return result.image
+        self._since_full_image += 1
+        if every == 0 or self._since_full_image < every:
+            return result.image
+        self._since_full_image = 0
+        if self._twin is None:
+            self._twin = self.renderer.twin()
+        rng = np.random.default_rng([self.scenario.seed, 0x17F, self.frames_stepped])
+        full = self._twin.render(stars, rng=rng, rate_sensor_rad_s=exp.rate_sensor, exposure_s=exp.exposure_s,
+                                 bodies=bodies).image
+        for x0, y0, x1, y1 in result.windows:
+            full[y0:y1, x0:x1] = result.image[y0:y1, x0:x1]
+        return full
 
     def _render(self, stars, windows: tuple, **kwargs):
         """The renderer's frame: the full frame, or only the readout ``windows`` in TRACKING."""
