@@ -108,64 +108,121 @@ def threshold_windows(img: np.ndarray, boxes: np.ndarray, levels: np.ndarray, b:
 
 
 @numba.njit(cache=True, nogil=True)
+def _root(parent: np.ndarray, a: int) -> int:
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]  # path halving
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
 def label_boxes(mask: np.ndarray, boxes: np.ndarray, labels: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """8-connected components of ``mask`` (uint8, 2-D) inside each of ``boxes`` (mask
     coordinates, half-open; components do not cross boxes). Writes ``labels`` (int32, like
     ``mask``) inside the boxes and returns per component (1, 2, ...): statistics (K, 5: left, top,
-    width, height, area, as OpenCV's ``CC_STAT_*``), centroids (K, 2: x, y) and box index (K)."""
-    cap = 64
-    stats = np.empty((cap, 5), np.int32)
-    cents = np.empty((cap, 2))
-    box_of = np.empty(cap, np.int64)
-    stack = np.empty(64, np.int64)
-    n = 0
+    width, height, area, as OpenCV's ``CC_STAT_*``), centroids (K, 2: x, y) and box index (K).
+
+    Two raster passes with union-find: provisional labels from the west, north-west, north and
+    north-east neighbours, then each pixel takes its set's final number (in order of the set's
+    first pixel in the raster scan) and adds to its statistics."""
+    cap = 256
+    parent = np.empty(cap, np.int64)
+    final = np.empty(cap, np.int64)
+    stats = np.empty((0, 5), np.int32)
+    cents = np.empty((0, 2))
+    box_of = np.empty(0, np.int64)
+    acc = np.empty((cap, 7), np.int64)  # area, sum x, sum y, min x, min y, max x, max y
+    n_final = 0
+    out_stats = []
+    out_cents = []
+    out_box = []
     for i in range(boxes.shape[0]):
         x0, y0, x1, y1 = boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3]
+        n = 0
         for y in range(y0, y1):
             for x in range(x0, x1):
-                labels[y, x] = 0
-        for y in range(y0, y1):
-            for x in range(x0, x1):
-                if mask[y, x] == 0 or labels[y, x] != 0:
+                if mask[y, x] == 0:
+                    labels[y, x] = 0
                     continue
-                n += 1
-                if n > cap:
-                    cap *= 2
-                    stats2, cents2, box2 = np.empty((cap, 5), np.int32), np.empty((cap, 2)), np.empty(cap, np.int64)
-                    stats2[:n - 1] = stats[:n - 1]
-                    cents2[:n - 1] = cents[:n - 1]
-                    box2[:n - 1] = box_of[:n - 1]
-                    stats, cents, box_of = stats2, cents2, box2
-                labels[y, x] = n
-                top = 0
-                stack[0] = y * labels.shape[1] + x
-                top = 1
-                area, sx, sy = 0, 0, 0
-                lx, ly, hx, hy = x, y, x, y
-                while top > 0:
-                    top -= 1
-                    p = stack[top]
-                    py, px = p // labels.shape[1], p % labels.shape[1]
-                    area += 1
-                    sx += px
-                    sy += py
-                    lx, hx, ly, hy = min(lx, px), max(hx, px), min(ly, py), max(hy, py)
-                    for qy in range(max(py - 1, y0), min(py + 2, y1)):
-                        for qx in range(max(px - 1, x0), min(px + 2, x1)):
-                            if mask[qy, qx] != 0 and labels[qy, qx] == 0:
-                                labels[qy, qx] = n
-                                if top == stack.size:
-                                    bigger = np.empty(2 * stack.size, np.int64)
-                                    bigger[:top] = stack[:top]
-                                    stack = bigger
-                                stack[top] = qy * labels.shape[1] + qx
-                                top += 1
-                k = n - 1
-                stats[k, 0], stats[k, 1], stats[k, 2], stats[k, 3], stats[k, 4] = lx, ly, hx - lx + 1, hy - ly + 1, area
-                cents[k, 0], cents[k, 1] = sx / area, sy / area
-                box_of[k] = i
-    return stats[:n].copy(), cents[:n].copy(), box_of[:n].copy()
+                lab = 0
+                if x > x0 and labels[y, x - 1] > 0:
+                    lab = labels[y, x - 1]
+                if y > y0:
+                    for dx in (-1, 0, 1):
+                        xx = x + dx
+                        if x0 <= xx < x1:
+                            other = labels[y - 1, xx]
+                            if other > 0:
+                                if lab == 0:
+                                    lab = other
+                                elif other != lab:
+                                    ra, rb = _root(parent, lab), _root(parent, other)
+                                    if ra < rb:
+                                        parent[rb] = ra
+                                    elif rb < ra:
+                                        parent[ra] = rb
+                if lab == 0:
+                    n += 1
+                    if n >= cap:
+                        cap *= 2
+                        p2 = np.empty(cap, np.int64)
+                        p2[:n] = parent[:n]
+                        parent = p2
+                        final = np.empty(cap, np.int64)
+                        acc = np.empty((cap, 7), np.int64)
+                    parent[n] = n
+                    lab = n
+                labels[y, x] = lab
+        if n == 0:
+            continue
+        for a in range(1, n + 1):
+            final[a] = 0
+        k0 = n_final
+        for y in range(y0, y1):
+            for x in range(x0, x1):
+                lab = labels[y, x]
+                if lab == 0:
+                    continue
+                r = _root(parent, lab)
+                f = final[r]
+                if f == 0:
+                    n_final += 1
+                    f = n_final
+                    final[r] = f
+                    j = f - k0 - 1
+                    acc[j, 0], acc[j, 1], acc[j, 2] = 0, 0, 0
+                    acc[j, 3], acc[j, 4], acc[j, 5], acc[j, 6] = x, y, x, y
+                labels[y, x] = f
+                j = f - k0 - 1
+                acc[j, 0] += 1
+                acc[j, 1] += x
+                acc[j, 2] += y
+                acc[j, 3] = min(acc[j, 3], x)
+                acc[j, 5] = max(acc[j, 5], x)
+                acc[j, 6] = y  # rows are scanned in order: the last is the lowest
+        m = n_final - k0
+        st = np.empty((m, 5), np.int32)
+        ce = np.empty((m, 2))
+        for j in range(m):
+            st[j, 0], st[j, 1] = acc[j, 3], acc[j, 4]
+            st[j, 2], st[j, 3], st[j, 4] = acc[j, 5] - acc[j, 3] + 1, acc[j, 6] - acc[j, 4] + 1, acc[j, 0]
+            ce[j, 0], ce[j, 1] = acc[j, 1] / acc[j, 0], acc[j, 2] / acc[j, 0]
+        out_stats.append(st)
+        out_cents.append(ce)
+        out_box.append(np.full(m, i, np.int64))
+    if n_final:
+        stats = np.empty((n_final, 5), np.int32)
+        cents = np.empty((n_final, 2))
+        box_of = np.empty(n_final, np.int64)
+        at = 0
+        for q in range(len(out_stats)):
+            m = out_stats[q].shape[0]
+            stats[at:at + m] = out_stats[q]
+            cents[at:at + m] = out_cents[q]
+            box_of[at:at + m] = out_box[q]
+            at += m
+    return stats, cents, box_of
 
 
 @numba.njit(cache=True, nogil=True)

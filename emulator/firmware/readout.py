@@ -22,6 +22,7 @@ their inputs: no clock, no state.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -137,6 +138,12 @@ def _merge(arr: np.ndarray, width: int, height: int, align: int, inward: bool) -
     return res[np.argsort(key, kind="mergesort")].copy()
 
 
+@functools.lru_cache(maxsize=16)
+def _cos_reach(camera: Camera) -> float:
+    """cos of 1.05 x the camera's half diagonal (the plan's first cut; a Camera is frozen)."""
+    return math.cos(min(camera.half_diagonal_rad * 1.05, math.pi / 2))
+
+
 def project(camera: Camera, v: np.ndarray) -> np.ndarray:
     """``camera.project(v)`` for (N, 3) float64 directions, the same numbers, in a few array
     operations for a pinhole camera (NaN behind the camera)."""
@@ -180,7 +187,7 @@ def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_
     if m.shape != (3, 3) or not np.all(np.isfinite(m)) or not np.all(np.isfinite(rate)):
         raise ValueError("sensor_from_icrf must be a finite 3x3 matrix and the rate 3 finite numbers")
     w, h = camera.width, camera.height
-    cos_reach = math.cos(min(camera.half_diagonal_rad * 1.05, math.pi / 2))
+    cos_reach = _cos_reach(camera)
     boresight = m[2]
     near = np.flatnonzero(unit_icrf @ boresight > cos_reach)
     if near.size == 0:

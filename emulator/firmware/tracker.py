@@ -197,6 +197,7 @@ class Tracker:
         self._velocity: np.ndarray | None = None
         self._readout: Readout | None = None
         self._near_cache: tuple | None = None
+        self._half_diagonal_rad = camera.half_diagonal_rad  # a property computed per call
 
     def warm_up(self) -> None:
         """Build the identifiers' lazy tables now (one solve of a synthetic frame), so the first
@@ -260,8 +261,9 @@ class Tracker:
         # the prediction's 1-sigma: the attitude's (roll at the field's corner), the rate's change
         # over the last update carried over dt (unmodelled acceleration), growing while coasting,
         # and 0.5 px for what the prior leaves out (aberration of the image, distortion residuals)
-        drift = float(np.linalg.norm(st.rate - st.prev_rate)) * abs(dt) * f
-        unc = math.sqrt((sx * f) ** 2 + (sy * f) ** 2 + (sz * self.camera.half_diagonal_rad * f) ** 2
+        dx, dy, dz = (st.rate - st.prev_rate).tolist()
+        drift = math.sqrt(dx * dx + dy * dy + dz * dz) * abs(dt) * f
+        unc = math.sqrt((sx * f) ** 2 + (sy * f) ** 2 + (sz * self._half_diagonal_rad * f) ** 2
                         + drift ** 2 + 0.25) * (1 + st.misses)
         psf = cfg.psf_sigma_px if cfg.psf_sigma_px is not None else st.psf_sigma_px
         b = int(cfg.detect_options.get("bin_factor", 2))
@@ -276,7 +278,7 @@ class Tracker:
         projects a few dozen stars, not the catalogue)."""
         cached = self._near_cache
         if cached is None or float(boresight @ cached[0]) < math.cos(math.radians(1.0)):
-            reach = math.cos(min(self.camera.half_diagonal_rad + math.radians(2.0), math.pi / 2))
+            reach = math.cos(min(self._half_diagonal_rad + math.radians(2.0), math.pi / 2))
             rows = np.flatnonzero(self.catalog.unit_icrf @ boresight > reach)
             cached = self._near_cache = (boresight.copy(), np.ascontiguousarray(self.catalog.unit_icrf[rows]),
                                          self.catalog.mag[rows])
@@ -335,9 +337,8 @@ class Tracker:
         n_det = len(det.xy)
         xy = det.xy[: cfg.max_stars]
         flux = det.flux[: cfg.max_stars]
-        centroids = tuple(
-            (float(x), float(y), float(m)) for (x, y), m in zip(xy[:16], self._magnitudes(flux[:16]), strict=True)
-        )
+        centroids = tuple(zip(xy[:16, 0].tolist(), xy[:16, 1].tolist(), self._magnitudes(flux[:16]).tolist(),
+                              strict=True))
         if blinded_by is not None:
             return self._fail(t_ns, f"{blinded_by}_in_fov", n_det, centroids)
         if len(xy) < 3:
@@ -385,10 +386,10 @@ class Tracker:
         st.stable += 1
         self._calibrate(rows, obs_idx, flux)
         predicted = project(self.camera, self.catalog.unit_icrf[rows[:16]] @ m.T)
-        matched = tuple(
-            (int(cid), float(xy[i, 0]), float(xy[i, 1]), float(xy[i, 0] - p[0]), float(xy[i, 1] - p[1]))
-            for i, cid, p in zip(obs_idx[:16], solution.matches[:16, 1], predicted[:16], strict=True)
-        )
+        mxy = xy[obs_idx[:16]]
+        d = mxy - predicted
+        matched = tuple(zip(solution.matches[:16, 1].tolist(), mxy[:, 0].tolist(), mxy[:, 1].tolist(),
+                            d[:, 0].tolist(), d[:, 1].tolist(), strict=True))
         cov = solution.covariance_rad2
         st.sigma_rad = tuple(math.sqrt(max(float(cov[i, i]), 0.0)) for i in range(3))
         sigma = [v * ARCSEC_PER_RAD for v in st.sigma_rad]
