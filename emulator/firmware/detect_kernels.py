@@ -61,13 +61,54 @@ def _select(a: np.ndarray, k: int) -> float:
 @numba.njit(cache=True, nogil=True)
 def window_background(img: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, float]:
     """Each box's median (the upper median, float32) and the median absolute deviation (upper)
-    of all the boxes' pixels from their box's median."""
+    of all the boxes' pixels from their box's median.
+
+    Integer images with values in [0, 65535] are counted in histograms (an order statistic
+    by a cumulative count: exact, and linear in the pixels); other images use quickselect."""
     k = boxes.shape[0]
     total = 0
     for i in range(k):
         total += (boxes[i, 2] - boxes[i, 0]) * (boxes[i, 3] - boxes[i, 1])
-    dev = np.empty(total, np.float32)
     medians = np.empty(k, np.float32)
+    vmax = 0
+    counted = img.dtype.kind in "ui"  # noqa: SIM108 - compile-time constant for numba
+    if counted:
+        for i in range(k):
+            for y in range(boxes[i, 1], boxes[i, 3]):
+                for x in range(boxes[i, 0], boxes[i, 2]):
+                    v = int(img[y, x])
+                    if v < 0 or v > 65535:
+                        counted = False
+                    vmax = max(vmax, v)
+    if counted:
+        hist = np.zeros(vmax + 1, np.int64)
+        dev_hist = np.zeros(vmax + 1, np.int64)
+        for i in range(k):
+            n = (boxes[i, 2] - boxes[i, 0]) * (boxes[i, 3] - boxes[i, 1])
+            lo, hi = vmax, 0
+            for y in range(boxes[i, 1], boxes[i, 3]):
+                for x in range(boxes[i, 0], boxes[i, 2]):
+                    v = int(img[y, x])
+                    hist[v] += 1
+                    lo, hi = min(lo, v), max(hi, v)
+            med, c = lo, 0
+            for v in range(lo, hi + 1):
+                c += hist[v]
+                if c > n // 2:
+                    med = v
+                    break
+            medians[i] = med
+            for v in range(lo, hi + 1):
+                if hist[v]:
+                    dev_hist[abs(v - med)] += hist[v]
+                    hist[v] = 0
+        c = 0
+        for d in range(vmax + 1):
+            c += dev_hist[d]
+            if c > total // 2:
+                return medians, float(d)
+        return medians, 0.0
+    dev = np.empty(total, np.float32)
     at = 0
     for i in range(k):
         x0, y0, x1, y1 = boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3]

@@ -403,7 +403,7 @@ def test_window_background_is_each_windows_median_and_the_pooled_mad():
     rng = np.random.default_rng(15)
     boxes = np.array([[0, 0, 7, 5], [10, 3, 30, 23], [40, 40, 41, 41], [5, 30, 19, 44]], np.int64)
     for img in (rng.integers(0, 4096, (64, 64)).astype(np.uint16), rng.normal(100, 5, (64, 64)).astype(np.float32),
-                np.full((64, 64), 7, np.uint16)):
+                np.full((64, 64), 7, np.uint16), rng.integers(-300, 300, (64, 64)).astype(np.int16)):
         med, mad = window_background(img, boxes)
         devs = []
         for k, (x0, y0, x1, y1) in enumerate(boxes.tolist()):
