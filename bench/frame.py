@@ -71,9 +71,12 @@ def _step(sim, rows: list, fw: list) -> None:
 
 
 def main() -> int:
+    from machine import calibration_line
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
     args = ap.parse_args()
+    print(calibration_line())
     win, full = _sim(args.duration, True), _sim(args.duration, False)
     fw_w, fw_f = _timed_firmware(win), _timed_firmware(full)
     rw: list = []
@@ -99,6 +102,7 @@ def main() -> int:
     ratios = [np.median(tracking[:, i]) / np.median(full_frames[:, i]) for i in range(4)]
     print("ratio windowed TRACKING / full-frame (medians): " + ", ".join(
         f"{n} {r:.3f}" for n, r in zip(names, ratios, strict=True)) + "  (floor <= 0.25: frame thread, process CPU)")
+    print(calibration_line())
     return 0
 
 

@@ -197,29 +197,65 @@ def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_
     ends = [rotvec_matrix(*(-s * half).tolist()) @ m for s in (1.0, -1.0)]  # exposure start, end
     k = len(near)  # mid-exposure, start and end positions in one projection
     xy = project(camera, np.concatenate([v_mid, unit_icrf[near] @ ends[0].T, unit_icrf[near] @ ends[1].T]))
-    xy = xy.reshape(3, k, 2)
-    xy_mid = xy[0]
-    on = (xy_mid[:, 0] >= -0.5) & (xy_mid[:, 0] <= w - 0.5) & (xy_mid[:, 1] >= -0.5) & (xy_mid[:, 1] <= h - 0.5)
-    on &= np.all(np.isfinite(xy), axis=(0, 2))
-    if np.count_nonzero(on) == 0:
-        return Readout((), "no_star_predicted", 0)
-    if np.count_nonzero(on) < min_stars:
-        return Readout((), "too_few_predicted", int(np.count_nonzero(on)))
-    idx = np.flatnonzero(on)
-    idx = idx[np.argsort(mag[near][idx], kind="stable")][:max_windows]
-    trk = xy[:, idx]  # (3, K, 2)
     pad = 3.5 * psf_sigma_px + 1.0 + 3.0 * uncertainty_px
-    # one window size for all (the largest track's extent, per axis): windows of one size are
-    # detected together (emulator.firmware.detect_windows), and the smear differs little across
-    # the field; the size is a whole number of bins with a bin to spare for the alignment
-    t_lo, t_hi = trk.min(axis=0), trk.max(axis=0)
-    half = 0.5 * (t_hi - t_lo).max(axis=0) + pad  # (2,)
-    size = align * np.ceil((2.0 * half + 2.0) / align).astype(np.int64) + align
-    if int(size.max()) > max_window_px:
-        return Readout((), "rate_beyond_tracking_limit", len(idx))
-    lo = (np.floor((0.5 * (t_lo + t_hi) - half) / align).astype(np.int64)) * align
-    hi = lo + size
-    windows = merge_windows(np.concatenate([lo, hi], axis=1), w, h, align)
-    if not windows:
-        return Readout((), "no_star_predicted", 0)
-    return Readout(windows, "tracking", len(idx))
+    status, n_pred, boxes = _windows_from_tracks(xy.reshape(3, k, 2), mag[near], w, h, pad, max_windows, min_stars,
+                                                 max_window_px, align)
+    if status == 0 and len(boxes) == 0:
+        status = 1
+    if status:
+        return Readout((), ("no_star_predicted", "too_few_predicted", "rate_beyond_tracking_limit")[status - 1],
+                       0 if status == 1 else n_pred)
+    return Readout(tuple(map(tuple, boxes.tolist())), "tracking", n_pred)
+
+
+@numba.njit(cache=True, nogil=True)
+def _windows_from_tracks(xy: np.ndarray, mag: np.ndarray, w: int, h: int, pad: float, max_windows: int,
+                         min_stars: int, max_window_px: int, align: int) -> tuple[int, int, np.ndarray]:
+    """The plan from the predicted tracks ``xy`` (3, K, 2: mid-exposure, start, end) of stars of
+    magnitudes ``mag``: status (0 windows, 1 no star predicted, 2 too few, 3 beyond the tracking
+    limit), the number of predicted stars given windows and the merged boxes (M, 4).
+
+    A star is predicted when its mid-exposure position lies on the detector and its whole track
+    is finite; the brightest ``max_windows`` get windows, all of one size per axis (the largest
+    track's extent + ``pad`` on each side, a whole number of ``align`` bins with a bin to spare
+    for the alignment: windows of one size are detected together), clipped, aligned and merged."""
+    k = xy.shape[1]
+    on = np.empty(k, np.int64)
+    n_on = 0
+    for i in range(k):
+        x, y = xy[0, i, 0], xy[0, i, 1]
+        ok = x >= -0.5 and x <= w - 0.5 and y >= -0.5 and y <= h - 0.5
+        for e in range(3):
+            ok = ok and np.isfinite(xy[e, i, 0]) and np.isfinite(xy[e, i, 1])
+        if ok:
+            on[n_on] = i
+            n_on += 1
+    empty = np.empty((0, 4), np.int64)
+    if n_on == 0:
+        return 1, 0, empty
+    if n_on < min_stars:
+        return 2, n_on, empty
+    on = on[:n_on]
+    idx = on[np.argsort(mag[on], kind="mergesort")][:max_windows]  # stable: the catalogue's order on ties
+    n = len(idx)
+    lo_t = np.empty((n, 2))
+    hi_t = np.empty((n, 2))
+    half = np.zeros(2)
+    for j in range(n):
+        for a in range(2):
+            lo_v = min(xy[0, idx[j], a], xy[1, idx[j], a], xy[2, idx[j], a])
+            hi_v = max(xy[0, idx[j], a], xy[1, idx[j], a], xy[2, idx[j], a])
+            lo_t[j, a], hi_t[j, a] = lo_v, hi_v
+            half[a] = max(half[a], hi_v - lo_v)
+    size = np.empty(2, np.int64)
+    for a in range(2):
+        half[a] = 0.5 * half[a] + pad
+        size[a] = align * np.int64(np.ceil((2.0 * half[a] + 2.0) / align)) + align
+    if max(size[0], size[1]) > max_window_px:
+        return 3, n, empty
+    boxes = np.empty((n, 4), np.int64)
+    for j in range(n):
+        for a in range(2):
+            lo = np.int64(np.floor((0.5 * (lo_t[j, a] + hi_t[j, a]) - half[a]) / align)) * align
+            boxes[j, a], boxes[j, 2 + a] = lo, lo + size[a]
+    return 0, n, _merge(boxes, w, h, align, False)
