@@ -4,8 +4,8 @@
    noise from their median absolute deviation; a smooth map when the tiles differ by more than a
    quarter of the noise, e.g. stray-light gradients, built only at the binned resolution).
 2. Candidates: the image binned ``bin_factor`` x ``bin_factor`` (a cheap matched filter),
-   thresholded at ``threshold_sigma`` times the binned noise, labelled with OpenCV's
-   ``connectedComponentsWithStats``.
+   thresholded at ``threshold_sigma`` times the binned noise, 8-connected components labelled
+   by ``emulator.firmware.detect_kernels.label_boxes`` (the windowed detector's labelling too).
 3. Rejection: single-pixel events (hot pixels, short cosmic-ray hits) whose peak holds more
    than ``max_peak_fraction`` of the 3x3 flux, fits narrower than ``min_sigma_px`` and
    extended blobs (clouds, glow) wider than ``max_sigma_px``.
@@ -37,9 +37,13 @@
    ``bench/sensor.py`` measures the rate, the completeness and the centroid error against the
    Cramér–Rao bound on the issue's protocol (100 rendered frames, Hp < 7, sigma 1 px).
 
-Speed (the same results, ~1e-13 px): the threshold map is the background module's binned map
-(``tile_map``); component statistics come from the set pixels; the fit windows are gathered by
-one flat take; megabyte work arrays are kept per thread from frame to frame (:func:`_scratch`).
+From the labelled components on, the full frame and the readout windows share one code path
+(:func:`_from_components`: peaks, rejection, the PSF-sigma estimate, the fits and the decision),
+the per-candidate work compiled in ``emulator.firmware.detect_kernels`` (labelling, peaks, the
+sigma estimate, every spot's fit in one call, the decision rules, the split-detection rule).
+
+Speed: the threshold map is the background module's binned map (``tile_map``); megabyte work
+arrays are kept per thread from frame to frame (:func:`_scratch`).
 """
 
 from __future__ import annotations
