@@ -33,7 +33,7 @@ import numpy as np
 from emulator.firmware.attitude import rotvec_matrix
 from emulator.sensor.camera import Camera
 
-__all__ = ["DEFAULT_MAX_WINDOWS", "Readout", "default_max_windows", "merge_windows", "plan_windows"]
+__all__ = ["DEFAULT_MAX_WINDOWS", "Readout", "default_max_windows", "merge_windows", "plan_windows", "project"]
 
 Box = tuple[int, int, int, int]
 
