@@ -4,7 +4,8 @@ The detector is ``emulator.firmware.detect.detect`` (the module keeps its name, 
 re-exported here).
 
 Owns detection and centroiding (``detect``, its ``background`` model, the compiled
-``psf_fit`` and ``detect_kernels``: labelling, peaks, fits and decision shared by both detectors), star identification (``starid``: lost-in-space and tracking identifiers, the
+``psf_fit`` and ``detect_kernels``: labelling, peaks, fits and decision shared by both
+detectors), star identification (``starid``: lost-in-space and tracking identifiers, the
 shared verifier), attitude determination (``attitude``: Wahba, covariance) and the firmware's
 modes, Sun/Earth/Moon exclusion and validity (``tracker``), the windowed readout of TRACKING
 (``readout``: the plan; ``detect_windows``: detection in the windows only). It may import ``emulator.frames``,
