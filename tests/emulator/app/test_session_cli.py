@@ -64,3 +64,25 @@ def test_run_records_images_with_the_scenario_timing_and_stamps_bytes_with_the_s
     assert rx <= turns | {0} and len(rx & turns) >= 5
     result = verify_recording(rec)
     assert result.ok, "\n".join(result.lines())
+
+
+def test_full_image_every_records_full_frames_and_replays_byte_for_byte(tmp_path, capsys):
+    """`--images --full-image-every 1`: every recorded image is a full frame (windowed TRACKING
+    frames included), and the replay without the extra renders gives the same outbound bytes."""
+    import numpy as np
+
+    path = tmp_path / "timing.toml"
+    path.write_text(SCENARIO.replace("duration_s = 1.0", "duration_s = 2.0"))
+    rec_path = tmp_path / "run.mcap"
+    args = argparse.Namespace(scenario=str(path), link=[], pacing="lockstep", record=str(rec_path), images=True,
+                              duration=None, obc=None, full_image_every=1)
+    assert cli_run(args) == 0
+    rec = Recording(rec_path)
+    outputs = rec.outputs()
+    assert sum(o.readout == "tracking" for o in outputs) >= 3  # windowed frames were recorded
+    images = rec.messages("image")
+    assert len(images) == len(outputs)
+    for m in images:  # the sky everywhere, not zeros outside the windows
+        assert np.count_nonzero(m.value == 0) < 0.01 * m.value.size
+    result = verify_recording(rec)
+    assert result.ok, "\n".join(result.lines())
