@@ -22,16 +22,18 @@ their inputs: no clock, no state.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from emulator.firmware.attitude import rotvec_matrix
 from emulator.sensor.camera import Camera
 
-__all__ = ["DEFAULT_MAX_WINDOWS", "Readout", "default_max_windows", "merge_windows", "plan_windows"]
+__all__ = ["DEFAULT_MAX_WINDOWS", "Readout", "default_max_windows", "merge_windows", "plan_windows", "project"]
 
 Box = tuple[int, int, int, int]
 
@@ -95,33 +97,66 @@ def merge_windows(boxes: Sequence[Sequence[int]], width: int, height: int, align
     if arr.ndim != 2 or arr.shape[1] != 4 or arr.dtype.kind not in "iu":
         raise ValueError(f"windows must be (x0, y0, x1, y1) integer boxes, got an array of shape {arr.shape} "
                          f"and dtype {arr.dtype}")
-    arr = arr.astype(np.int64)
-    if inward:
-        lo = np.maximum(-(-arr[:, :2] // align) * align, 0)
-        hi = np.minimum(arr[:, 2:] // align * align, (width, height))
-    else:
-        lo = np.maximum(arr[:, :2] // align * align, 0)
-        hi = np.minimum(-(-arr[:, 2:] // align) * align, (width, height))
-    arr = np.concatenate([lo, hi], axis=1)[np.all(hi > lo, axis=1)]
-    while True:  # merge the connected groups of overlapping boxes; repeat while merged boxes overlap
-        x0, y0, x1, y1 = arr.T
-        overlap = (x0[:, None] < x1) & (x0 < x1[:, None]) & (y0[:, None] < y1) & (y0 < y1[:, None])
-        n = len(arr)
-        if np.count_nonzero(overlap) == n:  # each box overlaps itself only
-            break
-        group = np.arange(n)
-        while True:  # each box takes the smallest group number among those it overlaps
-            smaller = np.where(overlap, group[None, :], n).min(axis=1)
-            if np.array_equal(smaller, group):
-                break
-            group = smaller[smaller]
-        _, inv = np.unique(group, return_inverse=True)
-        lo = np.full((inv.max() + 1, 2), np.iinfo(np.int64).max)
-        hi = np.full((inv.max() + 1, 2), np.iinfo(np.int64).min)
-        np.minimum.at(lo, inv, arr[:, :2])
-        np.maximum.at(hi, inv, arr[:, 2:])
-        arr = np.concatenate([lo, hi], axis=1)
-    return tuple(map(tuple, arr[np.lexsort((arr[:, 0], arr[:, 1]))].tolist()))
+    return tuple(map(tuple, _merge(arr.astype(np.int64), width, height, align, inward).tolist()))
+
+
+@numba.njit(cache=True, nogil=True)
+def _merge(arr: np.ndarray, width: int, height: int, align: int, inward: bool) -> np.ndarray:
+    """:func:`merge_windows` on an (N, 4) int64 array: clip, align, drop empty boxes, then
+    replace any two overlapping boxes by their bounding box until none overlap (the connected
+    groups of overlapping boxes, repeated while merged boxes overlap: the same fixpoint); sorted
+    by (y0, x0)."""
+    n = arr.shape[0]
+    out = np.empty((n, 4), np.int64)
+    k = 0
+    for i in range(n):
+        if inward:
+            x0, y0 = max(-(-arr[i, 0] // align) * align, 0), max(-(-arr[i, 1] // align) * align, 0)
+            x1, y1 = min(arr[i, 2] // align * align, width), min(arr[i, 3] // align * align, height)
+        else:
+            x0, y0 = max(arr[i, 0] // align * align, 0), max(arr[i, 1] // align * align, 0)
+            x1, y1 = min(-(-arr[i, 2] // align) * align, width), min(-(-arr[i, 3] // align) * align, height)
+        if x1 > x0 and y1 > y0:
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x0, y0, x1, y1
+            k += 1
+    merged = True
+    while merged:
+        merged = False
+        for i in range(k):
+            j = i + 1
+            while j < k:
+                if out[i, 0] < out[j, 2] and out[j, 0] < out[i, 2] and out[i, 1] < out[j, 3] and out[j, 1] < out[i, 3]:
+                    out[i, 0], out[i, 1] = min(out[i, 0], out[j, 0]), min(out[i, 1], out[j, 1])
+                    out[i, 2], out[i, 3] = max(out[i, 2], out[j, 2]), max(out[i, 3], out[j, 3])
+                    out[j] = out[k - 1]
+                    k -= 1
+                    merged = True
+                else:
+                    j += 1
+    res = out[:k]
+    key = res[:, 1] * (np.int64(1) << 32) + res[:, 0]
+    return res[np.argsort(key, kind="mergesort")].copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _cos_reach(camera: Camera) -> float:
+    """cos of 1.05 x the camera's half diagonal (the plan's first cut; a Camera is frozen)."""
+    return math.cos(min(camera.half_diagonal_rad * 1.05, math.pi / 2))
+
+
+def project(camera: Camera, v: np.ndarray) -> np.ndarray:
+    """``camera.project(v)`` for (N, 3) float64 directions, the same numbers, in a few array
+    operations for a pinhole camera (NaN behind the camera)."""
+    if camera.has_distortion:
+        return camera.project(v)
+    out = np.empty((len(v), 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(v[:, 2] > 0, v[:, 2], np.nan)
+        np.divide(v[:, 0], z, out=out[:, 0])
+        np.divide(v[:, 1], z, out=out[:, 1])
+    out *= camera.focal_length_px
+    out += (camera.cx, camera.cy)
+    return out
 
 
 def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_from_icrf: np.ndarray,
@@ -152,7 +187,7 @@ def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_
     if m.shape != (3, 3) or not np.all(np.isfinite(m)) or not np.all(np.isfinite(rate)):
         raise ValueError("sensor_from_icrf must be a finite 3x3 matrix and the rate 3 finite numbers")
     w, h = camera.width, camera.height
-    cos_reach = math.cos(min(camera.half_diagonal_rad * 1.05, math.pi / 2))
+    cos_reach = _cos_reach(camera)
     boresight = m[2]
     near = np.flatnonzero(unit_icrf @ boresight > cos_reach)
     if near.size == 0:
@@ -161,30 +196,66 @@ def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_
     half = 0.5 * exposure_s * rate
     ends = [rotvec_matrix(*(-s * half).tolist()) @ m for s in (1.0, -1.0)]  # exposure start, end
     k = len(near)  # mid-exposure, start and end positions in one projection
-    xy = camera.project(np.concatenate([v_mid, unit_icrf[near] @ ends[0].T, unit_icrf[near] @ ends[1].T]))
-    xy = xy.reshape(3, k, 2)
-    xy_mid = xy[0]
-    on = (xy_mid[:, 0] >= -0.5) & (xy_mid[:, 0] <= w - 0.5) & (xy_mid[:, 1] >= -0.5) & (xy_mid[:, 1] <= h - 0.5)
-    on &= np.all(np.isfinite(xy), axis=(0, 2))
-    if np.count_nonzero(on) == 0:
-        return Readout((), "no_star_predicted", 0)
-    if np.count_nonzero(on) < min_stars:
-        return Readout((), "too_few_predicted", int(np.count_nonzero(on)))
-    idx = np.flatnonzero(on)
-    idx = idx[np.argsort(mag[near][idx], kind="stable")][:max_windows]
-    trk = xy[:, idx]  # (3, K, 2)
+    xy = project(camera, np.concatenate([v_mid, unit_icrf[near] @ ends[0].T, unit_icrf[near] @ ends[1].T]))
     pad = 3.5 * psf_sigma_px + 1.0 + 3.0 * uncertainty_px
-    # one window size for all (the largest track's extent, per axis): windows of one size are
-    # detected together (emulator.firmware.detect_windows), and the smear differs little across
-    # the field; the size is a whole number of bins with a bin to spare for the alignment
-    t_lo, t_hi = trk.min(axis=0), trk.max(axis=0)
-    half = 0.5 * (t_hi - t_lo).max(axis=0) + pad  # (2,)
-    size = align * np.ceil((2.0 * half + 2.0) / align).astype(np.int64) + align
-    if int(size.max()) > max_window_px:
-        return Readout((), "rate_beyond_tracking_limit", len(idx))
-    lo = (np.floor((0.5 * (t_lo + t_hi) - half) / align).astype(np.int64)) * align
-    hi = lo + size
-    windows = merge_windows(np.concatenate([lo, hi], axis=1), w, h, align)
-    if not windows:
-        return Readout((), "no_star_predicted", 0)
-    return Readout(windows, "tracking", len(idx))
+    status, n_pred, boxes = _windows_from_tracks(xy.reshape(3, k, 2), mag[near], w, h, pad, max_windows, min_stars,
+                                                 max_window_px, align)
+    if status == 0 and len(boxes) == 0:
+        status = 1
+    if status:
+        return Readout((), ("no_star_predicted", "too_few_predicted", "rate_beyond_tracking_limit")[status - 1],
+                       0 if status == 1 else n_pred)
+    return Readout(tuple(map(tuple, boxes.tolist())), "tracking", n_pred)
+
+
+@numba.njit(cache=True, nogil=True)
+def _windows_from_tracks(xy: np.ndarray, mag: np.ndarray, w: int, h: int, pad: float, max_windows: int,
+                         min_stars: int, max_window_px: int, align: int) -> tuple[int, int, np.ndarray]:
+    """The plan from the predicted tracks ``xy`` (3, K, 2: mid-exposure, start, end) of stars of
+    magnitudes ``mag``: status (0 windows, 1 no star predicted, 2 too few, 3 beyond the tracking
+    limit), the number of predicted stars given windows and the merged boxes (M, 4).
+
+    A star is predicted when its mid-exposure position lies on the detector and its whole track
+    is finite; the brightest ``max_windows`` get windows, all of one size per axis (the largest
+    track's extent + ``pad`` on each side, a whole number of ``align`` bins with a bin to spare
+    for the alignment: windows of one size are detected together), clipped, aligned and merged."""
+    k = xy.shape[1]
+    on = np.empty(k, np.int64)
+    n_on = 0
+    for i in range(k):
+        x, y = xy[0, i, 0], xy[0, i, 1]
+        ok = x >= -0.5 and x <= w - 0.5 and y >= -0.5 and y <= h - 0.5
+        for e in range(3):
+            ok = ok and np.isfinite(xy[e, i, 0]) and np.isfinite(xy[e, i, 1])
+        if ok:
+            on[n_on] = i
+            n_on += 1
+    empty = np.empty((0, 4), np.int64)
+    if n_on == 0:
+        return 1, 0, empty
+    if n_on < min_stars:
+        return 2, n_on, empty
+    on = on[:n_on]
+    idx = on[np.argsort(mag[on], kind="mergesort")][:max_windows]  # stable: the catalogue's order on ties
+    n = len(idx)
+    lo_t = np.empty((n, 2))
+    hi_t = np.empty((n, 2))
+    half = np.zeros(2)
+    for j in range(n):
+        for a in range(2):
+            lo_v = min(xy[0, idx[j], a], xy[1, idx[j], a], xy[2, idx[j], a])
+            hi_v = max(xy[0, idx[j], a], xy[1, idx[j], a], xy[2, idx[j], a])
+            lo_t[j, a], hi_t[j, a] = lo_v, hi_v
+            half[a] = max(half[a], hi_v - lo_v)
+    size = np.empty(2, np.int64)
+    for a in range(2):
+        half[a] = 0.5 * half[a] + pad
+        size[a] = align * np.int64(np.ceil((2.0 * half[a] + 2.0) / align)) + align
+    if max(size[0], size[1]) > max_window_px:
+        return 3, n, empty
+    boxes = np.empty((n, 4), np.int64)
+    for j in range(n):
+        for a in range(2):
+            lo = np.int64(np.floor((0.5 * (lo_t[j, a] + hi_t[j, a]) - half[a]) / align)) * align
+            boxes[j, a], boxes[j, 2 + a] = lo, lo + size[a]
+    return 0, n, _merge(boxes, w, h, align, False)
