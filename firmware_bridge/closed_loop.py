@@ -194,6 +194,19 @@ class ClosedLoop:
         for gyro in self.gyros:  # lockstep: datagrams go out only before each push (see _frame)
             gyro.service(self.now_ns(), emit=not lockstep)
 
+    def _between_turns(self, timeout_s: float) -> None:
+        """Service between the flight computer's lockstep turns: in lockstep with a reply
+        handshake, nothing is read then. Bytes the flight computer sends after its turn's last
+        write (or before its first turn, at start-up) wait in the OS buffer and are read in its
+        next turn, at that turn's service time, whenever they arrived on the wall clock: the
+        same inbound bytes get the same service times on any machine, as with the in-process
+        flight computer (whose bytes only exist in its turn). Otherwise: :meth:`service`."""
+        if self.pacer.mode == "lockstep" and self.reply != "none":
+            if self.stop.is_set():
+                raise StopRequestedError(self.stop.reason)
+            return
+        self.service(timeout_s)
+
     def serve(self, ready: list[Link]) -> None:
         """Answer the links in ``ready`` at the service time (the device I/O thread calls it locked)."""
         if self._faulty and self._io is not None:
@@ -443,7 +456,8 @@ class ClosedLoop:
         sim = self.sim
         t_k = sim.next_frame_time_ns()
         self._limit_ns = t_k
-        self.pacer.wait_until(t_k + half_exposure_ns, self.service)
+        between = self._between_turns
+        self.pacer.wait_until(t_k + half_exposure_ns, between)
         result = sim.step_frame()
         if "tracker_reboot" in result.events:
             self._power_cycle(summary, t_k)
@@ -452,7 +466,7 @@ class ClosedLoop:
         done = self._done_marker()
         # Bytes read while waiting for t_out keep the earlier service time: in lockstep, t_out
         # stamps exactly what the device saw after this frame's push (replay verify relies on it).
-        self.pacer.wait_until(t_out, self.service)
+        self.pacer.wait_until(t_out, between)
         self._t_service_ns = max(self._t_service_ns, t_out)
         if self.gyros:  # the gyro's datagrams due by t_out reach the flight computer before the Solution
             self._advance_dynamics()

@@ -137,8 +137,10 @@ def test_serve_delivers_the_live_attitudes_to_the_obc_driver(live):
         finally:
             port.close()
     body_from_sensor = Rotation.from_quat([1.0, 0.0, 0.0, 0.0])  # the hold scenario's default mount
-    pushed = outputs[1:]  # frame 1's output precedes the subscription
-    assert len(solutions) == len(pushed) >= 13
+    # every output from the subscription on is pushed: the Solutions are the outputs' tail (in
+    # real time the subscription lands before or after frame 1's push, as the wall clock falls)
+    assert len(outputs) - 1 <= len(solutions) <= len(outputs) and len(solutions) >= 13
+    pushed = outputs[len(outputs) - len(solutions):]
     for sol, out in zip(solutions, pushed, strict=True):
         assert sol.valid == out.valid
         expected = (body_from_sensor * Rotation.from_quat(out.quaternion_xyzw)).as_matrix()
