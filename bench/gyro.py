@@ -1,8 +1,8 @@
 """Gyro benchmark: Allan deviation of 1 h of emulated STIM210 output, the fitted angle random
 walk (ARW) and bias instability (B) against the configured values.
 
-Run: ``.venv/bin/python bench/gyro.py [--hours 1] [--seeds 1] [--wire]`` (prints the figures,
-writes bench/out/gyro_allan.png).
+Run: ``.venv/bin/python bench/gyro.py [--hours 1] [--seeds 1] [--wire] [--arw N] [--bias-instability B]``
+(prints the figures, writes bench/out/gyro_allan.png).
 
 The error model (``emulator.sensor.gyro``) is stepped in lockstep at the flight output rate
 (10 Hz, one sample per 100 ms datagram), seeded, with the spacecraft at rest, exactly as the
@@ -25,9 +25,11 @@ standard error of the mean.
 
 What 1 h can resolve: the ARW line N/sqrt(tau) meets the bias-instability floor 0.664 B only
 near tau = (N / 0.664 B)^2 = 900 s, where 1 h holds four independent clusters; B is then known
-to about 20 % (1 sigma) from one 1 h run, whatever the estimator. The model's B is a flicker
-coefficient (the floor is 0.664 B); a first-order Gauss-Markov bias of sigma s and correlation
-time T instead has an Allan peak of 0.617 s at tau = 1.89 T (printed below).
+to about 20 % (1 sigma) from one 1 h run, whatever the estimator. ``--arw`` / ``--bias-instability``
+configure other values: with the crossover at tens of seconds (e.g. ``--arw 0.01``) 1 h resolves
+B to a few per cent, which checks the model's flicker generator where the statistics allow it.
+The model's B is a flicker coefficient (the floor is 0.664 B); a first-order Gauss-Markov bias of
+sigma s and correlation time T instead has an Allan peak of 0.617 s at tau = 1.89 T (printed below).
 """
 
 from __future__ import annotations
@@ -130,11 +132,17 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--seeds", type=int, default=1, help="repeat with seeds 0..N-1 and print the spread")
     ap.add_argument("--wire", action="store_true", help="through the STIM210 device model and its bytes")
+    ap.add_argument("--arw", type=float, default=None, help="configured ARW, deg/sqrt(h) (default: the STIM210's)")
+    ap.add_argument("--bias-instability", type=float, default=None,
+                    help="configured bias instability, deg/h (default: the STIM210's)")
     args = ap.parse_args()
     n = int(round(args.hours * 3600.0 / TAU0_S))
-    cfg = GyroErrorConfig()
+    overrides = {k: v for k, v in (("arw_deg_sqrt_h", args.arw), ("bias_instability_deg_h", args.bias_instability))
+                 if v is not None}
+    cfg = dataclasses.replace(GyroErrorConfig(), **overrides)
     want = (cfg.arw_deg_sqrt_h, cfg.bias_instability_deg_h, cfg.rrw_deg_h_sqrt_h)
-    print(f"gyro Allan bench: {args.hours:g} h at 10 Hz lockstep ({n} samples/axis), default STIM210 config, "
+    print(f"gyro Allan bench: {args.hours:g} h at 10 Hz lockstep ({n} samples/axis), "
+          f"{'STIM210 config with ' + str(overrides) if overrides else 'default STIM210 config'}, "
           f"{'via the wire (flight format 0xA0, u m)' if args.wire else 'error model directly'}")
     print(f"configured: ARW {want[0]:.4f} deg/sqrt(h)  B {want[1]:.4f} deg/h  RRW {want[2]:.4f} deg/h/sqrt(h)")
     results: dict[str, list[tuple[float, float]]] = {"Q, N, B, K": [], "Q, N, B": []}
