@@ -59,10 +59,9 @@ class KeplerPropagator:
     def mean_motion_rad_s(self) -> float:
         return self._n
 
-    def position_xyz(self, unix_time_s: float) -> tuple[float, float, float]:
-        """The position of :meth:`state` (m) as three floats, without numpy: the dynamics evaluate
-        it at every substep, where numpy's per-call overhead on 3-vectors dominated."""
-        e, a = self.orbit.e, self.orbit.a_m
+    def _eccentric_anomaly(self, unix_time_s: float) -> float:
+        """Kepler's equation M = E - e sin E solved for E by Newton's method (rad)."""
+        e = self.orbit.e
         m = math.fmod(self._m0 + self._n * (unix_time_s - self.epoch_unix_s), 2.0 * math.pi)
         ea = m if e < 0.8 else math.pi
         for _ in range(30):
@@ -70,19 +69,20 @@ class KeplerPropagator:
             ea -= delta
             if abs(delta) < 1e-15:
                 break
+        return ea
+
+    def position_xyz(self, unix_time_s: float) -> tuple[float, float, float]:
+        """The position of :meth:`state` (m) as three floats, without numpy: the dynamics evaluate
+        it at every substep, where numpy's per-call overhead on 3-vectors dominated."""
+        e, a = self.orbit.e, self.orbit.a_m
+        ea = self._eccentric_anomaly(unix_time_s)
         u, v = a * (math.cos(ea) - e), a * math.sqrt(1.0 - e * e) * math.sin(ea)
         p, q = self._p_xyz, self._q_xyz
         return p[0] * u + q[0] * v, p[1] * u + q[1] * v, p[2] * u + q[2] * v
 
     def state(self, unix_time_s: float) -> tuple[np.ndarray, np.ndarray]:
         e, a = self.orbit.e, self.orbit.a_m
-        m = math.fmod(self._m0 + self._n * (unix_time_s - self.epoch_unix_s), 2.0 * math.pi)
-        ea = m if e < 0.8 else math.pi
-        for _ in range(30):
-            delta = (ea - e * math.sin(ea) - m) / (1.0 - e * math.cos(ea))
-            ea -= delta
-            if abs(delta) < 1e-15:
-                break
+        ea = self._eccentric_anomaly(unix_time_s)
         ce, se = math.cos(ea), math.sin(ea)
         b = a * math.sqrt(1.0 - e * e)
         edot = self._n / (1.0 - e * ce)
