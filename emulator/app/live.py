@@ -416,6 +416,16 @@ class LiveReplay:
                 pass  # a killed run's recording: play up to its last intact chunk
         return self.published
 
+    def wait_subscribed(self, timeout_s: float | None = None) -> bool:
+        """Wait until some viewer has subscribed to every channel (so playing loses nothing);
+        returns False if ``timeout_s`` passed first."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not all(ch.has_sinks() for ch in self._channels.values()):
+            if deadline is not None and time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
     def start(self) -> LiveReplay:
         self._thread = threading.Thread(target=self.run, name="stemu-live-replay", daemon=True)
         self._thread.start()

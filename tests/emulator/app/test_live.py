@@ -87,7 +87,10 @@ async def _subscribe(ws, channels) -> None:
     await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": i} for i in channels]}))
 
 
-async def _viewer(port: int, first_truth: asyncio.Event):
+LATE_NS = 12_000_000_000  # the churn stops when the viewer sees this frame (8 s before the run's end)
+
+
+async def _viewer(port: int, first_truth: asyncio.Event, run_late: asyncio.Event):
     """Subscribe to everything; collect (topic, log_time, body) until the server goes away."""
     ws, channels = await _hello(port)
     await _subscribe(ws, channels)
@@ -101,17 +104,22 @@ async def _viewer(port: int, first_truth: asyncio.Event):
                 got.append((topic, log_time, json.loads(m[13:])))
                 if topic == "/truth":
                     first_truth.set()
+                    if got[-1][2]["t_ns"] >= LATE_NS:
+                        run_late.set()
     except websockets.ConnectionClosed:
         pass
     return channels, got
 
 
-async def _churn(port: int, first_truth: asyncio.Event, cycles: int = 20) -> int:
-    """Connect, subscribe, maybe read one message, disconnect (every other time abruptly); the run
-    (6 s simulated, several seconds of wall time) outlasts the 20 cycles."""
+async def _churn(port: int, first_truth: asyncio.Event, run_late: asyncio.Event, cycles: int = 20) -> int:
+    """Connect, subscribe, maybe read one message, disconnect (every other time abruptly), up to
+    ``cycles`` times while the run is on. It stops early once the viewer has seen the run's late
+    frames (``run_late``), so that no cycle races the server's shutdown on a slow machine."""
     await first_truth.wait()
     done = 0
     for k in range(cycles):
+        if run_late.is_set():
+            break
         ws, channels = await _hello(port)
         await _subscribe(ws, channels)
         try:
@@ -142,8 +150,9 @@ async def _garbage(port: int, first_truth: asyncio.Event) -> list[str]:
 
 
 async def _clients(port: int):
-    first_truth = asyncio.Event()
-    return await asyncio.gather(_viewer(port, first_truth), _churn(port, first_truth), _garbage(port, first_truth))
+    first_truth, run_late = asyncio.Event(), asyncio.Event()
+    return await asyncio.gather(_viewer(port, first_truth, run_late), _churn(port, first_truth, run_late),
+                                _garbage(port, first_truth))
 
 
 @pytest.fixture(scope="module")
@@ -183,7 +192,8 @@ def _by_topic(run) -> dict[str, list[tuple[int, dict]]]:
 
 def test_the_run_is_undisturbed_and_every_frame_reaches_the_viewer(live_run):
     assert live_run["rc"] == 0, live_run["stderr"]
-    assert live_run["churned"] == 20
+    # the churn ran while the run was on: all 20 cycles on a quiet machine, fewer on a slow one
+    assert live_run["churned"] >= 3, live_run["churned"]
     frames, valid = map(int, re.search(r"frames (\d+), valid (\d+)", live_run["stdout"]).groups())
     assert frames == 201  # 20 s at 0.1 s, both ends
     truth_t = [b["t_ns"] for _, b in _by_topic(live_run)["/truth"]]
@@ -341,7 +351,8 @@ def test_replay_serve_live_publishes_the_recorded_messages_unchanged(live_run):
 
         async def run():
             task = asyncio.ensure_future(client(port, len(recorded)))
-            await asyncio.sleep(0.5)
+            subscribed = await asyncio.to_thread(replay.wait_subscribed, 60)
+            assert subscribed, "the client never subscribed to every channel"
             replay.start()
             return await task
         got = asyncio.run(asyncio.wait_for(run(), 120))
