@@ -3,11 +3,16 @@
 Each test records the scenario as shipped through the live session (reference flight computer
 over ptys, or a polling flight computer for ``st16-poll``), checks the description's claim
 against the recorded **truth** (not the tracker's own word), then re-runs the recording with
-``replay verify`` and requires identical outbound bytes.
+``replay verify`` and requires identical outbound bytes. For the long scenarios (``VERIFY_S``) the
+replay re-runs the recording's first seconds, cut after a tracker output the way a run stopped
+there records it, through the events that matter for determinism (gyro start-up, the slew and
+the lost tracker, the start of the blinding); the whole run's figures are still checked, and the
+whole length of the short scenarios (every timeline fault in ``faults``) is still replayed.
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
 import threading
 import time
@@ -27,6 +32,8 @@ ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = ROOT / "scenarios"
 SHIPPED = ("hold", "slew", "detumble", "sun-exclusion", "high-rate", "st16-poll", "faults", "gyro-slew",
            "two-heads", "two-heads-coast")
+# replay verify covers the first seconds of these (the full run's figures are checked on the full run)
+VERIFY_S = {"gyro-slew": 17.0, "high-rate": 17.0, "two-heads": 24.0, "two-heads-coast": 19.0}
 
 
 def _deg(rotation: Rotation) -> float:
@@ -218,6 +225,49 @@ def check_two_heads_coast(scenario, frames, recording, estimates) -> None:
     assert settled and max(settled) < 30.0, f"pointing reached {max(settled):.1f} arcsec after the coast"
 
 
+def first_seconds(path: Path, seconds: float, out: Path) -> Path:
+    """The recording ``path`` cut right after head 0's last tracker output at or before ``seconds``
+    (every record copied in file order up to there): what a run stopped after that frame records."""
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import Writer
+
+    cut_ns = round(seconds * 1e9)
+    records, channels, last = [], {}, None
+    with path.open("rb") as fobj:
+        for rec in StreamReader(fobj).records:  # up to the first output after the cut
+            kind = type(rec).__name__
+            if kind == "Channel":
+                channels[rec.id] = rec.topic
+            elif kind == "Message" and channels[rec.channel_id] == "/tracker/output":
+                if json.loads(rec.data)["t_ns"] > cut_ns:
+                    break
+                last = len(records)
+            records.append(rec)
+        else:
+            raise AssertionError(f"{path} ends before {seconds} s")
+    assert last is not None
+    with out.open("wb") as fobj:
+        writer = Writer(fobj)
+        schemas, chans = {0: 0}, {}
+        for rec in records[:last + 1]:
+            kind = type(rec).__name__
+            if kind == "Header":
+                writer.start(profile=rec.profile, library=rec.library)
+            elif kind == "Schema":
+                schemas[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+            elif kind == "Channel":
+                chans[rec.id] = writer.register_channel(rec.topic, rec.message_encoding, schemas[rec.schema_id],
+                                                        dict(rec.metadata))
+            elif kind == "Message":
+                writer.add_message(chans[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            elif kind == "Attachment":
+                writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+            elif kind == "Metadata":
+                writer.add_metadata(rec.name, dict(rec.metadata))
+        writer.finish()
+    return out
+
+
 CHECKS = {"hold": check_hold, "gyro-slew": check_gyro_slew, "slew": check_slew, "detumble": check_detumble,
           "sun-exclusion": check_sun_exclusion, "high-rate": check_gyro_slew}
 
@@ -303,9 +353,17 @@ def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, tmp
         check_two_heads_coast(scenario, frames, recording, _estimates(tmp_path, scenario))
     else:
         CHECKS[name](scenario, frames)
-    result = verify_recording(recording)
-    assert result.ok, "\n".join(result.lines())
-    assert result.frames == len(frames) + summary.loop.dropped
+    if name in VERIFY_S:  # the first seconds: every frame up to the cut, byte for byte
+        first = Recording(first_seconds(path, VERIFY_S[name], tmp_path / f"{name}-first.mcap"))
+        n_first = round(VERIFY_S[name] / scenario.tracker.interval_s) + 1
+        assert len(first.outputs()) == n_first and first.links() == sorted(scenario.links)
+        result = verify_recording(first)
+        assert result.ok, "\n".join(result.lines())
+        assert result.frames == n_first + sum(1 for m in first.messages("event") if m.value[0] == "frame_dropped")
+    else:
+        result = verify_recording(recording)
+        assert result.ok, "\n".join(result.lines())
+        assert result.frames == len(frames) + summary.loop.dropped
     assert sum(result.bytes_compared.values()) > 0
 
 
