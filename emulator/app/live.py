@@ -99,8 +99,9 @@ _FILTER = _InvalidClientFilter()
 logging.getLogger("foxglove.websocket.connected_client").addFilter(_FILTER)
 
 
-def _start(host: str, port: int, name: str):
-    """(context, server) of a fresh SDK server; a bind failure is one :class:`LiveError` line."""
+def _start(host: str, port: int, name: str, backlog: int | None = None):
+    """(context, server) of a fresh SDK server (``backlog``: messages queued per viewer, the SDK's
+    default if None); a bind failure is one :class:`LiveError` line."""
     try:
         import foxglove
     except ImportError as exc:
@@ -111,7 +112,8 @@ def _start(host: str, port: int, name: str):
                     "can reach it sees the run", host, port)
     context = foxglove.Context()
     try:
-        server = foxglove.start_server(name=name, host=host, port=port, context=context)
+        server = foxglove.start_server(name=name, host=host, port=port, context=context,
+                                       **({} if backlog is None else {"message_backlog_size": backlog}))
     except RuntimeError as exc:
         text = str(exc)
         if "in use" in text:
@@ -333,10 +335,11 @@ class LiveReplay:
 
     Messages go out at their recorded simulation times (``log_time``) from one start, ``speed``
     times faster than recorded, on a background thread (:meth:`start`, :meth:`wait`, :meth:`close`).
+    ``backlog``: messages queued per viewer before the oldest are dropped (the SDK's default if None).
     """
 
     def __init__(self, path: str | Path, address: str = DEFAULT_ADDRESS, *, allow_remote: bool = False,
-                 speed: float = 1.0) -> None:
+                 speed: float = 1.0, backlog: int | None = None) -> None:
         if not 0 < speed <= 1000:
             raise ValueError(f"speed must be in (0, 1000], got {speed}")
         host, port = parse_address(address, allow_remote)
@@ -344,7 +347,7 @@ class LiveReplay:
         self.speed = speed
         if not self.path.is_file():
             raise LiveError(f"{self.path}: no such recording")
-        self._context, self._server = _start(host, port, f"stemu replay {self.path.name}")
+        self._context, self._server = _start(host, port, f"stemu replay {self.path.name}", backlog)
         self.host, self.port = host, int(self._server.port)
         self._channels = self._advertise()
         self._stop = threading.Event()

@@ -346,7 +346,8 @@ def test_replay_serve_live_publishes_the_recorded_messages_unchanged(live_run):
         return got
 
     # the channels are advertised as the replay reaches them: wait for the first, then play fast
-    with LiveReplay(live_run["recording"], "127.0.0.1:0", speed=1000) as replay:
+    # (a backlog that holds every message: a loaded machine's slow client must not lose the oldest)
+    with LiveReplay(live_run["recording"], "127.0.0.1:0", speed=1000, backlog=len(recorded) + 1) as replay:
         port = replay.port
 
         async def run():
