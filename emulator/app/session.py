@@ -54,6 +54,10 @@ MAX_REPLY_WAIT_S = 0.05
 """A request is left unanswered (counted) when the replies already queued keep the wire busy
 longer than this: a flood gets answers at wire speed, a starved-then-woken device still answers
 the few requests that queued up meanwhile."""
+LOCKSTEP_OBC_PATIENCE_S = 600.0
+"""In lockstep, the reference flight computer process waits this long (wall time) for a Solution
+or a wheel's reply before it gives up (its own defaults, 10 s and 1 s, are for devices that pace
+themselves); the emulator's own reply timeout still ends a run whose flight computer is stuck."""
 IO_PRIORITY = 20
 FRAME_PRIORITY: int | None = 10
 """The frame thread's SCHED_FIFO priority in real time (below the I/O thread's), when granted."""
@@ -340,6 +344,12 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
 
                 cfg["gyro"] = gyro_obc_config(scenario, pacing)
                 gyro_url = None if obc_in_process else far_end_url(gyros[0].link)
+            if pacing == "lockstep" and not obc_in_process:
+                # The process gives up after 10 s of *wall* time without a Solution, or 1 s without a
+                # wheel's reply. In lockstep nothing answers while the emulator steps a frame, which can
+                # take longer on a loaded machine (frame 0 while the process starts up; a first Numba
+                # compilation: seen failing both ways under load): the process waits for it.
+                cfg["solution_timeout_s"] = cfg["wheel_timeout_s"] = LOCKSTEP_OBC_PATIENCE_S
             cfg.update(obc_overrides or {})
             if obc_in_process:
                 in_process = _in_process_obc([tracker, *heads.values()], endpoints, cfg, obc_stderr, far_ends,

@@ -77,6 +77,7 @@ DEFAULT_CONFIG: dict = {
     "gains": {},
     "filter": {},
     "solution_timeout_s": 10.0,
+    "wheel_timeout_s": 1.0,  # wall-clock wait for a wheel's reply (a lockstep session raises it)
     "tracker_baud": 115200,
     "wheel_baud": 115200,
     "detumble_rate_rad_s": math.radians(0.02),
@@ -313,7 +314,8 @@ def run(tracker_url: str | list[str], wheel_urls: list[str], cfg: dict, gyro_url
         wheel_urls = wheel_urls * len(addresses)
     if len(wheel_urls) != len(addresses):
         raise SystemExit(f"obc: {len(wheel_urls)} wheel ports for {len(addresses)} wheel addresses")
-    wheels = [NspWheel(buses[u], a, cfg["wheel_profile"]) for u, a in zip(wheel_urls, addresses, strict=True)]
+    wheels = [NspWheel(buses[u], a, cfg["wheel_profile"], cfg["wheel_timeout_s"])
+              for u, a in zip(wheel_urls, addresses, strict=True)]
     fc = FlightComputer(SagittaClient(tport), wheels, cfg, None if gport is None else Stim210Client(gport),
                         [SagittaClient(p) for p in hports])
     try:
