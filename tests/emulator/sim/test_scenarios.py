@@ -5,9 +5,11 @@ over ptys, or a polling flight computer for ``st16-poll``), checks the descripti
 against the recorded **truth** (not the tracker's own word), then re-runs the recording with
 ``replay verify`` and requires identical outbound bytes. For the long scenarios (``VERIFY_S``) the
 replay re-runs the recording's first seconds, cut after a tracker output the way a run stopped
-there records it, through the events that matter for determinism (gyro start-up, the slew and
-the lost tracker, the start of the blinding); the whole run's figures are still checked, and the
-whole length of the short scenarios (every timeline fault in ``faults``) is still replayed.
+there records it: the gyro's start-up and the MEKF taking over, the attitude command, the slew
+above the tracker's limit with the tracker lost and (``gyro-slew``) its reacquisition, the first
+seconds of a blinding (one head, both heads). The end of a blinding is replayed in ``faults`` and
+``sun-exclusion``, which (like every short scenario) are replayed whole; every figure of the long
+scenarios is still checked on the full run.
 """
 
 from __future__ import annotations
