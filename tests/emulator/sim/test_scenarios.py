@@ -7,9 +7,9 @@ against the recorded **truth** (not the tracker's own word), then re-runs the re
 replay re-runs the recording's first seconds, cut after a tracker output the way a run stopped
 there records it: the gyro's start-up and the MEKF taking over, the attitude command, the slew
 above the tracker's limit with the tracker lost and (``gyro-slew``) its reacquisition, the first
-seconds of a blinding (one head, both heads). The end of a blinding is replayed in ``faults`` and
-``sun-exclusion``, which (like every short scenario) are replayed whole; every figure of the long
-scenarios is still checked on the full run.
+seconds of a blinding (one head, both heads). The end of a blinding is replayed in ``faults``,
+which (like every short scenario) is replayed whole; every figure of the long scenarios is still
+checked on the full run.
 """
 
 from __future__ import annotations
