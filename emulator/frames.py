@@ -33,6 +33,8 @@ __all__ = [
     "NS_PER_S",
     "angle_between",
     "canonical_xyzw",
+    "compose_xyzw",
+    "matrix_from_xyzw",
     "nanoseconds",
     "pixel_centre",
     "radec_to_unit",
@@ -68,6 +70,27 @@ def canonical_xyzw(q: np.ndarray) -> np.ndarray:
     q = q / norm
     sign = np.where(q[..., 3:4] < 0.0, -1.0, 1.0)
     return q * sign
+
+
+def compose_xyzw(a: tuple[float, float, float, float],
+                 b: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """The scalar-last quaternion of ``a * b`` (apply ``b`` first: ``sensor_from_icrf =
+    compose_xyzw(sensor_from_body, body_from_icrf)``), the Hamilton product in plain floats (the
+    frame loop composes one pair per frame: ~30x cheaper than scipy's ``Rotation.__mul__``)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def matrix_from_xyzw(q: tuple[float, float, float, float]) -> np.ndarray:
+    """The rotation matrix (3, 3) of a unit scalar-last quaternion (``v_a = M @ v_b`` for ``a_from_b``)."""
+    x, y, z, w = q
+    return np.array([[1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+                     [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+                     [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)]])
 
 
 def rotation_from_xyzw(q: np.ndarray) -> Rotation:

@@ -136,14 +136,12 @@ class EmulatedWheel:
     def telemetry(self, t_ns: int):
         from protocol.wheel import WheelTelemetry
 
-        sc = self.spacecraft
-        speed = float(sc.wheel_speeds()[self.index])
-        motor = float(sc.wheel_motor_torques()[self.index])
+        speed, motor, net = self.spacecraft.wheel_state(self.index)  # floats: no arrays per request
         p = self.physics
         current = math.copysign(abs(motor) / p.torque_constant_nm_a, motor) + math.copysign(
             p.idle_current_a, speed or 1.0) * (speed != 0.0)
         self._heat(t_ns, current)
-        accel = float(sc.wheel_torques()[self.index]) / self.config.inertia_kg_m2
+        accel = net / self.config.inertia_kg_m2
         fault = abs(speed) >= 0.995 * self.config.max_speed_rad_s
         return WheelTelemetry(speed_rad_s=speed, current_a=current, temperature_c=self.temperature_c,
                               voltage_v=p.bus_voltage_v, vcc_v=p.vcc_v, accel_rad_s2=accel, fault=fault)
@@ -269,7 +267,7 @@ class WheelEndpoint:
             prepare()
         first = self.wheels[0].device
         problems = first.problems
-        for wheel in self.wheels:
+        for wheel in self._in_order(data):
             for reply in wheel.receive(data, t_ns, self.link):
                 self._write(reply)
         if first.problems == problems:
@@ -280,6 +278,19 @@ class WheelEndpoint:
                         garbage - self._garbage)
             self._garbage = garbage
         return True
+
+    def _in_order(self, data: bytes) -> list[EmulatedWheel]:
+        """The wheels in the order they take ``data``: when it is one whole frame addressed to one of
+        them (a request on a half-duplex bus), that wheel first, so its reply goes out before the
+        others have decoded the frame (each still sees every byte); otherwise the wheels' order."""
+        wheels = self.wheels
+        if (len(wheels) < 2 or len(data) < 4 or data[0] != 0xC0 or data[-1] != 0xC0
+                or data.count(0xC0) != 2 or data[1] == 0xDB):
+            return wheels
+        for k, wheel in enumerate(wheels):
+            if wheel.device.address == data[1]:
+                return [wheel, *wheels[:k], *wheels[k + 1:]] if k else wheels
+        return wheels
 
     def writes(self) -> list[int]:
         return [w.writes for w in self.wheels]

@@ -44,6 +44,7 @@ __all__ = [
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 _AU_M = 149_597_870_700.0
 _MAX_SPEED_M_S = 0.01 * SPEED_OF_LIGHT_M_S
+_EYE = np.eye(3)
 
 
 def check_rotation(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -> None:
@@ -54,11 +55,18 @@ def check_rotation(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -
         raise ValueError(f"{name} must have a finite quaternion, got {sensor_from_icrf.as_quat()}")
 
 
-def _matrix(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -> np.ndarray:
-    """The rotation matrix of a checked ``sensor_from_icrf`` (one scipy call: matrix products on
-    a few vectors are ~10x cheaper than ``Rotation.apply``)."""
+def _matrix(sensor_from_icrf: Rotation | np.ndarray, name: str = "sensor_from_icrf") -> np.ndarray:
+    """The rotation matrix of a checked ``sensor_from_icrf``: a single scipy Rotation (one scipy
+    call: matrix products on a few vectors are ~10x cheaper than ``Rotation.apply``) or already
+    its (3, 3) rotation matrix (the frame loop's, built from floats without scipy)."""
+    if isinstance(sensor_from_icrf, np.ndarray):
+        m = sensor_from_icrf
+        if m.shape != (3, 3) or not np.all(np.isfinite(m)) or np.abs(m @ m.T - _EYE).max() > 1e-9:
+            raise ValueError(f"{name} as a matrix must be a finite (3, 3) rotation matrix, got {m!r}")
+        return m
     if not isinstance(sensor_from_icrf, Rotation) or not sensor_from_icrf.single:
-        raise ValueError(f"{name} must be a single scipy Rotation, got {type(sensor_from_icrf)!r}")
+        raise ValueError(f"{name} must be a single scipy Rotation or its (3, 3) matrix, got "
+                         f"{type(sensor_from_icrf)!r}")
     m = sensor_from_icrf.as_matrix()
     if not np.all(np.isfinite(m)):
         raise ValueError(f"{name} must have a finite quaternion, got {sensor_from_icrf.as_quat()}")
@@ -144,7 +152,7 @@ class Sky:
 
     def stars_in_view(
         self,
-        sensor_from_icrf: Rotation,
+        sensor_from_icrf: Rotation | np.ndarray,
         camera: Camera,
         *,
         observer_velocity_icrf_m_s: np.ndarray | None = None,
@@ -152,6 +160,8 @@ class Sky:
         mag_limit: float | None = None,
     ) -> StarsInView:
         """Stars whose apparent direction projects within ``margin_px`` outside the detector edge.
+
+        ``sensor_from_icrf``: a scipy Rotation or its (3, 3) matrix.
 
         ``observer_velocity_icrf_m_s`` (Earth's orbit plus the spacecraft's; ``None`` for none)
         switches on stellar aberration. ``mag_limit`` drops fainter stars.
@@ -319,9 +329,11 @@ _DEFAULT_EXCLUSION = Exclusion()
 
 
 def bright_body_check(
-    sensor_from_icrf: Rotation, camera: Camera, env: BodyEnvironment, exclusion: Exclusion | None = None
+    sensor_from_icrf: Rotation | np.ndarray, camera: Camera, env: BodyEnvironment, exclusion: Exclusion | None = None
 ) -> BodyStatus:
     """Exclusion flags and angles of the Sun (centre), Earth and Moon (limb-aware).
+
+    ``sensor_from_icrf``: a scipy Rotation or its (3, 3) matrix.
 
     ``env`` is a :class:`BodyEnvironment` or any object with the same attributes (the dynamics'
     ``Environment``); ``exclusion`` defaults to :class:`Exclusion()`.

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from emulator.firmware.tracker import TrackerOutput
-from emulator.frames import ARCSEC_PER_RAD, canonical_xyzw, nanoseconds
+from emulator.frames import ARCSEC_PER_RAD, compose_xyzw, matrix_from_xyzw, nanoseconds
 from emulator.sim.heads import HeadFrame, build_head
 from emulator.sim.scenario import Scenario
 
@@ -225,25 +225,28 @@ class Simulation:
             self.tracker.reboot(t_ns)
         sc = self.spacecraft
         sc.step_to(t_ns)
-        sensor_name = self.scenario.tracker.sensor
-        body_from_icrf = sc.attitude()
-        sensor_from_body = sc.body_from_sensor(sensor_name).inv()  # the fixed mount
-        sensor_from_icrf = sensor_from_body * body_from_icrf
+        # the attitudes in plain floats (one quaternion product, one matrix per head): scipy's
+        # Rotation costs ~30-70 us a call here, and the frame made a dozen of them
+        body_from_icrf = sc.attitude_xyzw()
+        sensor_from_body = sc.sensor_from_body_xyzw(self.scenario.tracker.sensor)  # the fixed mount
+        sensor_from_icrf_xyzw = compose_xyzw(sensor_from_body, body_from_icrf)
+        sensor_from_icrf = matrix_from_xyzw(sensor_from_icrf_xyzw)
         env = sc.environment()
         velocity = None
         if self.scenario.tracker.aberration:
             velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
-        rate_body = sc.rate_body()
-        rate_sensor = sensor_from_body.apply(rate_body)
+        rate_body = sc.rate_body_tuple()
+        rate_sensor = matrix_from_xyzw(sensor_from_body) @ rate_body
         others = []
         for head in self.heads[1:]:
-            mount = sc.body_from_sensor(head.sensor)
-            head_from_icrf = mount.inv() * body_from_icrf
+            mount = sc.sensor_from_body_xyzw(head.sensor)
+            head_xyzw = compose_xyzw(mount, body_from_icrf)
+            head_from_icrf = matrix_from_xyzw(head_xyzw)
             others.append((head_from_icrf, bright_body_check(head_from_icrf, head.camera, env),
-                           mount.inv().apply(rate_body)))
-        return _Exposure(t_ns, effects, sensor_from_icrf, body_from_icrf, env, velocity, bodies, rate_sensor,
-                         _tuple(rate_body), _tuple(sc.wheel_speeds()), self.exposure_s, tuple(others))
+                           matrix_from_xyzw(mount) @ rate_body, head_xyzw))
+        return _Exposure(t_ns, effects, sensor_from_icrf, sensor_from_icrf_xyzw, body_from_icrf, env, velocity,
+                         bodies, rate_sensor, rate_body, _tuple(sc.wheel_speeds()), self.exposure_s, tuple(others))
 
     def finish_frame(self, exp: _Exposure) -> FrameResult:
         """Render the exposure :meth:`begin_frame` prepared and run the tracker on it."""
@@ -281,8 +284,8 @@ class Simulation:
                                           observer_velocity_icrf_m_s=velocity, readout=readout)
         truth = Truth(
             t_ns=t_ns,
-            sensor_from_icrf_xyzw=_tuple(canonical_xyzw(sensor_from_icrf.as_quat())),
-            body_from_icrf_xyzw=_tuple(canonical_xyzw(exp.body_from_icrf.as_quat())),
+            sensor_from_icrf_xyzw=_canonical(exp.sensor_from_icrf_xyzw),
+            body_from_icrf_xyzw=_canonical(exp.body_from_icrf),
             rate_body_rad_s=exp.rate_body,
             wheel_speeds_rad_s=exp.wheel_speeds,
             n_stars_in_view=len(stars.ids),
@@ -327,7 +330,7 @@ class Simulation:
 
     def _finish_head(self, head, geometry: tuple, exp: _Exposure) -> HeadFrame:
         """Render and process one head after the first: the shared sky through its own camera."""
-        sensor_from_icrf, bodies, rate_sensor = geometry
+        sensor_from_icrf, bodies, rate_sensor, sensor_from_icrf_xyzw = geometry
         effects = exp.effects
         stars = self._occlude(head, head.sky.stars_in_view(sensor_from_icrf, head.camera,
                                                            observer_velocity_icrf_m_s=exp.velocity))
@@ -343,7 +346,7 @@ class Simulation:
         if effects is None or not effects.drop:
             output = head.tracker.process(result.image, exp.t_ns, blinded_by=blinded,
                                           observer_velocity_icrf_m_s=exp.velocity, readout=readout)
-        return HeadFrame(head.name, output, _tuple(canonical_xyzw(sensor_from_icrf.as_quat())), len(stars.ids),
+        return HeadFrame(head.name, output, _canonical(sensor_from_icrf_xyzw), len(stars.ids),
                          blinded, result.image if self.keep_images else None)
 
     def _occlude(self, head, stars):
@@ -390,8 +393,9 @@ class _Exposure:
 
     t_ns: int
     effects: object
-    sensor_from_icrf: Rotation
-    body_from_icrf: Rotation
+    sensor_from_icrf: np.ndarray  # (3, 3) rotation matrix
+    sensor_from_icrf_xyzw: tuple  # the same, as a scalar-last quaternion
+    body_from_icrf: tuple  # scalar-last quaternion
     env: object
     velocity: np.ndarray | None
     bodies: object
@@ -399,7 +403,7 @@ class _Exposure:
     rate_body: tuple
     wheel_speeds: tuple
     exposure_s: float
-    heads: tuple = ()  # (sensor_from_icrf, bodies, rate_sensor) of every head after the first
+    heads: tuple = ()  # (sensor_from_icrf matrix, bodies, rate_sensor, its xyzw) of every head after the first
 
 
 def spacecraft_config(scenario: Scenario, wheel: dict | None = None):
@@ -425,6 +429,17 @@ def spacecraft_config(scenario: Scenario, wheel: dict | None = None):
     elif spec.tracker_body_from_sensor_xyzw is not None:
         kwargs["sensors"] = (SensorMount(scenario.tracker.sensor, spec.tracker_body_from_sensor_xyzw, (0, 0, -0.3)),)
     return SpacecraftConfig(**kwargs)
+
+
+def _canonical(q: tuple) -> tuple[float, float, float, float]:
+    """``canonical_xyzw`` of one quaternion of floats, as floats (unit, w >= 0)."""
+    x, y, z, w = q
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not (math.isfinite(n) and n > 1e-12):
+        raise ValueError(f"attitude quaternion must be finite and non-zero, got {q!r}")
+    if w < 0.0:
+        return (-x / n, -y / n, -z / n, -w / n)
+    return (x / n, y / n, z / n, w / n)
 
 
 def _tuple(v) -> tuple:

@@ -75,7 +75,9 @@ def environment_at(
     sun_ar = math.asin(min(1.0, SUN_RADIUS_M / sun_d))
     earth_ar = math.asin(min(1.0, EARTH_RADIUS_M / earth_d))
     moon_ar = math.asin(min(1.0, MOON_RADIUS_M / moon_d))
-    sep = math.atan2(float(np.linalg.norm(np.cross(sun_u, earth_u))), float(sun_u @ earth_u))
+    (a0, a1, a2), (b0, b1, b2) = sun_u.tolist(), earth_u.tolist()
+    cross = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])  # np.cross's arithmetic
+    sep = math.atan2(float(np.linalg.norm(cross)), float(sun_u @ earth_u))
     for arr in (sun_u, moon_u, earth_u):
         arr.setflags(write=False)
     pos = r.copy()

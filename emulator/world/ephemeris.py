@@ -140,9 +140,16 @@ def sun_position_icrf_m(unix_time_s: float) -> np.ndarray:
     return _equatorial(r, lon, 0.0)
 
 
-def _series(terms: tuple, args: tuple[float, float, float, float], fn) -> float:
+def _series(terms: tuple, args: tuple[float, float, float, float], fn, e_powers: tuple[float, float, float]) -> float:
+    """``sum(a e^|M_sun| fn(D d + M_sun ms + M_moon mm + F f))`` over ``terms`` (rows of
+    :func:`_with_powers`), the products and the sum in the order they always had."""
     d, ms, mm, f = args
-    return sum(a * fn(kd * d + ks * ms + km * mm + kf * f) for kd, ks, km, kf, a in terms)
+    return sum([a * e_powers[p] * fn(kd * d + ks * ms + km * mm + kf * f) for kd, ks, km, kf, a, p in terms])
+
+
+def _with_powers(terms: tuple) -> tuple:
+    """The rows of a term table with the power of the eccentricity factor each takes (``|M_sun|``)."""
+    return tuple((kd, ks, km, kf, a, abs(ks)) for kd, ks, km, kf, a in terms)
 
 
 def moon_position_icrf_m(unix_time_s: float) -> np.ndarray:
@@ -157,13 +164,14 @@ def moon_position_icrf_m(unix_time_s: float) -> np.ndarray:
     f = deg(93.2720950 + 483202.0175233 * t)
     e = 1.0 - 0.002516 * t
     args = (d, ms, mm, f)
-    lon_terms = tuple((kd, ks, km, kf, a * e ** abs(ks)) for kd, ks, km, kf, a in _MOON_LON)
-    lat_terms = tuple((kd, ks, km, kf, a * e ** abs(ks)) for kd, ks, km, kf, a in _MOON_LAT)
-    dist_terms = tuple((kd, ks, km, kf, a * e ** abs(ks)) for kd, ks, km, kf, a in _MOON_DIST)
-    lon = lp + _series(lon_terms, args, math.sin) * _ARCSEC
-    lat = _series(lat_terms, args, math.sin) * _ARCSEC
-    r = (385000.56 + _series(dist_terms, args, math.cos)) * 1e3
+    powers = (e ** 0, e ** 1, e ** 2)  # each term's amplitude is a * e ** |M_sun|, as it was per term
+    lon = lp + _series(_LON_TERMS, args, math.sin, powers) * _ARCSEC
+    lat = _series(_LAT_TERMS, args, math.sin, powers) * _ARCSEC
+    r = (385000.56 + _series(_DIST_TERMS, args, math.cos, powers)) * 1e3
     return _equatorial(r, lon, lat)
+
+
+_LON_TERMS, _LAT_TERMS, _DIST_TERMS = (_with_powers(t) for t in (_MOON_LON, _MOON_LAT, _MOON_DIST))
 
 
 def earth_velocity_icrf_m_s(unix_time_s: float, half_step_s: float = 300.0) -> np.ndarray:

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from emulator.frames import wxyz_from_xyzw, xyzw_from_wxyz
+from emulator.frames import matrix_from_xyzw, wxyz_from_xyzw, xyzw_from_wxyz
 from emulator.world import disturbances as dist
 from emulator.world.config import OrbitConfig, SpacecraftConfig, parse_utc
 from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment, environment_at, sunlit_fraction
@@ -120,6 +120,7 @@ class Spacecraft:
         self._wheel_act = np.array(self._wheel_act, dtype=int)
         self._sites = {}
         self._mounts: dict[int, tuple] = {}
+        self._inv_mounts: dict[int, tuple] = {}
         for s in self.config.sensors:
             sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, sensor_site(s.name))
             if sid < 0 or m.site_bodyid[sid] != self._bus:
@@ -288,8 +289,30 @@ class Spacecraft:
             cached = self._mounts[sid] = (key, Rotation.from_quat(xyzw_from_wxyz(q)))
         return cached[1]
 
+    def attitude_xyzw(self) -> tuple[float, float, float, float]:
+        """``body_from_icrf`` as a scalar-last quaternion of plain floats (the frame loop's hot path:
+        no scipy ``Rotation``; :meth:`attitude` is the same rotation)."""
+        w, x, y, z = self.data.qpos[self._qpos_bus + 3: self._qpos_bus + 7].tolist()  # icrf_from_body
+        return (-x, -y, -z, w)
+
+    def sensor_from_body_xyzw(self, name: str = "tracker") -> tuple[float, float, float, float]:
+        """The inverse of the fixed mount :meth:`body_from_sensor` as a scalar-last quaternion."""
+        sid = self._site(name)
+        q = self.model.site_quat[sid]
+        key = (sid, q.tobytes())
+        cached = self._inv_mounts.get(sid)
+        if cached is None or cached[0] != key:
+            w, x, y, z = (float(c) for c in q)
+            n = math.sqrt(w * w + x * x + y * y + z * z)
+            cached = self._inv_mounts[sid] = (key, (-x / n, -y / n, -z / n, w / n))
+        return cached[1]
+
     def sensor_from_icrf(self, name: str = "tracker") -> Rotation:
         return self.body_from_sensor(name).inv() * self.attitude()
+
+    def rate_body_tuple(self) -> tuple[float, float, float]:
+        """:meth:`rate_body` as three floats."""
+        return tuple(self.data.qvel[self._qvel_bus + 3 : self._qvel_bus + 6].tolist())
 
     def rate_body(self) -> np.ndarray:
         """Bus angular velocity w.r.t. the ICRF, body axes (rad/s)."""
@@ -311,6 +334,14 @@ class Spacecraft:
         """Net torque on each rotor over the last step: motor + Coulomb + viscous (at the step start), N m."""
         visc = np.array([w.viscous_nm_s for w in self.config.wheels])
         return self._motor + self._friction - visc * self.wheel_speeds()
+
+    def wheel_state(self, index: int) -> tuple[float, float, float]:
+        """Wheel ``index``'s speed (rad/s), motor torque and net rotor torque (N m) as floats: the
+        entries of :meth:`wheel_speeds`, :meth:`wheel_motor_torques` and :meth:`wheel_torques`
+        (the same arithmetic), without building their arrays (read at every wheel request)."""
+        speed = float(self.data.qvel[self._wheel_dof[index]])
+        motor, friction = float(self._motor[index]), float(self._friction[index])
+        return speed, motor, motor + friction - self.config.wheels[index].viscous_nm_s * speed
 
     def clipped_torques(self) -> np.ndarray:
         """What the torque limit clipped from the last ``set_wheel_commands`` (command - limited)."""
@@ -360,8 +391,11 @@ class Spacecraft:
         """For (N, 3) directions in the sensor frame: is the line of sight blocked by the spacecraft's own geometry?"""
         sid = self._site(sensor)
         dirs = np.atleast_2d(np.asarray(directions_sensor, float))
-        dirs_body = self.body_from_sensor(sensor).apply(dirs)
-        return self._cast(self.model.site_pos[sid].copy(), dirs_body)
+        if dirs.ndim != 2 or dirs.shape[1] != 3:
+            raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs.shape}")
+        x, y, z, w = self.sensor_from_body_xyzw(sensor)
+        body_from_sensor = matrix_from_xyzw((-x, -y, -z, w))  # a matrix product: Rotation.apply costs ~60 us
+        return self._cast(self.model.site_pos[sid].copy(), dirs @ body_from_sensor.T)
 
     def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray) -> np.ndarray:
         """Ray casts in the bus frame (the scratch data places the bus at the identity pose)."""
@@ -374,8 +408,7 @@ class Spacecraft:
         s.qpos[:] = self.data.qpos
         s.qpos[self._qpos_bus : self._qpos_bus + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
         mujoco.mj_kinematics(m, s)
-        group = np.zeros(6, dtype=np.uint8)
-        group[OCCLUDER_GROUP] = 1
+        group = _OCCLUDER_MASK
         geomid = np.zeros(n, dtype=np.int32)
         dist_out = np.zeros(n)
         vec = np.ascontiguousarray(dirs_body, dtype=float).ravel()
@@ -405,6 +438,11 @@ class Spacecraft:
         self._motor[:] = state.motor_torques_nm
         self._friction[:] = state.friction_torques_nm
         self._clipped[:] = state.clipped_nm
+
+
+_OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
+_OCCLUDER_MASK[OCCLUDER_GROUP] = 1
+_OCCLUDER_MASK.setflags(write=False)
 
 
 def _is_descendant(m: mujoco.MjModel, body: int, ancestor: int) -> bool:

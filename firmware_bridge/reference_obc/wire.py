@@ -36,6 +36,8 @@ def slip_escape(data: bytes) -> bytes:
 
 def slip_unescape(data: bytes) -> bytes | None:
     """The unescaped bytes, or None for a bad escape (DB not followed by DC or DD)."""
+    if FESC not in data:  # nothing escaped (most frames)
+        return bytes(data)
     out = bytearray()
     i = 0
     while i < len(data):
@@ -61,8 +63,9 @@ class _Splitter:
 
     def feed(self, data: bytes) -> list[bytes]:
         frames = []
-        for b in data:
-            if b == FEND:
+        parts = bytes(data).split(b"\xc0")  # the pieces between delimiters (a reply is one piece)
+        for k, part in enumerate(parts):
+            if k > 0:  # a delimiter before this piece closes the frame in progress
                 if self._started and self._buf:
                     raw = slip_unescape(bytes(self._buf))
                     if raw is None:
@@ -71,8 +74,8 @@ class _Splitter:
                         frames.append(raw)
                 self._buf.clear()
                 self._started = True
-            elif self._started:
-                self._buf.append(b)
+            if self._started:
+                self._buf += part
         return frames
 
 
@@ -185,13 +188,35 @@ class SagittaFrames:
 
 # ---- NSP (wheels) ----
 
-def crc16(data: bytes) -> int:
-    """CRC-16/MCRF4XX: polynomial 0x1021 reflected (0x8408), initial 0xFFFF, no final XOR."""
+def _crc16_bitwise(data: bytes) -> int:
+    """CRC-16/MCRF4XX bit by bit (the definition; builds :data:`_CRC16_TABLE`)."""
     crc = 0xFFFF
     for b in data:
         crc ^= b
         for _ in range(8):
             crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+    return crc
+
+
+def _table_entry(byte: int) -> int:
+    crc = byte
+    for _ in range(8):
+        crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+    return crc
+
+
+_CRC16_TABLE = tuple(_table_entry(b) for b in range(256))
+"""The register after shifting one byte's eight bits through (``crc ^= byte`` then eight steps is
+``(crc >> 8) ^ _CRC16_TABLE[(crc ^ byte) & 0xFF]``): a byte per lookup instead of eight bit steps."""
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16/MCRF4XX: polynomial 0x1021 reflected (0x8408), initial 0xFFFF, no final XOR
+    (table-driven: one lookup per byte; every wheel request and reply of a cycle is checked)."""
+    crc = 0xFFFF
+    table = _CRC16_TABLE
+    for b in data:
+        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
     return crc
 
 

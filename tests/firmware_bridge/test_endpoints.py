@@ -62,6 +62,26 @@ def test_multidrop_addressing_only_the_addressed_wheel_answers(bus):
     assert _exchange(endpoint, far, wheel.encode_ping(address=0x30)) == []  # nobody there
 
 
+def test_the_addressed_wheel_answers_first_and_every_wheel_still_sees_every_frame(bus):
+    """A single request goes to its wheel before the others decode it (its reply leaves first);
+    every other wheel still takes the same bytes (counted as addressed elsewhere), and several
+    frames in one read keep the wheels' order."""
+    endpoint, far = bus
+    _init_all(endpoint, far)
+    order = []
+    for w in endpoint.wheels:
+        w.receive = (lambda f, name: lambda data, t_ns, link: (order.append(name), f(data, t_ns, link))[1])(
+            w.receive, w.device.address)
+    (reply,) = _exchange(endpoint, far, wheel.encode_ping(address=0x23))
+    assert reply.src == 0x23 and reply.ack
+    assert order == [0x23, 0x20, 0x21, 0x22]
+    assert [w.device.stats.foreign_address for w in endpoint.wheels] == [4, 4, 4, 3]  # 3 INITs + this PING
+    order.clear()
+    replies = _exchange(endpoint, far, wheel.encode_ping(address=0x22) + wheel.encode_ping(address=0x21))
+    assert order == [0x20, 0x21, 0x22, 0x23]  # two frames: the bus order, replies by wheel
+    assert [r.src for r in replies] == [0x21, 0x22]
+
+
 def test_torque_command_spins_the_mujoco_wheel_and_speed_reads_back(bus, spacecraft):
     endpoint, far = bus
     _init_all(endpoint, far)
