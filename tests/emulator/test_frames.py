@@ -67,3 +67,20 @@ def test_radec_round_trip_and_small_angles():
     np.testing.assert_allclose(dec2, dec, atol=1e-12)
     tiny = frames.angle_between(np.array([1.0, 0, 0]), np.array([1.0, 1e-9, 0]))
     assert tiny == pytest.approx(1e-9, rel=1e-6)
+
+
+def test_compose_and_matrix_of_scalar_last_quaternions_by_hand():
+    """90 deg about z maps x to y; composing 90 deg about x after it (a * b: b first) maps x to z:
+    hand-derived, independent of scipy."""
+    from emulator.frames import compose_xyzw, matrix_from_xyzw
+
+    h = np.sqrt(0.5)
+    rz, rx = (0.0, 0.0, h, h), (h, 0.0, 0.0, h)
+    np.testing.assert_allclose(matrix_from_xyzw(rz) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(matrix_from_xyzw(rz), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
+    both = compose_xyzw(rx, rz)  # rz first: x -> y, then rx: y -> z
+    np.testing.assert_allclose(matrix_from_xyzw(both) @ [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], atol=1e-15)
+    # q_x (x) q_z = (w_a v_b + w_b v_a + v_a x v_b, w_a w_b - v_a . v_b) = ((0.5, -0.5, 0.5), 0.5)
+    np.testing.assert_allclose(both, (0.5, -0.5, 0.5, 0.5), atol=1e-15)
+    np.testing.assert_allclose(matrix_from_xyzw(both), [[0, -1, 0], [0, 0, -1], [1, 0, 0]], atol=1e-15)
+    np.testing.assert_allclose(compose_xyzw(rz, (-0.0, -0.0, -h, h)), (0.0, 0.0, 0.0, 1.0), atol=1e-15)

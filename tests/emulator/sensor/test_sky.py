@@ -140,6 +140,22 @@ def test_bad_attitude_raises(sky):
         sky.stars_in_view(Rotation.identity(), cam, observer_velocity_icrf_m_s=np.array([np.inf, 0, 0]))
 
 
+
+def test_the_attitude_as_a_matrix_gives_the_same_sky_and_a_non_rotation_is_refused(sky):
+    cam = Camera.preset("paper")
+    att = Rotation.random(random_state=3)
+    env = BodyEnvironment(np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0]))
+    a, b = sky.stars_in_view(att, cam), sky.stars_in_view(att.as_matrix(), cam)
+    assert list(a.ids) == list(b.ids) and np.array_equal(a.xy, b.xy)
+    assert bright_body_check(att.as_matrix(), cam, env).sun.boresight_angle_rad == \
+        bright_body_check(att, cam, env).sun.boresight_angle_rad
+    for bad in (np.eye(3) * 2.0, np.eye(4), np.full((3, 3), np.nan)):
+        with pytest.raises(ValueError, match="sensor_from_icrf as a matrix must be a finite .3, 3. rotation"):
+            sky.stars_in_view(bad, cam)
+        with pytest.raises(ValueError, match="rotation matrix"):
+            bright_body_check(bad, cam, env)
+
+
 _MJCF = """
 <mujoco>
   <worldbody>

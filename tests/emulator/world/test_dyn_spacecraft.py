@@ -82,6 +82,27 @@ def test_sensor_frame_follows_mounting():
         sc.sensor_from_icrf("nope")
 
 
+
+def test_float_attitude_mount_and_wheel_state_are_the_rotations_and_arrays():
+    """The frame loop's float accessors: the mount's inverse maps the body's -Z (this mount's
+    boresight) to the sensor's +Z and keeps x; the attitude is the Rotation's; one wheel's state
+    is the entries of the arrays."""
+    from emulator.frames import matrix_from_xyzw
+
+    sc = Spacecraft(SpacecraftConfig(initial_rate_body_rad_s=(0.01, -0.02, 0.03)))
+    for k in range(4):
+        sc.set_wheel_mode(k, "torque", 0.001 * (k + 1))
+    sc.step_to(10**9)
+    m = matrix_from_xyzw(sc.sensor_from_body_xyzw())
+    np.testing.assert_allclose(m @ [0.0, 0.0, -1.0], [0.0, 0.0, 1.0], atol=1e-15)
+    np.testing.assert_allclose(m @ [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(matrix_from_xyzw(sc.attitude_xyzw()), sc.attitude().as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(sc.rate_body_tuple(), sc.rate_body(), rtol=0, atol=0)
+    for k in range(4):
+        assert sc.wheel_state(k) == (sc.wheel_speeds()[k], sc.wheel_motor_torques()[k], sc.wheel_torques()[k])
+    assert sc.wheel_state(3)[0] != 0.0
+
+
 def _hits_box(origin, d, centre, half):
     """Slab test for an axis-aligned box (independent of MuJoCo)."""
     with np.errstate(divide="ignore", invalid="ignore"):
