@@ -89,3 +89,22 @@ def test_filter_estimates_a_constant_rate(rng):
         flt.propagate(t, np.zeros(3), np.zeros(3))
         flt.update(t, truth)
     assert flt.rate == pytest.approx(w, abs=1e-5)
+
+
+def test_obc_wire_crc_and_slip_split_against_the_catalogue_and_chunking():
+    """The reference OBC's own CRC-16/MCRF4XX: the catalogue check value, and a frame with its
+    CRC appended checks to 0 (the residue of a reflected CRC without final XOR); its SLIP reader
+    gives the same frames however the bytes are cut, and counts a bad escape."""
+    from firmware_bridge.reference_obc import wire
+
+    assert wire.crc16(b"123456789") == 0x6F91
+    assert wire.crc16(b"") == 0xFFFF
+    msg = bytes((0x11, 0x20, 0x87, 0x15, 0x00, 0x00, 0x80, 0x3F))
+    c = wire.crc16(msg)
+    assert wire.crc16(msg + bytes((c & 0xFF, c >> 8))) == 0
+    stream = b"\x01\x02\xc0\x20\xdb\xdc\x33\xc0\xc0\x44\xdb\xdd\xc0\x55\xdb\x01\xc0\x66"
+    want = [b"\x20\xc0\x33", b"\x44\xdb"]
+    for cut in range(len(stream) + 1):
+        reader = wire._Splitter()
+        got = reader.feed(stream[:cut]) + reader.feed(stream[cut:])
+        assert got == want and reader.bad_frames == 1, cut
