@@ -92,6 +92,12 @@ class Spacecraft:
         self._gg_fast = (config.gravity_gradient and not (config.srp or config.aero)
                          and config.magnetic_dipole_am2 is None and hasattr(self._propagator, "position_xyz"))
         self._state_size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION)
+        # the arrays every substep writes, looked up once (each attribute access builds a view),
+        # and the wheels' indices as slices when contiguous (a slice assignment is cheaper)
+        d = self.data
+        self._views = (d.qvel, d.ctrl, d.qfrc_applied, d.xfrc_applied)
+        self._wheel_dof_ix = _as_slice(self._wheel_dof)
+        self._wheel_act_ix = _as_slice(self._wheel_act)
 
     # ----------------------------------------------------------------- setup
     def _bind_names(self) -> None:
@@ -185,16 +191,17 @@ class Spacecraft:
 
     def _apply_inputs(self, dt_s: float) -> None:
         d = self.data
-        speeds = d.qvel[self._wheel_dof].tolist()
+        qvel, ctrl, qfrc, xfrc = self._views
+        speeds = qvel[self._wheel_dof_ix].tolist()
         requested = self.wheel_bank.motor_torques(speeds, dt_s)
         friction = [coulomb_friction_nm(s, tau - w.viscous_nm_s * s, w, dt_s)
                     for w, s, tau in zip(self.config.wheels, speeds, requested, strict=True)]
         self._motor[:] = requested
         self._friction[:] = friction
-        d.ctrl[self._wheel_act] = requested
-        d.qfrc_applied[self._wheel_dof] = friction
+        ctrl[self._wheel_act_ix] = requested
+        qfrc[self._wheel_dof_ix] = friction
         if self._gg_fast:
-            d.xfrc_applied[self._bus, 3:6] = self._gravity_gradient_icrf()
+            xfrc[self._bus, 3:6] = self._gravity_gradient_icrf()
             return
         torque = self._disturbance_torque_body()
         if torque is not None:
@@ -438,6 +445,13 @@ class Spacecraft:
         self._motor[:] = state.motor_torques_nm
         self._friction[:] = state.friction_torques_nm
         self._clipped[:] = state.clipped_nm
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` (ascending integers) as the slice it spans when it has no gaps, else itself."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
 
 
 _OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
