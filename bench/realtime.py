@@ -21,7 +21,8 @@ a frame that was already on it (the Solution push) — the emulator's own part; 
 reply within 1 s; from the session: frames, skipped frames, overruns (late frames) and the
 emission lateness, and the clock lag (how far the frame pipeline ever trailed the wall clock).
 ``--link tcp`` puts the tracker on a loopback TCP socket instead of a pty (the client connects
-with pyserial's ``socket://``). ``--hog on`` runs a ``yes > /dev/null`` process (one core kept busy) for the whole case.
+with pyserial's ``socket://``). ``--hog on`` runs a ``yes > /dev/null`` process (one core kept busy) for the whole case
+(``--hogs 2``: two of them, one per core of a 2-core machine).
 
 Before the cases one line calibrates the machine: the median time of a 1-megapixel OpenCV
 GaussianBlur (5x5, float32), and the load average; absolute figures are only comparable
@@ -227,7 +228,7 @@ def run_case(device: str, hog: bool, args) -> dict:
                   f"tcp://127.0.0.1:0?baud={args.baud}"},
         "flight_computer": {"kind": "external"},
     })
-    hog_proc = subprocess.Popen(["yes"], stdout=subprocess.DEVNULL) if hog else None
+    hog_procs = [subprocess.Popen(["yes"], stdout=subprocess.DEVNULL) for _ in range(args.hogs if hog else 0)]
     client: list[subprocess.Popen] = []
     frame_step_ms: list[float] = []
     orig_finish = loop_module.Simulation.finish_frame
@@ -281,7 +282,7 @@ def run_case(device: str, hog: bool, args) -> dict:
         closed_loop_module.SWITCH_INTERVAL_S = saved_switch
         if trace is not None:
             trace.uninstall()
-        if hog_proc is not None:
+        for hog_proc in hog_procs:
             hog_proc.terminate()
             hog_proc.wait()
     out, _ = client[0].communicate(timeout=30)
@@ -314,6 +315,7 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=60.0, help="seconds of polling per case (the issue: 600)")
     p.add_argument("--device", choices=("sagitta", "st16", "both"), default="both")
     p.add_argument("--hog", choices=("off", "on", "both"), default="both")
+    p.add_argument("--hogs", type=int, default=1, help="CPU hogs with --hog on (2: one per core of a 2-core machine)")
     p.add_argument("--period-ms", type=float, default=37.0)
     p.add_argument("--baud", type=int, default=115200)
     p.add_argument("--pipeline", choices=("full", "truth"), default="full")
@@ -338,7 +340,8 @@ def main() -> int:
             r = run_case(device, hog, args)
             policy = {"nice": f"normal, nice {args.frame_nice}", "fifo1": f"SCHED_FIFO 10 for the frame thread, "
                       f"workers nice {args.frame_nice}", "fifo": "SCHED_FIFO 10"}.get(args.frame_policy, "session's")
-            print(f"{device:7s} {'hog ' if hog else 'quiet'} {args.duration:.0f} s, poll every "
+            print(f"{device:7s} {f'{args.hogs} hog' + 's' * (args.hogs > 1) if hog else 'quiet'} "
+                  f"{args.duration:.0f} s, poll every "
                   f"{args.period_ms:.0f} ms, {args.baud} baud over {args.link}, {args.pipeline} pipeline, "
                   f"frame policy {policy}, switch interval "
                   f"{args.switch_ms if args.switch_ms is not None else 'default'} ms; "
