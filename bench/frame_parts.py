@@ -8,6 +8,9 @@ frame thread's CPU (``thread_time``) per frame of each part: the dynamics (``ste
 environment (orbit, Sun, Moon), the bright-body check, the sky query, the render, and the
 firmware (``Tracker.plan`` + ``Tracker.process``, another part's work), with the total.
 ``--root DIR`` measures the code in DIR instead (e.g. main, for a ratio in the same session).
+``--tracking-only`` turns the periodic full-frame search off (``search_interval = 0``) and skips
+the first 10 frames, so every frame measured is a windowed TRACKING frame (the frame the issue's
+0.25x floor is about), and splits the render and the occlusion check out too.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import numpy as np
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--duration", type=float, default=20.0)
 ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parent.parent)
+ap.add_argument("--tracking-only", action="store_true", help="windowed TRACKING frames only (no periodic search)")
 args = ap.parse_args()
 ROOT = args.root.resolve()
 sys.path.insert(0, str(ROOT))
@@ -40,7 +44,9 @@ acc: dict[str, float] = collections.defaultdict(float)
 
 
 def wrap(owner, name: str, label: str) -> None:
-    f = getattr(owner, name)
+    f = getattr(owner, name, None)
+    if f is None:  # (a part the code in --root does not have)
+        return
 
     def timed(*a, **k):
         t = time.thread_time_ns()
@@ -59,16 +65,29 @@ wrap(render.Renderer, "render", "render")
 wrap(trk.Tracker, "plan", "firmware: plan")
 wrap(trk.Tracker, "process", "firmware: process")
 wrap(loop.Simulation, "step_frame", "whole step_frame")
+if args.tracking_only:
+    import emulator.sensor.background_field as background_field
+    import emulator.sensor.psf as psf
+
+    wrap(spc.Spacecraft, "occluded", "occlusion rays")
+    wrap(psf.StarImager, "add", "render: stars")
+    wrap(background_field.BackgroundField, "draw", "render: background")
 
 print(f"code: {ROOT}; load average {os.getloadavg()[0]:.2f}")
 scenario = dataclasses.replace(load_scenario(ROOT / "scenarios" / "slew.toml"), duration_s=args.duration)
 sim = loop.Simulation(scenario)
 sim.spacecraft.data.qvel[3:6] = np.radians([0.3, 0.0, 0.0])
+if args.tracking_only:
+    sim.tracker.settings = dataclasses.replace(sim.tracker.settings, search_interval=0)
+    for _ in range(10):
+        sim.step_frame()
 acc.clear()
 n = 0
 while not sim.done():
-    sim.step_frame()
+    fr = sim.step_frame()
     n += 1
+    if args.tracking_only and fr.output.readout != "tracking":
+        raise SystemExit(f"frame {n}: readout {fr.output.readout!r}, not a windowed TRACKING frame")
 firmware = acc["firmware: plan"] + acc["firmware: process"]
 for label, ns in sorted(acc.items(), key=lambda kv: -kv[1]):
     print(f"  {label:20s} {ns / 1e6 / n:7.3f} ms/frame")
