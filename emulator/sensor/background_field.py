@@ -120,6 +120,23 @@ class BackgroundField:
         build = self._predict_lit(exposure_s) if bodies is not None else None
         self.noise.prefetch(peek_seed(rng), *maps, maps=build)
 
+    def prefetch_full(self, rng: np.random.Generator) -> None:
+        """The frame drawn last was windowed and the next one is expected to be a full frame (a
+        windowed tracker's periodic search): start drawing its megapixel of unit normals on the
+        worker now, for the seed ``rng`` will give next, composed with the maps the next frame
+        most likely uses (the cached stray-light maps, else the dark maps). If the next frame asks
+        for other maps the composition alone is redone (``NoiseField.take``); if it is windowed
+        after all, the field is dropped. The bits never depend on it."""
+        if not self.ahead or self._frame is None or not self._windowed[0]:
+            return
+        exposure_s, bodies, _ = self._frame
+        if bodies is not None:
+            self._last_bodies = bodies
+        maps = self._cached_lit_maps(bodies, exposure_s) if bodies is not None else None
+        if maps is None:
+            maps = self.detector.noise_maps(exposure_s)
+        self.noise.prefetch(peek_seed(rng), *maps)
+
     # -- full frames with stray light ------------------------------------------------------
 
     def _lit_buffers(self) -> dict:

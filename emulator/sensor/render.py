@@ -167,6 +167,13 @@ class Renderer:
         merged = None if boxes is None else tuple(tuple(b) for b in boxes.tolist())
         return RenderResult(image, truth, t_exp, cr_xy, washed, merged)
 
+    def prefetch_full(self, rng: np.random.Generator) -> None:
+        """After a windowed frame, when the caller expects the next frame to be read in full (a
+        tracker's periodic search): its background noise is drawn ahead on the worker
+        (:meth:`emulator.sensor.background_field.BackgroundField.prefetch_full`); the next frame's
+        bits are the same either way, and a wrong guess only costs the worker's time."""
+        self.background.prefetch_full(rng)
+
     def _window_buffer(self, shape: tuple[int, int], boxes: np.ndarray) -> np.ndarray:
         """A zero image for a windowed frame (see :attr:`reuse_window_image`)."""
         if not self.reuse_window_image:

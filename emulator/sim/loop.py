@@ -113,6 +113,7 @@ class Simulation:
         if full_image_every is not None and not (isinstance(full_image_every, int) and full_image_every >= 0):
             raise ValueError(f"full_image_every must be an integer >= 0 frames, got {full_image_every!r}")
         self.full_image_every, self._since_full_image, self._twin = full_image_every, 0, None
+        self._since_full_readout = 0  # windowed frames of head 0 since its last full-frame readout
         tcfg = scenario.tracker
         self.spacecraft = Spacecraft(
             spacecraft_config(scenario, wheel),
@@ -282,6 +283,7 @@ class Simulation:
         else:
             output = self.tracker.process(result.image, t_ns, blinded_by=blinded,
                                           observer_velocity_icrf_m_s=velocity, readout=readout)
+        self._foresee_search(result)
         truth = Truth(
             t_ns=t_ns,
             sensor_from_icrf_xyzw=_canonical(exp.sensor_from_icrf_xyzw),
@@ -301,6 +303,20 @@ class Simulation:
         for head, geometry in zip(self.heads[1:], exp.heads, strict=True):
             parts.append(self._finish_head(head, geometry, exp))
         return FrameResult(output, truth, image, names, tuple(parts))
+
+    def _foresee_search(self, result) -> None:
+        """After a windowed frame of head 0 that the tracker's periodic search should follow (its
+        ``search_interval``: windowed frames since the last full readout, as the tracker counts
+        them), have the renderer draw the full frame's noise ahead on its worker, while the rest of
+        this frame (telemetry, the flight computer's turn) goes on. A wrong guess costs only the
+        worker's time: the bits never depend on it."""
+        if result.windows is None:
+            self._since_full_readout = 0
+            return
+        self._since_full_readout += 1
+        every = self.tracker.settings.search_interval
+        if every and self._since_full_readout + 1 >= every:
+            self.renderer.prefetch_full(self.rng)
 
     def _kept_image(self, result, stars, exp: _Exposure, bodies):
         """The frame's image as kept (``keep_images``, e.g. an ``--images`` recording). A windowed
