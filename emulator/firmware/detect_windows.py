@@ -22,11 +22,15 @@ the full render in those windows:
   in proportion.
 
 The window statistics, the threshold and the labelling are compiled passes over the window
-pixels (``emulator.firmware.detect_kernels``).
+pixels (``emulator.firmware.detect_kernels``), and so is the rest of a tracking frame's
+detection, in two calls (``emulator.firmware.window_kernels``: the same rules and arithmetic as
+the full frame's ``_from_components``, which still takes streaks, blobs and saturated frames).
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -38,9 +42,10 @@ from emulator.firmware.detect import (
     _no_detections,
     _options,
     _scratch,
+    snr_for_false_alarms,
 )
-from emulator.firmware.detect_kernels import label_boxes, threshold_windows, window_background
-from emulator.firmware.readout import merge_windows
+from emulator.firmware.psf_fit import _ABS_TOL, _LOWER, _REL_TOL, _UPPER
+from emulator.firmware.window_kernels import windows_fit, windows_front
 
 __all__ = ["detect_windows"]
 
@@ -70,24 +75,47 @@ def detect_windows(
     :func:`emulator.firmware.detect.detect`; ``false_alarms_per_frame`` is per *full* frame.
     """
     img = _check_image(image)
-    opts = _options(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
-                    max_peak_fraction, min_sigma_px, max_sigma_px, streak_min_px, saturation_adu, iterations,
-                    false_alarms_per_frame, min_sigma_fraction, merge_radius_sigma)
+    opts = _options_cached(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
+                           max_peak_fraction, min_sigma_px, max_sigma_px, streak_min_px, saturation_adu, iterations,
+                           false_alarms_per_frame, min_sigma_fraction, merge_radius_sigma)
     h, w = img.shape
     b = bin_factor
     hb, wb = h // b, w // b
-    boxes = merge_windows(windows, wb * b, hb * b, b, inward=True)  # whole bins of the windows only
-    if not boxes:
+    arr = np.asarray(windows)
+    if arr.size == 0:
         return _no_detections(0.0, 0.3, 0)
-    box_arr = np.array(boxes, dtype=np.int64)
-    medians, mad = window_background(img, box_arr)
-    noise = max(1.4826 * mad, 0.3)
-    thr = threshold_sigma * noise / b
-    bg_med = float(np.sort(medians)[len(medians) // 2])
+    if arr.ndim != 2 or arr.shape[1] != 4 or arr.dtype.kind not in "iu":
+        raise ValueError(f"windows must be (x0, y0, x1, y1) integer boxes, got an array of shape {arr.shape} "
+                         f"and dtype {arr.dtype}")
     mask = _scratch("wmask", (hb, wb), np.uint8)  # defined inside the windows only
-    if threshold_windows(img, box_arr, (medians + np.float32(thr)).astype(np.float32), b, mask) == 0:
-        return _no_detections(bg_med, noise, 0)
     labels = _scratch("wlabels", (hb, wb), np.int32)
-    stats, cents, box_of = label_boxes(mask, box_arr // b, labels)
-    return _from_components(img, stats, cents, labels, opts, None, bg_med, noise,
-                            bounds=box_arr[box_of], cand_bg=medians[box_of].astype(np.float64))
+    dtype_max = float(np.iinfo(img.dtype).max) if img.dtype.kind in "ui" else 0.0
+    (status, box_arr, medians, noise, bg_med, stats, cents, box_of, peak, bounds, bg0, s_est, sat_adu,
+     n_rejected) = windows_front(img, arr.astype(np.int64), b, float(threshold_sigma), mask, labels, int(min_pixels),
+                                 float(streak_min_px), math.nan if saturation_adu is None else float(saturation_adu),
+                                 dtype_max, float(max_peak_fraction),
+                                 math.nan if psf_sigma_px is None else float(psf_sigma_px), int(max_stars))
+    if status == 0:
+        return _no_detections(bg_med, noise, n_rejected)
+    if status == 2:  # streaks, blobs or a saturated frame: the general path on the same components
+        return _from_components(img, stats, cents, labels, opts, None, bg_med, noise,
+                                bounds=box_arr[box_of], cand_bg=medians[box_of].astype(np.float64))
+    fit_sigma = psf_sigma_px is None
+    min_sig = max(min_sigma_px, min_sigma_fraction * s_est) if fit_sigma else min_sigma_px
+    min_snr = _min_snr(false_alarms_per_frame, img.size, s_est)
+    xy, flux, snr, sig, sat, n_bad = windows_fit(
+        img, peak, bounds, bg0, s_est, fit_sigma, sat_adu, float(noise), float(gain_e_per_adu), int(iterations),
+        _ABS_TOL, _REL_TOL, _LOWER, _UPPER, float(min_sig), float(max_sigma_px), min_snr, int(max_stars),
+        float(merge_radius_sigma))
+    return Detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected + n_bad)
+
+
+@functools.lru_cache(maxsize=64)
+def _options_cached(*args) -> dict:
+    """``detect._options`` (the checks, ValueError on a bad option) once per set of options."""
+    return _options(*args)
+
+
+@functools.lru_cache(maxsize=256)
+def _min_snr(false_alarms_per_frame: float | None, n_pixels: int, psf_sigma_px: float) -> float:
+    return snr_for_false_alarms(false_alarms_per_frame, n_pixels, psf_sigma_px)

@@ -31,6 +31,7 @@ import numba
 import numpy as np
 
 from emulator.firmware.attitude import rotvec_matrix
+from emulator.firmware.tracker_kernels import matmul3, rotvec_matrix_nb
 from emulator.sensor.camera import Camera
 
 __all__ = ["DEFAULT_MAX_WINDOWS", "Readout", "default_max_windows", "merge_windows", "plan_windows", "project"]
@@ -188,6 +189,14 @@ def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_
         raise ValueError("sensor_from_icrf must be a finite 3x3 matrix and the rate 3 finite numbers")
     w, h = camera.width, camera.height
     cos_reach = _cos_reach(camera)
+    pad = 3.5 * psf_sigma_px + 1.0 + 3.0 * uncertainty_px
+    if not camera.has_distortion:  # one compiled pass: the same prediction and windows
+        status, n_pred, boxes = _plan_pinhole(np.ascontiguousarray(unit_icrf, dtype=np.float64),
+                                              np.ascontiguousarray(mag, dtype=np.float64), np.ascontiguousarray(m),
+                                              rate, float(exposure_s), float(camera.focal_length_px),
+                                              float(camera.cx), float(camera.cy), w, h, cos_reach, pad,
+                                              int(max_windows), int(min_stars), int(max_window_px), int(align))
+        return _readout(status, n_pred, boxes)
     boresight = m[2]
     near = np.flatnonzero(unit_icrf @ boresight > cos_reach)
     if near.size == 0:
@@ -197,15 +206,56 @@ def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_
     ends = [rotvec_matrix(*(-s * half).tolist()) @ m for s in (1.0, -1.0)]  # exposure start, end
     k = len(near)  # mid-exposure, start and end positions in one projection
     xy = project(camera, np.concatenate([v_mid, unit_icrf[near] @ ends[0].T, unit_icrf[near] @ ends[1].T]))
-    pad = 3.5 * psf_sigma_px + 1.0 + 3.0 * uncertainty_px
     status, n_pred, boxes = _windows_from_tracks(xy.reshape(3, k, 2), mag[near], w, h, pad, max_windows, min_stars,
                                                  max_window_px, align)
+    return _readout(status, n_pred, boxes)
+
+
+def _readout(status: int, n_pred: int, boxes: np.ndarray) -> Readout:
+    """The :class:`Readout` of a plan's status (see :func:`_windows_from_tracks`)."""
     if status == 0 and len(boxes) == 0:
         status = 1
     if status:
         return Readout((), ("no_star_predicted", "too_few_predicted", "rate_beyond_tracking_limit")[status - 1],
                        0 if status == 1 else n_pred)
     return Readout(tuple(map(tuple, boxes.tolist())), "tracking", n_pred)
+
+
+@numba.njit(cache=True, nogil=True)
+def _plan_pinhole(unit: np.ndarray, mag: np.ndarray, m: np.ndarray, rate: np.ndarray, exposure_s: float, f: float,
+                  cx: float, cy: float, w: int, h: int, cos_reach: float, pad: float, max_windows: int,
+                  min_stars: int, max_window_px: int, align: int) -> tuple[int, int, np.ndarray]:
+    """:func:`plan_windows` for a pinhole camera in one pass: the catalogue stars within the
+    reach of the prior ``m``'s boresight, their mid-exposure, start and end positions (the prior
+    turned by -/+ half the exposure's rotation, ``rotvec_matrix(-/+ exposure/2 rate) @ m``, projected
+    as :func:`project` does), then :func:`_windows_from_tracks`."""
+    n = unit.shape[0]
+    near = np.empty(n, np.int64)
+    k = 0
+    for i in range(n):
+        if unit[i, 0] * m[2, 0] + unit[i, 1] * m[2, 1] + unit[i, 2] * m[2, 2] > cos_reach:
+            near[k] = i
+            k += 1
+    if k == 0:
+        return 1, 0, np.empty((0, 4), np.int64)
+    hx, hy, hz = 0.5 * exposure_s * rate[0], 0.5 * exposure_s * rate[1], 0.5 * exposure_s * rate[2]
+    mats = (m, matmul3(rotvec_matrix_nb(-hx, -hy, -hz), m), matmul3(rotvec_matrix_nb(hx, hy, hz), m))
+    xy = np.empty((3, k, 2))
+    mg = np.empty(k)
+    for e in range(3):
+        a = mats[e]
+        for j in range(k):
+            i = near[j]
+            vx = unit[i, 0] * a[0, 0] + unit[i, 1] * a[0, 1] + unit[i, 2] * a[0, 2]
+            vy = unit[i, 0] * a[1, 0] + unit[i, 1] * a[1, 1] + unit[i, 2] * a[1, 2]
+            vz = unit[i, 0] * a[2, 0] + unit[i, 1] * a[2, 1] + unit[i, 2] * a[2, 2]
+            if vz > 0:
+                xy[e, j, 0], xy[e, j, 1] = vx / vz * f + cx, vy / vz * f + cy
+            else:
+                xy[e, j, 0], xy[e, j, 1] = np.nan, np.nan
+    for j in range(k):
+        mg[j] = mag[near[j]]
+    return _windows_from_tracks(xy, mg, w, h, pad, max_windows, min_stars, max_window_px, align)
 
 
 @numba.njit(cache=True, nogil=True)

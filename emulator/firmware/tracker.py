@@ -33,10 +33,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
-from emulator.firmware.attitude import quaternion_from_matrix, rotation_from_quaternion, rotvec_matrix
+from emulator.firmware.attitude import quaternion_from_matrix, rotvec_matrix
 from emulator.firmware.readout import Readout, plan_windows, project
+from emulator.firmware.tracker_kernels import accept_attitude
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, canonical_xyzw
 from emulator.sensor.camera import Camera
+from emulator.sensor.sky import _MAX_SPEED_M_S, SPEED_OF_LIGHT_M_S
 
 __all__ = ["LOCK_LOSING_READOUTS", "MODES", "REASONS", "Tracker", "TrackerOutput", "TrackerSettings"]
 
@@ -159,7 +161,6 @@ class _State:
     mode: str = "BOOT"
     boot_t_ns: int = 0
     frame: int = 0
-    last_rotation: Rotation | None = None
     last_t_ns: int = 0
     rate: np.ndarray = field(default_factory=lambda: np.zeros(3))
     misses: int = 0
@@ -198,6 +199,9 @@ class Tracker:
         self._readout: Readout | None = None
         self._near_cache: tuple | None = None
         self._half_diagonal_rad = camera.half_diagonal_rad  # a property computed per call
+        self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=np.float64)
+        self._mag = np.ascontiguousarray(catalog.mag, dtype=np.float64)
+        self._f, self._cx, self._cy = float(camera.focal_length_px), float(camera.cx), float(camera.cy)
 
     def warm_up(self) -> None:
         """Build the identifiers' lazy tables now (one solve of a synthetic frame), so the first
@@ -281,7 +285,7 @@ class Tracker:
             reach = math.cos(min(self._half_diagonal_rad + math.radians(2.0), math.pi / 2))
             rows = np.flatnonzero(self.catalog.unit_icrf @ boresight > reach)
             cached = self._near_cache = (boresight.copy(), np.ascontiguousarray(self.catalog.unit_icrf[rows]),
-                                         self.catalog.mag[rows])
+                                         np.ascontiguousarray(self.catalog.mag[rows], dtype=np.float64))
         return cached[1], cached[2]
 
     # -- one frame -------------------------------------------------------------------------
@@ -322,7 +326,7 @@ class Tracker:
         readout = self._readout if self._readout is not None else self.plan(t_ns)
         self._readout = readout
         if st.mode == "TRACKING" and readout.reason in LOCK_LOSING_READOUTS:  # the plan failed: lost
-            st.mode, st.last_rotation, st.last_matrix, st.misses = "LOST_IN_SPACE", None, None, 0
+            st.mode, st.last_matrix, st.misses = "LOST_IN_SPACE", None, 0
         options = {"max_stars": cfg.max_stars, **cfg.detect_options}
         windowed = bool(readout.windows)
         if windowed:
@@ -344,7 +348,7 @@ class Tracker:
         if len(xy) < 3:
             return self._fail(t_ns, "too_few_stars", n_det, centroids)
         solution, strategy = None, "lisa"
-        if st.mode == "TRACKING" and self._tracking is not None and st.last_rotation is not None:
+        if st.mode == "TRACKING" and self._tracking is not None and st.last_matrix is not None:
             dt = (t_ns - st.last_t_ns) / NS_PER_S
             prior = rotvec_matrix(*(-st.rate * dt).tolist()) @ st.last_matrix
             solution = self._tracking.identify(xy, flux, prior=prior)
@@ -368,24 +372,32 @@ class Tracker:
         st, cfg = self._state, self.settings
         rows = self._id_order[np.searchsorted(self._sorted_ids, solution.matches[:, 1])]  # catalogue rows
         obs_idx = solution.matches[:, 0].astype(int)
-        if self._velocity is not None:
-            m = self._deaberrated(xy[obs_idx], rows)
-            q = quaternion_from_matrix(m)  # unit, w >= 0
-            rot = rotation_from_quaternion(q)
-        else:
-            rot = solution.sensor_from_icrf
-            m = rot.as_matrix()
-            q = canonical_xyzw(rot.as_quat())
-        if st.mode != "TRACKING" or st.last_rotation is None:
+        if st.mode != "TRACKING" or st.last_matrix is None:
             st.history = []
-        st.history = [*st.history[-(cfg.rate_window - 1):], (t_ns, m)]
-        st.prev_rate = st.rate if len(st.history) > 2 else _rate_from_history(st.history)
-        st.rate = _rate_from_history(st.history)
-        st.last_rotation, st.last_matrix, st.last_t_ns = rot, m, t_ns
+        history = st.history[-(cfg.rate_window - 1):]
+        if self.camera.has_distortion:
+            m, q, rate, predicted = self._accept_general(solution, rows, obs_idx, xy, flux, history, t_ns)
+        else:  # the attitude, rate, zero point and predicted pixels in one compiled call
+            if self._velocity is not None:
+                beta = _checked_velocity(self._velocity) / SPEED_OF_LIGHT_M_S
+                matrix = _NO_MATRIX
+            else:
+                beta, matrix = _NO_BETA, solution.sensor_from_icrf.as_matrix()
+            hist_t = np.array([(ti - t_ns) / NS_PER_S for ti, _ in history])
+            hist_m = np.array([mi for _, mi in history]) if history else _NO_HISTORY
+            m, q, rate, zp, predicted = accept_attitude(
+                xy[obs_idx], self._unit[rows], self._mag[rows], flux[obs_idx], beta, matrix,
+                self._f, self._cx, self._cy, hist_t, hist_m, 0.0, 16)
+            if self._velocity is None:
+                q = canonical_xyzw(solution.sensor_from_icrf.as_quat())
+            if zp == zp:  # not NaN: some matched flux was positive
+                self._zero_point = float(zp)
+        st.history = [*history, (t_ns, m)]
+        st.prev_rate = st.rate if len(st.history) > 2 else rate
+        st.rate = rate
+        st.last_matrix, st.last_t_ns = m, t_ns
         st.mode, st.misses = "TRACKING", 0
         st.stable += 1
-        self._calibrate(rows, obs_idx, flux)
-        predicted = project(self.camera, self.catalog.unit_icrf[rows[:16]] @ m.T)
         mxy = xy[obs_idx[:16]]
         d = mxy - predicted
         matched = tuple(zip(solution.matches[:16, 1].tolist(), mxy[:, 0].tolist(), mxy[:, 1].tolist(),
@@ -407,13 +419,27 @@ class Tracker:
             **self._readout_fields(),
         )
 
+    def _accept_general(self, solution, rows, obs_idx, xy, flux, history, t_ns):
+        """:meth:`_accept`'s attitude work for a camera with distortion (NumPy): the attitude,
+        its quaternion, the rate and the predicted pixels of the first 16 matched stars."""
+        if self._velocity is not None:
+            m = self._deaberrated(xy[obs_idx], rows)
+            q = quaternion_from_matrix(m)  # unit, w >= 0
+        else:
+            rot = solution.sensor_from_icrf
+            m = rot.as_matrix()
+            q = canonical_xyzw(rot.as_quat())
+        rate = _rate_from_history([*history, (t_ns, m)])
+        self._calibrate(rows, obs_idx, flux)
+        return m, q, rate, project(self.camera, self.catalog.unit_icrf[rows[:16]] @ m.T)
+
     def _fail(self, t_ns: int, reason: str, n_det: int, centroids: tuple) -> TrackerOutput:
         st = self._state
         st.stable = 0
         if st.mode == "TRACKING":
             st.misses += 1
             if st.misses >= self.settings.lost_after:
-                st.mode, st.last_rotation = "LOST_IN_SPACE", None
+                st.mode = "LOST_IN_SPACE"
         return TrackerOutput(
             t_ns=t_ns, frame=st.frame, mode=st.mode, valid=False, reason=reason,
             n_detected=n_det, centroids=centroids,
@@ -457,6 +483,23 @@ class Tracker:
     def _magnitudes(self, flux: np.ndarray) -> np.ndarray:
         zp = self._zero_point if self._zero_point is not None else 20.0
         return zp - 2.5 * np.log10(np.maximum(flux, 1e-9))
+
+
+_NO_BETA = np.zeros(0)
+_NO_MATRIX = np.eye(3)
+_NO_HISTORY = np.zeros((0, 3, 3))
+
+
+def _checked_velocity(v) -> np.ndarray:
+    """The observer's velocity as 3 floats (ValueError naming the accepted range otherwise)."""
+    arr = np.asarray(v, dtype=float)
+    if arr.shape == (3,):
+        x, y, z = arr.tolist()
+        speed2 = x * x + y * y + z * z
+        if math.isfinite(speed2) and speed2 <= _MAX_SPEED_M_S ** 2:
+            return arr
+    raise ValueError(f"observer_velocity_icrf_m_s must be 3 finite numbers with |v| < {_MAX_SPEED_M_S:.3g} m/s, "
+                     f"got {v}")
 
 
 def _rotvecs_from_matrices(m: np.ndarray) -> np.ndarray:

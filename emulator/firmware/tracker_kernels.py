@@ -1,0 +1,218 @@
+"""Compiled per-frame passes of the tracker firmware (``emulator.firmware.tracker``).
+
+A windowed TRACKING frame was ~100 small NumPy and Python calls (the plan's projections, the
+de-aberrated attitude, the rate fit, the zero point, the predicted positions): a few microseconds
+of call overhead each, much more than their arithmetic on a dozen stars. Here they are a few
+compiled calls on plain arrays (Numba, ``cache=True, nogil=True``, no fast-math), with the same
+formulas as the NumPy code they replace (``emulator.firmware.attitude``, ``emulator.sensor.sky.
+aberrate``, ``emulator.firmware.readout.project``), so the results agree to float round-off:
+
+* :func:`rotvec_matrix_nb` and :func:`quaternion_from_matrix_nb`: Rodrigues and Shepperd;
+* :func:`accept_attitude`: the accepted frame's attitude -- pinhole directions of the matched
+  centroids, their catalogue directions aberrated for the observer's velocity, the Wahba
+  solution (SVD of the attitude profile matrix), its quaternion; the attitude rate fitted over
+  the locked history with the new attitude; the magnitude zero point; the predicted pixels of the
+  first 16 matched stars;
+* :func:`rate_fit`: the least-squares slope of the rotation vectors of the history.
+
+Pinhole cameras only (``Camera.has_distortion`` False); the tracker keeps the general NumPy path
+for a camera with distortion.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["accept_attitude", "quaternion_from_matrix_nb", "rate_fit", "rotvec_matrix_nb"]
+
+
+@numba.njit(cache=True, nogil=True)
+def rotvec_matrix_nb(x: float, y: float, z: float) -> np.ndarray:
+    """exp([w]x) of a rotation vector (Rodrigues): ``emulator.firmware.attitude.rotvec_matrix``."""
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-8:
+        s, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = np.sqrt(t2)
+        s, c = np.sin(t) / t, (1.0 - np.cos(t)) / t2
+    r = np.empty((3, 3))
+    r[0, 0], r[0, 1], r[0, 2] = 1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y
+    r[1, 0], r[1, 1], r[1, 2] = c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x
+    r[2, 0], r[2, 1], r[2, 2] = c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)
+    return r
+
+
+@numba.njit(cache=True, nogil=True)
+def matmul3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b of two 3x3 matrices."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def quaternion_from_matrix_nb(m: np.ndarray) -> np.ndarray:
+    """Scalar-last unit quaternion (w >= 0) of an orthonormal 3x3 matrix (Shepperd's method):
+    ``emulator.firmware.attitude.quaternion_from_matrix``."""
+    a, b, c = m[0, 0], m[0, 1], m[0, 2]
+    d, e, f = m[1, 0], m[1, 1], m[1, 2]
+    g, h, i = m[2, 0], m[2, 1], m[2, 2]
+    tr = a + e + i
+    q = np.empty(4)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q[0], q[1], q[2], q[3] = (h - f) / s, (c - g) / s, (d - b) / s, 0.25 * s
+    elif a > e and a > i:
+        s = 2.0 * np.sqrt(1.0 + a - e - i)
+        q[0], q[1], q[2], q[3] = 0.25 * s, (b + d) / s, (c + g) / s, (h - f) / s
+    elif e > i:
+        s = 2.0 * np.sqrt(1.0 + e - a - i)
+        q[0], q[1], q[2], q[3] = (b + d) / s, 0.25 * s, (f + h) / s, (c - g) / s
+    else:
+        s = 2.0 * np.sqrt(1.0 + i - a - e)
+        q[0], q[1], q[2], q[3] = (c + g) / s, (f + h) / s, 0.25 * s, (d - b) / s
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[3] < 0:
+        n = -n
+    for k in range(4):
+        q[k] /= n
+    return q
+
+
+@numba.njit(cache=True, nogil=True)
+def wahba_nb(b: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The unweighted Wahba solution (sensor_from_icrf) of directions ``b`` (sensor) matched to
+    ``r`` (ICRF): ``emulator.firmware.attitude.wahba_matrix`` (SVD of B = sum b r^T)."""
+    prof = np.zeros((3, 3))
+    for k in range(b.shape[0]):
+        for i in range(3):
+            for j in range(3):
+                prof[i, j] += b[k, i] * r[k, j]
+    u, _, vt = np.linalg.svd(prof)
+    a = u @ vt
+    if np.linalg.det(a) < 0.0:  # a reflection: flip the weakest axis
+        for i in range(3):
+            u[i, 2] = -u[i, 2]
+        a = u @ vt
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def rate_fit(t_s: np.ndarray, ms: np.ndarray) -> np.ndarray:
+    """Sensor-frame inertial rate from attitudes ``ms`` (N, 3, 3, sensor_from_icrf) at times
+    ``t_s`` (N, s): the least-squares slope of the rotation vectors of ``ms[i] ms[-1]^T``
+    against time, negated (``sensor_from_icrf(t) ~= exp(-[w] (t - t0)) sensor_from_icrf(t0)``).
+    Zero for fewer than two attitudes or no spread in time."""
+    n = t_s.shape[0]
+    out = np.zeros(3)
+    if n < 2:
+        return out
+    last = ms[n - 1]
+    v = np.empty((n, 3))
+    for k in range(n):
+        d = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                d[i, j] = ms[k, i, 0] * last[j, 0] + ms[k, i, 1] * last[j, 1] + ms[k, i, 2] * last[j, 2]
+        ax = 0.5 * (d[2, 1] - d[1, 2])
+        ay = 0.5 * (d[0, 2] - d[2, 0])
+        az = 0.5 * (d[1, 0] - d[0, 1])
+        sin = np.sqrt(ax * ax + ay * ay + az * az)
+        cos = (d[0, 0] + d[1, 1] + d[2, 2] - 1.0) * 0.5
+        theta = np.arctan2(sin, cos)
+        scale = theta / sin if sin > 1e-12 else 1.0 + sin * sin / 6.0
+        v[k, 0], v[k, 1], v[k, 2] = ax * scale, ay * scale, az * scale
+    tl = t_s[n - 1]
+    tm = 0.0
+    for k in range(n):
+        tm += t_s[k] - tl
+    tm /= n
+    denom = 0.0
+    for k in range(n):
+        tc = (t_s[k] - tl) - tm
+        denom += tc * tc
+    if denom <= 0:
+        return out
+    for a in range(3):
+        vm = 0.0
+        for k in range(n):
+            vm += v[k, a]
+        vm /= n
+        s = 0.0
+        for k in range(n):
+            s += ((t_s[k] - tl) - tm) * (v[k, a] - vm)
+        out[a] = -s / denom
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def accept_attitude(xy: np.ndarray, unit: np.ndarray, mag: np.ndarray, flux: np.ndarray, beta: np.ndarray,
+                    matrix: np.ndarray, f: float, cx: float, cy: float, hist_t: np.ndarray, hist_m: np.ndarray,
+                    t_s: float, n_pred: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+    """One accepted frame's attitude work, pinhole camera.
+
+    ``xy`` (K, 2) the matched centroids, ``unit`` (K, 3) and ``mag`` (K) their catalogue stars,
+    ``flux`` (K) their fluxes; ``beta`` (3) the observer's velocity over c, or empty for no
+    aberration correction (then ``matrix`` is the identifier's attitude and is kept); the history
+    ``hist_t`` (N, s), ``hist_m`` (N, 3, 3) of earlier locked attitudes, to which the new one at
+    ``t_s`` is appended for the rate.
+
+    Returns the attitude (3x3 sensor_from_icrf), its quaternion (x, y, z, w; w >= 0), the rate
+    (3, rad/s, sensor frame), the magnitude zero point (NaN when no matched flux is positive)
+    and the predicted pixels (``n_pred``, 2) of the first ``n_pred`` matched stars.
+    """
+    k = xy.shape[0]
+    if beta.shape[0] == 3:
+        obs = np.empty((k, 3))
+        for i in range(k):
+            ox, oy, oz = xy[i, 0] - cx, xy[i, 1] - cy, f
+            nrm = np.sqrt(ox * ox + oy * oy + oz * oz)
+            obs[i, 0], obs[i, 1], obs[i, 2] = ox / nrm, oy / nrm, oz / nrm
+        b2 = beta[0] * beta[0] + beta[1] * beta[1] + beta[2] * beta[2]
+        gamma = 1.0 / np.sqrt(1.0 - b2)
+        g1 = gamma / (1.0 + gamma)
+        app = np.empty((k, 3))
+        for i in range(k):
+            ub = unit[i, 0] * beta[0] + unit[i, 1] * beta[1] + unit[i, 2] * beta[2]
+            nx = (unit[i, 0] / gamma + beta[0] + g1 * ub * beta[0]) / (1.0 + ub)
+            ny = (unit[i, 1] / gamma + beta[1] + g1 * ub * beta[1]) / (1.0 + ub)
+            nz = (unit[i, 2] / gamma + beta[2] + g1 * ub * beta[2]) / (1.0 + ub)
+            nrm = np.sqrt(nx * nx + ny * ny + nz * nz)
+            app[i, 0], app[i, 1], app[i, 2] = nx / nrm, ny / nrm, nz / nrm
+        m = wahba_nb(obs, app)
+    else:
+        m = matrix.copy()
+    q = quaternion_from_matrix_nb(m)
+    n = hist_t.shape[0]
+    ts = np.empty(n + 1)
+    ms = np.empty((n + 1, 3, 3))
+    ts[:n] = hist_t
+    ms[:n] = hist_m
+    ts[n] = t_s
+    ms[n] = m
+    rate = rate_fit(ts, ms)
+    zps = np.empty(k)
+    nz = 0
+    for i in range(k):
+        if flux[i] > 0:
+            zps[nz] = mag[i] + 2.5 * np.log10(flux[i])
+            nz += 1
+    zp = np.nan
+    if nz:
+        s = np.sort(zps[:nz])
+        zp = s[nz // 2] if nz % 2 else 0.5 * (s[nz // 2 - 1] + s[nz // 2])
+    npr = min(n_pred, k)
+    pred = np.empty((npr, 2))
+    for i in range(npr):
+        vx = m[0, 0] * unit[i, 0] + m[0, 1] * unit[i, 1] + m[0, 2] * unit[i, 2]
+        vy = m[1, 0] * unit[i, 0] + m[1, 1] * unit[i, 1] + m[1, 2] * unit[i, 2]
+        vz = m[2, 0] * unit[i, 0] + m[2, 1] * unit[i, 1] + m[2, 2] * unit[i, 2]
+        if vz > 0:
+            pred[i, 0], pred[i, 1] = vx / vz * f + cx, vy / vz * f + cy
+        else:
+            pred[i, 0], pred[i, 1] = np.nan, np.nan
+    return m, q, rate, zp, pred
