@@ -7,7 +7,8 @@ solutions). Catalogue stars near the predicted field (a cached neighbourhood, re
 the boresight moves) are rotated into the sensor frame; every observed direction takes its
 nearest predicted star inside a gate (one small matrix product of unit vectors), the attitude is
 refined on the matches by Gauss-Newton steps of the Wahba problem (exact for the small
-corrections of tracking, :func:`emulator.firmware.attitude.gauss_newton_step`), matches with residuals
+corrections of tracking, :func:`emulator.firmware.attitude.gauss_newton_step`; the association
+and the steps are one compiled call, ``tracking_kernel.track_core``), matches with residuals
 above the match radius are dropped, and the result is scored with the shared false-match
 probability (one hypothesis; the number of predicted stars is bounded by those within the
 detector's half diagonal, which errs on the strict side). On loss (too few matches, a poor
@@ -28,10 +29,13 @@ from catalog import StarCatalog
 from emulator.firmware.attitude import quaternion_from_matrix, rotation_from_quaternion
 from emulator.firmware.starid.base import Solution, sanitize_observations
 from emulator.firmware.starid.fast import FastIdentifier
-from emulator.firmware.starid.numeric import binomial_tail, gauss_newton_update, rotvec_matrix, row_dot
+from emulator.firmware.starid.numeric import binomial_tail, rotvec_matrix
+from emulator.firmware.starid.tracking_kernel import track_core
 from emulator.sensor.camera import Camera
 
 __all__ = ["TrackingIdentifier"]
+
+_NO_DIRECTIONS = np.zeros((0, 3))
 
 
 class TrackingIdentifier:
@@ -87,8 +91,6 @@ class TrackingIdentifier:
         self._c = np.array([camera.cx, camera.cy])
         self._match_rad = match_radius_px / f
         self._match_rad2 = self._match_rad**2
-        self._plane = np.empty((256, 3))
-        self._plane[:, 2] = f
         self._sigma_rad = None if centroid_sigma_px is None else centroid_sigma_px / f
         self._omega_sr = camera.width * camera.height / f**2
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=float)
@@ -100,7 +102,6 @@ class TrackingIdentifier:
         self._inv_f = 1.0 / f
         self._pinhole = not camera.has_distortion
         self._tracked: np.ndarray | None = None
-        self._all = np.arange(256)
         self._floor_rad = 0.5 / f
         self._region_axis: list | None = None
         self._region_rows = np.zeros(0, dtype=np.intp)
@@ -212,72 +213,17 @@ class TrackingIdentifier:
         rows, unit = self._region(a[2])
         if len(rows) < self.min_matches:
             return None
-        vp = unit @ a.T                                     # predicted sensor-frame directions
-        if self._pinhole and len(xy) <= len(self._plane):
-            h = self._plane[:len(xy)]                       # (x - cx, y - cy, f), z preset
-            np.subtract(xy, self._c, out=h[:, :2])
-            nb = row_dot(h, h)
-            np.sqrt(nb, out=nb)
-            b = h / nb[:, None]
-        elif self._pinhole:
-            b = np.empty((len(xy), 3))
-            np.subtract(xy, self._c, out=b[:, :2])
-            b[:, 2] = self._f
-            b /= np.sqrt(row_dot(b, b))[:, None]
-        else:
-            b = self.camera.unproject(xy)
-        n = len(b)
-        dots = b @ vp.T
-        best = dots.argmax(axis=1)
-        all_rows = self._all[:n] if n <= len(self._all) else np.arange(n)
-        inside = dots[all_rows, best] > math.cos(gate * self._inv_f)
-        k = int(np.count_nonzero(inside))
-        if k == n:  # the usual case: every star in its gate, no gathers
-            obs = all_rows
-        else:
-            if k < self.min_matches:
-                return None
-            obs = inside.nonzero()[0]
-            best = best[obs]
-            b = b[obs]
-        if len(set(best.tolist())) < k:
-            # Two observations in one star's gate (a faint neighbour, a split blob): each catalogue
-            # star keeps its closest observation; the others are left unmatched.
-            closeness = dots[obs, best]
-            order = np.lexsort((-closeness, best))
-            first = np.ones(len(order), dtype=bool)
-            first[1:] = best[order][1:] != best[order][:-1]
-            keep = np.sort(order[first])
-            obs, b, best = np.asarray(obs)[keep], b[keep], best[keep]
-            k = len(obs)
-            if k < self.min_matches:
-                return None
-        p = vp.take(best, axis=0)                           # predicted directions of the matched stars
-        rot, info, t2 = gauss_newton_update(b, p)
-        a, p = rot @ a, p @ rot.T
-        if t2 > 1e-6:  # a correction above 1 mrad: once more (a step leaves an error of order t2 / 2 rad)
-            rot, info, _ = gauss_newton_update(b, p)
-            a, p = rot @ a, p @ rot.T
-        d = b - p
-        res2 = row_dot(d, d)                                 # squared chords (= angles here)
+        directions = _NO_DIRECTIONS if self._pinhole else np.ascontiguousarray(self.camera.unproject(xy))
+        ok, a, obs, best, res2, info, m = track_core(
+            np.ascontiguousarray(xy), directions, self._pinhole, self._f, self._c[0], self._c[1],
+            np.ascontiguousarray(a), unit, math.cos(gate * self._inv_f), self._match_rad2, self.min_matches,
+            self._cos_half_diag)
+        if not ok:
+            return None  # too few matches, or the matched stars do not fix the attitude
+        n, k = len(xy), len(obs)
         sq = res2.tolist()
         worst2 = max(sq)
-        if worst2 > self._match_rad2:
-            good = res2 <= self._match_rad2
-            obs, b, p, best = obs[good], b[good], p[good], best[good]
-            k = len(obs)
-            if k < self.min_matches:
-                return None
-            rot, info, _ = gauss_newton_update(b, p)
-            a, p = rot @ a, p @ rot.T
-            d = b - p
-            res2 = row_dot(d, d)
-            sq = res2.tolist()
-            worst2 = max(sq)
         worst = math.sqrt(worst2)
-        if info is None:
-            return None  # the matched stars do not fix the attitude
-        m = max(int(np.count_nonzero(vp[:, 2] > self._cos_half_diag)), k)
         radius = max(worst, self._floor_rad)
         p = min(1.0, m * math.pi * radius * radius / self._omega_sr)
         prob = binomial_tail(k - 2, n - 2, p) if k > 2 and n > 2 else 1.0  # P(>= k-2 of n-2)
@@ -292,8 +238,6 @@ class TrackingIdentifier:
         matches[:, 0] = obs if index is None else index[obs]
         matches[:, 1] = self._region_ids[best]
         self._tracked = a
-        cov = np.array([[info[0][0] * s2, info[0][1] * s2, info[0][2] * s2],
-                        [info[1][0] * s2, info[1][1] * s2, info[1][2] * s2],
-                        [info[2][0] * s2, info[2][1] * s2, info[2][2] * s2]])
+        cov = info * s2
         np.sqrt(res2, out=res2)
         return Solution(rotation_from_quaternion(q), q, matches, res2, cov, prob, self.name, 1)

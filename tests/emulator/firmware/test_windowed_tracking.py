@@ -127,7 +127,7 @@ def test_a_prior_that_puts_no_catalogue_star_in_the_field_falls_back_to_lost_in_
     empty = next(r for r in Rotation.random(200, random_state=1)
                  if not np.any(bright.unit_icrf @ r.as_matrix()[2] > math.cos(math.radians(15))))
     st = tracker._state
-    st.mode, st.last_matrix, st.last_rotation, st.last_t_ns = "TRACKING", empty.as_matrix(), empty, 0
+    st.mode, st.last_matrix, st.last_t_ns = "TRACKING", empty.as_matrix(), 0
     st.history = [(-100_000_000, empty.as_matrix()), (0, empty.as_matrix())]  # locked, at rest
     image = np.random.default_rng(0).normal(100, 3, (cam.height, cam.width)).astype(np.uint16)
     out = tracker.process(image, 100_000_000)
