@@ -248,6 +248,16 @@ class Tracker:
         st.planned = (*key, readout)
         return readout
 
+    def full_frame_next(self) -> bool:
+        """Whether the next frame is read in full for a reason known now, before its time: not
+        in TRACKING, acquiring (one solution since lock), the periodic search due, or windowing
+        off. (Its plan can still fall back to the full frame for reasons only its time shows:
+        a prior with no catalogue star on the detector, a rate beyond the tracking limit.) A
+        renderer can draw that frame's full background ahead while this frame is processed."""
+        st, cfg = self._state, self.settings
+        return (not cfg.windowed or self._tracking is None or st.mode != "TRACKING" or st.last_matrix is None
+                or len(st.history) < 2 or bool(cfg.search_interval and st.since_full + 1 >= cfg.search_interval))
+
     def _plan(self, t_ns: int, t_exp: float) -> Readout:
         st, cfg = self._state, self.settings
         if not cfg.windowed or self._tracking is None:

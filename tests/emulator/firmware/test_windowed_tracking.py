@@ -51,6 +51,17 @@ def test_tracking_reads_windows_and_the_full_frame_every_search_interval(frames)
             assert o.n_windows == 0
 
 
+def test_the_tracker_says_ahead_which_frames_it_reads_in_full():
+    sim = _sim(2.5)
+    ahead = [sim.tracker.full_frame_next()]
+    readouts = []
+    while not sim.done():
+        readouts.append(sim.step_frame().output.readout)
+        ahead.append(sim.tracker.full_frame_next())
+    assert "search" in readouts and "tracking" in readouts
+    assert ahead[:-1] == [r != "tracking" for r in readouts]
+
+
 def test_the_tracker_reads_nothing_outside_its_windows(frames):
     # the same run with every pixel outside the readout windows filled with a bright garbage
     # level (a windowed render leaves them 0) gives the same outputs: the firmware reads only
