@@ -8,7 +8,9 @@ Owns detection and centroiding (``detect``, its ``background`` model, the compil
 detectors), star identification (``starid``: lost-in-space and tracking identifiers, the
 shared verifier), attitude determination (``attitude``: Wahba, covariance) and the firmware's
 modes, Sun/Earth/Moon exclusion and validity (``tracker``), the windowed readout of TRACKING
-(``readout``: the plan; ``detect_windows``: detection in the windows only). It may import ``emulator.frames``,
+(``readout``: the plan; ``detect_windows``: detection in the windows only). A windowed TRACKING
+frame runs as a few compiled calls (``window_kernels``, ``starid.tracking_kernel``,
+``tracker_kernels``). It may import ``emulator.frames``,
 ``catalog`` and the optics model ``emulator.sensor.camera`` (the firmware's own calibration) and
 ``emulator.sensor.sky`` (aberration and body geometry); never the renderer or the world's truth.
 """
