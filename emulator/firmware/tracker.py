@@ -209,7 +209,17 @@ class Tracker:
         from emulator.firmware.starid import make_scene
 
         scene = make_scene(self.catalog, self.camera, np.random.default_rng(0), noise_px=0.1, n_false=0, n_missing=0)
-        self._lis.identify(scene.xy, scene.brightness)
+        solution = self._lis.identify(scene.xy, scene.brightness)
+        # the compiled kernels of a TRACKING frame (loaded from the on-disk cache, or compiled on
+        # a new machine): the plan, the tracking association, the accept path; no state is kept
+        m = scene.sensor_from_icrf.as_matrix() if solution is None else solution.sensor_from_icrf.as_matrix()
+        unit, mag = self._near(m[2])
+        plan_windows(unit, mag, self.camera, m, np.zeros(3), self.settings.exposure_s, uncertainty_px=1.0)
+        if self._tracking is not None:
+            self._tracking.identify(scene.xy, scene.brightness, prior=m)
+            self._tracking.reset()
+        accept_attitude(np.zeros((2, 2)), np.eye(3)[:2].copy(), np.zeros(2), np.ones(2), np.zeros(3), m,
+                        self._f, self._cx, self._cy, np.zeros(1), m[None].copy(), 0.1, 2)
 
     # -- mode commands -------------------------------------------------------------------
     @property
