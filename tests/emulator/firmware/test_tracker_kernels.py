@@ -95,3 +95,26 @@ def test_rodrigues_and_shepperd_agree_with_scipy():
         q = quaternion_from_matrix_nb(r.as_matrix())
         ref = r.as_quat() * (1 if r.as_quat()[3] >= 0 else -1)
         assert np.allclose(q, ref, atol=1e-14) and q[3] >= 0
+
+
+def test_a_camera_with_distortion_tracks_through_the_numpy_path():
+    import dataclasses
+
+    import catalog
+    from emulator.firmware.starid import make_scene
+    from emulator.firmware.tracker import Tracker
+    from emulator.sensor.camera import Camera
+
+    cam = dataclasses.replace(Camera.preset("paper"), k1=-0.05, p1=1e-3)  # ~4 px at the corners
+    cat = catalog.load(mag_limit=6.0, epoch=2026.0)
+    tracker = Tracker(cat, cam)
+    scene = make_scene(cat, cam, np.random.default_rng(8), noise_px=0.0, n_false=0, n_missing=0)
+    truth = scene.sensor_from_icrf
+    nudged = Rotation.from_rotvec([2e-5, -1e-5, 3e-5]) * truth  # ~8 arcsec off, as a propagated prior is
+    sol = tracker._tracking.identify(scene.xy, scene.brightness, prior=nudged.as_matrix())
+    assert sol is not None and len(sol.matches) == len(scene.xy)
+    out = tracker._accept(sol, "tracking", 0, np.asarray(scene.xy, float), np.asarray(scene.brightness, float),
+                          len(scene.xy), ())
+    err = Rotation.from_quat(out.quaternion_xyzw) * truth.inv()
+    assert err.magnitude() < 2e-9  # noiseless centroids: one Gauss-Newton step leaves ~|step|^2 / 2 = 7e-10 rad
+    assert np.abs(np.array(out.matched)[:, 3:]).max() < 1e-5  # predicted pixels: the distorted projection
