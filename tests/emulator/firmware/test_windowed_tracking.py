@@ -51,6 +51,17 @@ def test_tracking_reads_windows_and_the_full_frame_every_search_interval(frames)
             assert o.n_windows == 0
 
 
+def test_the_tracker_says_ahead_which_frames_it_reads_in_full():
+    sim = _sim(2.5)
+    ahead = [sim.tracker.full_frame_next()]
+    readouts = []
+    while not sim.done():
+        readouts.append(sim.step_frame().output.readout)
+        ahead.append(sim.tracker.full_frame_next())
+    assert "search" in readouts and "tracking" in readouts
+    assert ahead[:-1] == [r != "tracking" for r in readouts]
+
+
 def test_the_tracker_reads_nothing_outside_its_windows(frames):
     # the same run with every pixel outside the readout windows filled with a bright garbage
     # level (a windowed render leaves them 0) gives the same outputs: the firmware reads only
@@ -127,7 +138,7 @@ def test_a_prior_that_puts_no_catalogue_star_in_the_field_falls_back_to_lost_in_
     empty = next(r for r in Rotation.random(200, random_state=1)
                  if not np.any(bright.unit_icrf @ r.as_matrix()[2] > math.cos(math.radians(15))))
     st = tracker._state
-    st.mode, st.last_matrix, st.last_rotation, st.last_t_ns = "TRACKING", empty.as_matrix(), empty, 0
+    st.mode, st.last_matrix, st.last_t_ns = "TRACKING", empty.as_matrix(), 0
     st.history = [(-100_000_000, empty.as_matrix()), (0, empty.as_matrix())]  # locked, at rest
     image = np.random.default_rng(0).normal(100, 3, (cam.height, cam.width)).astype(np.uint16)
     out = tracker.process(image, 100_000_000)
