@@ -55,6 +55,7 @@ MAX_REPLY_WAIT_S = 0.05
 longer than this: a flood gets answers at wire speed, a starved-then-woken device still answers
 the few requests that queued up meanwhile."""
 LOCKSTEP_OBC_PATIENCE_S = 600.0
+LOCKSTEP_REFERENCE_REPLY_S = 60.0  # the emulator's wait for the reference flight computer's lockstep turn
 """In lockstep, the reference flight computer process waits this long (wall time) for a Solution
 or a wheel's reply before it gives up (its own defaults, 10 s and 1 s, are for devices that pace
 themselves); the emulator's own reply timeout still ends a run whose flight computer is stuck."""
@@ -362,6 +363,11 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
                 proc = _spawn_obc([far_end_url(t.link) for t in [tracker, *heads.values()]], wheel_urls, cfg,
                                   obc_stderr, gyro_url)
         timeout = reply_timeout_s or scenario.flight_computer.reply_timeout_s
+        if proc is not None and pacing == "lockstep" and reply_timeout_s is None:
+            # Our own flight computer process always answers in the end; on a loaded machine its
+            # turn (a process descheduled for seconds) outlasted 5 s (seen at load 12). A user's
+            # flight computer keeps the scenario's figure.
+            timeout = max(timeout, LOCKSTEP_REFERENCE_REPLY_S)
         if in_process is not None:
             pacer: LockstepPacer | RealTimePacer = InProcessPacer(in_process, timeout)
         else:
