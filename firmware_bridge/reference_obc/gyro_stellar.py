@@ -48,8 +48,8 @@ GYRO_DEFAULTS: dict = {
     "interval_s": 0.1,         # nominal datagram interval (resolves the counter's 128 ms wrap)
     "gyro_wait_s": 2.0,        # longest wait for an expected datagram's bytes (lockstep); 0: never wait
     "stale_after_s": 0.5,      # tracker time without a gyro sample before the rate is not trusted
-    "cross_boresight_sigma_arcsec": 5.0,
-    "roll_sigma_arcsec": 40.0,
+    "cross_boresight_sigma_arcsec": 2.0,
+    "roll_sigma_arcsec": 20.0,
 }
 
 _ARCSEC = math.pi / 180.0 / 3600.0

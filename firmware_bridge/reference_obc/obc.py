@@ -85,6 +85,12 @@ DEFAULT_CONFIG: dict = {
     "attitude_log": None,  # path: one line per decoded solution "unix_us valid qx qy qz qw"
     "estimate_log": None,  # path: one line per cycle "unix_us estimator heads_valid qx qy qz qw" (body_from_icrf)
     "acknowledged_writes": False,  # cyclic torque commands with Poll = 1 (wait for each ACK)
+    # with the gyro, the rate the controller flies on: "model" (the MEKF attitude's rate through the
+    # dynamics model: ``rate_filter``, an alpha-beta filter on the MEKF's attitude, propagated with
+    # the commanded torque) or "gyro" (the last gyro sample - bias, which puts the gyro's angle
+    # random walk into the pointing: see the module docstring)
+    "control_rate": "model",
+    "rate_filter": {"alpha": 0.2, "beta": 0.02},
     "gyro": {},  # with --gyro: the STIM210's datasheet noise, mount, Solution age (gyro_stellar.GYRO_DEFAULTS)
     # several heads (one --tracker each, in this order): [{"name", "body_from_sensor_xyzw",
     # optional "cross_boresight_sigma_arcsec", "roll_sigma_arcsec"}]; empty: one head on
@@ -137,9 +143,13 @@ class FlightComputer:
         self.ctl = AttitudeController(cfg["inertia_kg_m2"], axes, cfg["wheel_inertia_kg_m2"],
                                       cfg["wheel_max_torque_nm"], ControllerGains(**cfg["gains"]))
         self.filter = AttitudeFilter(cfg["inertia_kg_m2"], **cfg["filter"])
+        if cfg["control_rate"] not in ("model", "gyro"):
+            raise SystemExit(f"obc: control_rate must be \"model\" or \"gyro\", got {cfg['control_rate']!r}")
+        self.rate_filter = AttitudeFilter(cfg["inertia_kg_m2"], **cfg["rate_filter"])
         self.target = None if cfg["target_xyzw"] is None else matrix_from_xyzw(cfg["target_xyzw"])
         self.mode = cfg["mode"]
         self.torque = np.zeros(3)
+        self.control_rate = np.zeros(3)  # the rate the controller took last cycle (body axes, rad/s)
         self.cycles = 0
         self._last_print = 0.0
         self._log = open(cfg["attitude_log"], "a", buffering=1) if cfg.get("attitude_log") else None  # noqa: SIM115
@@ -243,6 +253,10 @@ class FlightComputer:
             u = np.zeros(len(self.wheels))  # nothing to control on: hold the wheels
         else:
             attitude, rate = est.body_from_icrf, est.rate
+            if est is self.gyro:
+                rate = self._control_rate(t_s, attitude, rate, h)
+            else:
+                self.rate_filter.body_from_icrf = None  # starts again on the MEKF's attitude when it flies
             target = self.target
             if self.mode == "detumble":
                 if np.linalg.norm(rate) < self.cfg["detumble_rate_rad_s"] and self.filter.measurements > 20:
@@ -252,6 +266,7 @@ class FlightComputer:
                 target = None if self.mode == "detumble" else self.target
             elif target is None:
                 self.target = target = attitude.copy()
+            self.control_rate = rate
             tau = self.ctl.body_torque(attitude, rate, speeds, target)
             u = self.ctl.wheel_torques(tau, speeds)
             if self._est_log is not None:
@@ -277,6 +292,20 @@ class FlightComputer:
             heads = "" if not self.more_heads else f" heads_valid={len(valid)}/{len(solutions)}"
             _say(f"cycle {self.cycles} t={t_s:.1f} valid={int(solution.valid)}{heads} mode={self.mode} "
                  f"rate={rate:.4f} deg/s |h|={self.ctl.stored_momentum(speeds):.4f} N m s{gyro}")
+
+    def _control_rate(self, t_s: float, attitude: np.ndarray, gyro_rate: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """The rate the controller takes on the MEKF: the MEKF attitude's rate through the dynamics
+        model (``rate_filter`` follows the MEKF's attitude every cycle, propagated with the torque
+        commanded last cycle), or the gyro's (``control_rate = "gyro"``). The filter starts on the
+        gyro's rate."""
+        rf = self.rate_filter
+        if rf.body_from_icrf is None:
+            rf.update(t_s, attitude)
+            rf.rate = np.array(gyro_rate, dtype=float)
+        else:
+            rf.propagate(t_s, self.torque, h)
+            rf.update(t_s, attitude)
+        return rf.rate.copy() if self.cfg["control_rate"] == "model" else gyro_rate
 
     def run(self, max_cycles: int | None = None) -> int:
         timeout = self.cfg["solution_timeout_s"]
