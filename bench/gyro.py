@@ -59,6 +59,7 @@ from emulator.sensor.allan import (  # noqa: E402
     fit_noise_terms,
 )
 from emulator.sensor.gyro import GyroErrorConfig, GyroModel  # noqa: E402
+from emulator.sensor.whittle import cramer_rao_bound, fit_whittle  # noqa: E402
 from protocol.stim210 import FORMAT_BY_LETTER, decode_datagram, encode_command  # noqa: E402
 from protocol.stim210_device import GyroReading, Stim210Config, Stim210Device  # noqa: E402
 
@@ -135,6 +136,9 @@ def main() -> None:
     ap.add_argument("--arw", type=float, default=None, help="configured ARW, deg/sqrt(h) (default: the STIM210's)")
     ap.add_argument("--bias-instability", type=float, default=None,
                     help="configured bias instability, deg/h (default: the STIM210's)")
+    ap.add_argument("--whittle", action="store_true",
+                    help="also the Whittle maximum-likelihood fit of the periodogram, and the Cramer-Rao bound")
+    ap.add_argument("--quick", action="store_true", help="skip the each-term-alone runs and the plot")
     args = ap.parse_args()
     n = int(round(args.hours * 3600.0 / TAU0_S))
     overrides = {k: v for k, v in (("arw_deg_sqrt_h", args.arw), ("bias_instability_deg_h", args.bias_instability))
@@ -146,6 +150,17 @@ def main() -> None:
           f"{'via the wire (flight format 0xA0, u m)' if args.wire else 'error model directly'}")
     print(f"configured: ARW {want[0]:.4f} deg/sqrt(h)  B {want[1]:.4f} deg/h  RRW {want[2]:.4f} deg/h/sqrt(h)")
     results: dict[str, list[tuple[float, float]]] = {"Q, N, B, K": [], "Q, N, B": []}
+    if args.whittle:
+        results.update({"Whittle N, B, K": [], "Whittle N, B": []})
+        si = (want[0] / ARW_UNIT, want[1] / B_UNIT, want[2] / K_UNIT)
+        for label, free in (("N, B, K free", ("arw", "bias_instability", "rrw")),
+                            ("N, B free, K known", ("arw", "bias_instability"))):
+            crb = cramer_rao_bound(n, TAU0_S, *si, n_axes=3, free=free)
+            print(f"Cramer-Rao bound (Whittle Fisher information, {n} samples x 3 axes, {label}): "
+                  f"ARW 1-sigma >= {100 * crb['arw'] / si[0]:.2f} %, B 1-sigma >= "
+                  f"{100 * crb['bias_instability'] / si[1]:.1f} % of configured; an unbiased B with that sigma "
+                  f"lands within 10 % in {100 * math.erf(0.1 / (crb['bias_instability'] / si[1]) / math.sqrt(2)):.0f} %"
+                  f" of runs")
     first = None
     for seed in range(args.seeds):
         rates, per_sample = emulate(cfg, seed, n, args.wire)
@@ -157,6 +172,13 @@ def main() -> None:
                                                f"{f.bias_instability * B_UNIT:.4f}" for a, f in enumerate(axes)))
             if first is None:
                 first = (tau, adev, pooled)
+        if args.whittle:
+            for label, rrw in (("Whittle N, B, K", True), ("Whittle N, B", False)):
+                w = fit_whittle(rates, TAU0_S, rrw=rrw)
+                results[label].append(_line(f"fit {label:10s}", NoiseFit(w.arw, w.bias_instability, w.rrw,
+                                                                          sigma=(0.0, w.sigma["arw"],
+                                                                                 w.sigma["bias_instability"], 0.0)),
+                                            want))
     if args.seeds > 1:
         for label, rows in results.items():
             r = np.array(rows)
@@ -168,6 +190,8 @@ def main() -> None:
                       f"({100 * std / w:.1f} % of configured), within 10 % in {100 * inside:.0f} % of runs")
     print(f"Gauss-Markov relation: a GM rate of sigma s, correlation time T peaks at ADEV {GM_PEAK_ADEV:.4f} s "
           f"at tau = {GM_PEAK_TAU:.3f} T; flicker of coefficient B has the floor {FLICKER_FLOOR:.4f} B")
+    if args.quick:
+        return
     print("each term alone (seed 0, same length; checks the generators apart from the ARW/B overlap):")
     quiet = dict(arw_deg_sqrt_h=0.0, bias_instability_deg_h=0.0, rrw_deg_h_sqrt_h=0.0, quantum_deg_s=0.0)
     for name, key, idx in (("ARW", "arw_deg_sqrt_h", 0), ("B", "bias_instability_deg_h", 1)):

@@ -13,13 +13,12 @@ Fisher information of parameters theta is ``sum_j (dS_j/dtheta_a)(dS_j/dtheta_b)
 per axis (axes independent: times the number of axes). Its inverse is the Cramer-Rao bound: no
 unbiased estimator of B from that record (Allan-curve fit or any other) has a smaller variance.
 
-The red terms leak through the periodogram's window (a record of a random walk is not periodic),
-so :func:`periodogram` works on the first differences ``z_k = y_k - y_(k-1)``, whose PSD is the
-known ``4 sin^2(pi f tau0) S(f)`` (:func:`rate_psd` with ``differenced=True``): the information
-about theta is unchanged (a known factor cancels in dS/S), the leakage is gone.
-
-:func:`fit_whittle` is the maximum-likelihood estimate of (N, B, K) from the differenced
-periodogram of one record (several axes pooled: the same N, B, K on each).
+:func:`fit_whittle` is the maximum-likelihood estimate of (N, B, K) from the periodogram of one
+record (several axes pooled: the same N, B, K on each), on the samples as they are. (Their first
+differences, PSD ``4 sin^2(pi f tau0) S(f)``, would stop a strong random walk leaking through the
+record's rectangular window, but the white part then becomes blue and leaks into the lowest
+ordinates, where B is measured, by far more: at the STIM210's terms the raw periodogram agrees
+with S(f) within its scatter from the lowest ordinate up, and the differenced one is 50x high there.)
 """
 
 from __future__ import annotations
@@ -45,13 +44,13 @@ def rate_psd(f_hz: np.ndarray, arw: float, bias_instability: float, rrw: float, 
     return s * 4.0 * np.sin(math.pi * f * tau0_s) ** 2 if differenced else s
 
 
-def periodogram(rates: np.ndarray, tau0_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Frequencies ``f_j`` (0 < j < n/2, Hz) and the periodogram of the first differences of each
-    column of ``rates`` (n samples x axes), ``tau0 / n' |DFT|^2`` (mean: the differenced PSD)."""
+def periodogram(rates: np.ndarray, tau0_s: float, differenced: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies ``f_j`` (0 < j < n/2, Hz) and the periodogram ``tau0 / n |DFT|^2`` of each column
+    of ``rates`` (n samples x axes; its mean: the PSD), or of their first differences."""
     y = np.asarray(rates, dtype=float)
     if y.ndim == 1:
         y = y[:, None]
-    z = np.diff(y, axis=0)
+    z = np.diff(y, axis=0) if differenced else y
     n = z.shape[0]
     if n < 8:
         raise ValueError(f"periodogram needs at least 9 samples, got {y.shape[0]}")
@@ -105,13 +104,12 @@ def fit_whittle(rates: np.ndarray, tau0_s: float, *, rrw: bool = True, f_max_hz:
         f, spec = f[keep], spec[keep]
     total = spec.sum(axis=1)
     axes = spec.shape[1]
-    shape = 4.0 * np.sin(math.pi * f * tau0_s) ** 2
     w = 2.0 * math.pi * f
-    basis = np.array([np.ones_like(f), 1.0 / w, 1.0 / w**2]) * shape  # S_z = sum_i theta_i^2 basis_i
+    basis = np.array([np.ones_like(f), 1.0 / w, 1.0 / w**2])  # S = sum_i theta_i^2 basis_i
     if not rrw:
         basis = basis[:2]
     # start: white level from the upper half, B from the lowest decade, K small
-    white = float(np.median(spec[len(f) // 2:] / shape[len(f) // 2:, None]))
+    white = float(np.mean(spec[len(f) // 2:]))
     start = np.log([white, white * 2.0 * math.pi * f[0] * 0.1, white * (2.0 * math.pi * f[0]) ** 2 * 0.01][:len(basis)])
 
     def nll(log_theta2: np.ndarray) -> float:

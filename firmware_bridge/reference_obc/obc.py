@@ -297,11 +297,12 @@ class FlightComputer:
         """The rate the controller takes on the MEKF: the MEKF attitude's rate through the dynamics
         model (``rate_filter`` follows the MEKF's attitude every cycle, propagated with the torque
         commanded last cycle), or the gyro's (``control_rate = "gyro"``). The filter starts on the
-        gyro's rate."""
+        tracker-only filter's rate, which flew until now (the gyro's rate then still has the whole
+        bias in it: the MEKF has only started to estimate it), or on the gyro's without one."""
         rf = self.rate_filter
         if rf.body_from_icrf is None:
             rf.update(t_s, attitude)
-            rf.rate = np.array(gyro_rate, dtype=float)
+            rf.rate = np.array(self.filter.rate if self.filter.locked else gyro_rate, dtype=float)
         else:
             rf.propagate(t_s, self.torque, h)
             rf.update(t_s, attitude)
