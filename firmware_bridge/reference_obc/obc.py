@@ -30,8 +30,18 @@ With ``--gyro PORT`` (a STIM210) it first sends the gyro's flight start-up comma
 cycle feeds the gyro's datagrams and the Solution to the gyro-stellar MEKF
 (``gyro_stellar.GyroStellar``; ``"gyro"`` in the config: the datasheet noise, the mount, the
 Solution's age against the gyro sample). Once the MEKF runs (the first valid Solution after the
-gyro's start-up), the controller takes its attitude and its rate (gyro - bias) from it; until
-then, and whenever the gyro stops, it flies on the tracker-only filter as without ``--gyro``.
+gyro's start-up), the controller takes its attitude from it; until then, and whenever the gyro
+stops, it flies on the tracker-only filter as without ``--gyro``.
+
+The controller's rate on the MEKF (``"control_rate": "model"``) is the MEKF attitude's rate
+through the dynamics model: ``rate_filter``, an alpha-beta filter fed the MEKF's attitude every
+cycle and propagated with the torque commanded (Euler's equation, the configured inertia), as a
+real ADCS's rate estimate combines its gyro, its tracker and its torque model. The raw gyro
+sample - bias (``"gyro"``) carries the gyro's white rate noise (ARW 0.1 deg/sqrt(h): 19"/s per
+10 Hz sample); the rate loop makes the body follow it, so the pointing random-walks by the
+gyro's angle random walk, held only by the attitude gain (variance ARW^2 / (2 k_att) per axis:
+8" at k_att 0.3), while the MEKF's knowledge is 2-3" (``bench/hold_jitter.py``,
+``bench/control_loop_model.py``; ``high-rate``'s hold went from 19.6" to 5.7" rms).
 
 ``"schedule"``: target changes (the scenario's ``attitude_command`` events), a list of
 ``{"unix_us", "target_xyzw", "mode"}`` (targets are scalar-last Hamilton ``body_from_icrf``, as
