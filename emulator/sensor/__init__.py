@@ -9,7 +9,8 @@ maps, cosmic rays), ``background_field`` (each frame's background behind one int
 caches and ``noise``, the field drawn ahead on a worker thread), ``windows`` (a windowed
 readout's boxes) and ``render_kernels`` (the compiled per-pixel passes). Also the spacecraft's
 rate gyro: ``gyro`` (the STIM210 error model: true body rate -> measured rate) and ``allan``
-(Allan deviation and its noise-term fit). It may import
+(Allan deviation and its noise-term fit) and ``whittle`` (the periodogram's Whittle likelihood:
+the Cramer-Rao bound of the noise terms from one record, and their maximum-likelihood fit). It may import
 ``emulator.frames``, ``catalog``, numpy, scipy, OpenCV and Numba. It knows nothing of the
 firmware that reads its images, nor of bytes.
 """
@@ -20,6 +21,7 @@ from emulator.sensor.gyro import DEVICE_RANGE_DEG_S, GyroErrorConfig, GyroModel,
 from emulator.sensor.noise import NoiseField
 from emulator.sensor.render import SENSOR_PRESETS, Renderer, RenderResult, SensorModel, StarTruth, pixel_psf
 from emulator.sensor.sky import BodyStatus, Exclusion, Sky, StarsInView, aberrate, bright_body_check
+from emulator.sensor.whittle import WhittleFit, cramer_rao_bound, fit_whittle
 from emulator.sensor.windows import merge_windows
 
 __all__ = [
@@ -42,7 +44,10 @@ __all__ = [
     "StarTruth",
     "StarsInView",
     "aberrate",
+    "WhittleFit",
     "allan_deviation",
+    "cramer_rao_bound",
+    "fit_whittle",
     "bright_body_check",
     "merge_windows",
     "fit_noise_terms",

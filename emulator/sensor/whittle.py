@@ -120,5 +120,5 @@ def fit_whittle(rates: np.ndarray, tau0_s: float, *, rrw: bool = True, f_max_hz:
     theta = np.sqrt(np.exp(res.x))
     n_, b_, k_ = float(theta[0]), float(theta[1]), float(theta[2]) if rrw else 0.0
     free = _TERMS if rrw else _TERMS[:2]
-    cov = np.linalg.inv(whittle_fisher(f, n_, b_, max(k_, 1e-30), axes, free))
+    cov = np.linalg.pinv(whittle_fisher(f, n_, b_, max(k_, 1e-30), axes, free))  # B or K may fit to ~0
     return WhittleFit(n_, b_, k_, {name: float(math.sqrt(cov[i, i])) for i, name in enumerate(free)})
