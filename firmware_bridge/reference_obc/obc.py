@@ -30,8 +30,18 @@ With ``--gyro PORT`` (a STIM210) it first sends the gyro's flight start-up comma
 cycle feeds the gyro's datagrams and the Solution to the gyro-stellar MEKF
 (``gyro_stellar.GyroStellar``; ``"gyro"`` in the config: the datasheet noise, the mount, the
 Solution's age against the gyro sample). Once the MEKF runs (the first valid Solution after the
-gyro's start-up), the controller takes its attitude and its rate (gyro - bias) from it; until
-then, and whenever the gyro stops, it flies on the tracker-only filter as without ``--gyro``.
+gyro's start-up), the controller takes its attitude from it; until then, and whenever the gyro
+stops, it flies on the tracker-only filter as without ``--gyro``.
+
+The controller's rate on the MEKF (``"control_rate": "model"``) is the MEKF attitude's rate
+through the dynamics model: ``rate_filter``, an alpha-beta filter fed the MEKF's attitude every
+cycle and propagated with the torque commanded (Euler's equation, the configured inertia), as a
+real ADCS's rate estimate combines its gyro, its tracker and its torque model. The raw gyro
+sample - bias (``"gyro"``) carries the gyro's white rate noise (ARW 0.1 deg/sqrt(h): 19"/s per
+10 Hz sample); the rate loop makes the body follow it, so the pointing random-walks by the
+gyro's angle random walk, held only by the attitude gain (variance ARW^2 / (2 k_att) per axis:
+8" at k_att 0.3), while the MEKF's knowledge is 2-3" (``bench/hold_jitter.py``,
+``bench/control_loop_model.py``; ``high-rate``'s hold went from 19.6" to 5.7" rms).
 
 ``"schedule"``: target changes (the scenario's ``attitude_command`` events), a list of
 ``{"unix_us", "target_xyzw", "mode"}`` (targets are scalar-last Hamilton ``body_from_icrf``, as
@@ -86,6 +96,12 @@ DEFAULT_CONFIG: dict = {
     "attitude_log": None,  # path: one line per decoded solution "unix_us valid qx qy qz qw"
     "estimate_log": None,  # path: one line per cycle "unix_us estimator heads_valid qx qy qz qw" (body_from_icrf)
     "acknowledged_writes": False,  # cyclic torque commands with Poll = 1 (wait for each ACK)
+    # with the gyro, the rate the controller flies on: "model" (the MEKF attitude's rate through the
+    # dynamics model: ``rate_filter``, an alpha-beta filter on the MEKF's attitude, propagated with
+    # the commanded torque) or "gyro" (the last gyro sample - bias, which puts the gyro's angle
+    # random walk into the pointing: see the module docstring)
+    "control_rate": "model",
+    "rate_filter": {"alpha": 0.2, "beta": 0.02},
     "gyro": {},  # with --gyro: the STIM210's datasheet noise, mount, Solution age (gyro_stellar.GYRO_DEFAULTS)
     # several heads (one --tracker each, in this order): [{"name", "body_from_sensor_xyzw",
     # optional "cross_boresight_sigma_arcsec", "roll_sigma_arcsec"}]; empty: one head on
@@ -138,9 +154,13 @@ class FlightComputer:
         self.ctl = AttitudeController(cfg["inertia_kg_m2"], axes, cfg["wheel_inertia_kg_m2"],
                                       cfg["wheel_max_torque_nm"], ControllerGains(**cfg["gains"]))
         self.filter = AttitudeFilter(cfg["inertia_kg_m2"], **cfg["filter"])
+        if cfg["control_rate"] not in ("model", "gyro"):
+            raise SystemExit(f"obc: control_rate must be \"model\" or \"gyro\", got {cfg['control_rate']!r}")
+        self.rate_filter = AttitudeFilter(cfg["inertia_kg_m2"], **cfg["rate_filter"])
         self.target = None if cfg["target_xyzw"] is None else matrix_from_xyzw(cfg["target_xyzw"])
         self.mode = cfg["mode"]
         self.torque = np.zeros(3)
+        self.control_rate = np.zeros(3)  # the rate the controller took last cycle (body axes, rad/s)
         self.cycles = 0
         self._last_print = 0.0
         self._log = open(cfg["attitude_log"], "a", buffering=1) if cfg.get("attitude_log") else None  # noqa: SIM115
@@ -244,6 +264,10 @@ class FlightComputer:
             u = np.zeros(len(self.wheels))  # nothing to control on: hold the wheels
         else:
             attitude, rate = est.body_from_icrf, est.rate
+            if est is self.gyro:
+                rate = self._control_rate(t_s, attitude, rate, h)
+            else:
+                self.rate_filter.body_from_icrf = None  # starts again on the MEKF's attitude when it flies
             target = self.target
             if self.mode == "detumble":
                 if np.linalg.norm(rate) < self.cfg["detumble_rate_rad_s"] and self.filter.measurements > 20:
@@ -253,6 +277,7 @@ class FlightComputer:
                 target = None if self.mode == "detumble" else self.target
             elif target is None:
                 self.target = target = attitude.copy()
+            self.control_rate = rate
             tau = self.ctl.body_torque(attitude, rate, speeds, target)
             u = self.ctl.wheel_torques(tau, speeds)
             if self._est_log is not None:
@@ -278,6 +303,21 @@ class FlightComputer:
             heads = "" if not self.more_heads else f" heads_valid={len(valid)}/{len(solutions)}"
             _say(f"cycle {self.cycles} t={t_s:.1f} valid={int(solution.valid)}{heads} mode={self.mode} "
                  f"rate={rate:.4f} deg/s |h|={self.ctl.stored_momentum(speeds):.4f} N m s{gyro}")
+
+    def _control_rate(self, t_s: float, attitude: np.ndarray, gyro_rate: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """The rate the controller takes on the MEKF: the MEKF attitude's rate through the dynamics
+        model (``rate_filter`` follows the MEKF's attitude every cycle, propagated with the torque
+        commanded last cycle), or the gyro's (``control_rate = "gyro"``). The filter starts on the
+        tracker-only filter's rate, which flew until now (the gyro's rate then still has the whole
+        bias in it: the MEKF has only started to estimate it), or on the gyro's without one."""
+        rf = self.rate_filter
+        if rf.body_from_icrf is None:
+            rf.update(t_s, attitude)
+            rf.rate = np.array(self.filter.rate if self.filter.locked else gyro_rate, dtype=float)
+        else:
+            rf.propagate(t_s, self.torque, h)
+            rf.update(t_s, attitude)
+        return rf.rate.copy() if self.cfg["control_rate"] == "model" else gyro_rate
 
     def run(self, max_cycles: int | None = None) -> int:
         timeout = self.cfg["solution_timeout_s"]
