@@ -49,7 +49,8 @@ from emulator.frames import nanoseconds
 
 from .device_io import DeviceIO
 from .endpoints import TrackerEndpoint, WheelEndpoint
-from .errors import LockstepTimeoutError
+from .errors import BridgeError, LockstepTimeoutError
+from .io_process import IOProcess, io_process_eligible
 from .link import Link, innermost, wait_readable
 from .pacing import LockstepPacer, Pacer, PacingSummary
 from .stop import StopRequest, StopRequestedError
@@ -122,7 +123,7 @@ class ClosedLoop:
                  on_event: Callable[[str, int, dict], None] | None = None,
                  stop: StopRequest | None = None, switch_interval_s: float | None = None,
                  io_priority: int | None = None, gyros: list | None = None,
-                 heads: dict[str, TrackerEndpoint] | None = None) -> None:
+                 heads: dict[str, TrackerEndpoint] | None = None, io_process: bool = True) -> None:
         reply = reply or ("wheels" if wheels else "none")
         if reply not in REPLIES:
             raise ValueError(f"reply must be one of {REPLIES}, got {reply!r}")
@@ -159,6 +160,10 @@ class ClosedLoop:
         self.io_priority = io_priority
         self._wires = [w for w in (_find_wire(link) for link in self._links) if w is not None]
         self._io: DeviceIO | None = None
+        self.io_process = io_process
+        """Real time: serve the eligible tracker links (pty/tcp, no timeline faults) from a device
+        I/O process of their own (:mod:`firmware_bridge.io_process`); False: all on the thread."""
+        self._remote: IOProcess | None = None
         self._camera_seen: tuple = (None, None)
 
     def now_ns(self) -> int:
@@ -212,6 +217,12 @@ class ClosedLoop:
         if self._faulty and self._io is not None:
             self._pump(self.now_ns())
         t_ns = self.now_ns()
+        remote = self._remote
+        if remote is not None and remote.control in ready:
+            remote.drain()
+            if self.tracker is not None and self._camera_changed():
+                with self.world_lock:
+                    self._sync_camera()
         for link in ready:
             if self.tracker is not None and link is self.tracker.link:
                 while self.tracker.service(t_ns):
@@ -256,21 +267,28 @@ class ClosedLoop:
             raise StopRequestedError(self.stop.reason)
         if self._io is not None and self._io.error is not None:
             raise self._io.error
+        if self._remote is not None and self._remote.error is not None:
+            raise self._remote.error
+
+    def _camera_timing(self) -> tuple:
+        """(exposure_s, interval_s) of the tracker device's Camera parameter (None: it has none); from
+        the device I/O process's last report while it serves the tracker."""
+        if self._remote is not None and self.tracker.name in self._remote.endpoints:
+            return self._remote.timing.get(self.tracker.name, self._camera_seen)
+        config = getattr(self.tracker.device, "config", None)
+        return getattr(config, "exposure_s", None), getattr(config, "interval_s", None)
 
     def _camera_changed(self) -> bool:
         """Whether the device's Camera parameter differs from the one last applied (cheap, no lock
         of the world: a reply is not held up behind the frame thread's dynamics step)."""
-        config = getattr(self.tracker.device, "config", None)
-        now = (getattr(config, "exposure_s", None), getattr(config, "interval_s", None))
+        now = self._camera_timing()
         if now == self._camera_seen:
             return False
         self._camera_seen = now
         return True
 
     def _sync_camera(self) -> None:
-        config = getattr(self.tracker.device, "config", None)
-        exposure = getattr(config, "exposure_s", None)
-        interval = getattr(config, "interval_s", None)
+        exposure, interval = self._camera_timing()
         sim = self.sim
         if exposure is None or interval is None:
             return
@@ -301,6 +319,8 @@ class ClosedLoop:
         if self.tracker is None or self.device_factory is None:
             return
         self.tracker.replace_device(self.device_factory())
+        if self._remote is not None and self.tracker.name in self._remote.endpoints:
+            self._remote.replace_device(self.tracker.name, self.tracker.device)
         if self.on_event is not None:
             self.on_event("tracker_power_cycle", t_ns, {"device": type(self.tracker.device).__name__,
                                                         "booted": bool(getattr(self.tracker.device, "booted", True))})
@@ -334,11 +354,20 @@ class ClosedLoop:
             # a request arriving while the frame thread runs Python waits for the interpreter lock
             # at most this long (the default 5 ms would be most of a reply's latency budget)
             sys.setswitchinterval(self.switch_interval_s or SWITCH_INTERVAL_S)
-            self._io = DeviceIO(self._links, self._wires, self.lock, self.serve,
+            links, wires = self._links, self._wires
+            self._remote = self._start_io_process()
+            if self._remote is not None:
+                served = {id(ep.link) for ep in self._remote.endpoints.values()}
+                links = [link for link in links if id(link) not in served] + [self._remote.control]
+                wires = [w for w in wires if id(w) not in {id(_find_wire(ep.link)) for ep in
+                                                            self._remote.endpoints.values()}]
+            self._io = DeviceIO(links, wires, self.lock, self.serve,
                                 self._next_due_ns if self._faulty or self.gyros else None,
                                 priority=self.io_priority)
         self.pacer.start(sim.next_frame_time_ns())
         try:
+            if self._remote is not None:
+                self._remote.set_clock(self.pacer._wall0, self.pacer._sim0)
             if self._io is not None:
                 self._io.start()
             while not sim.done() and (n_frames is None or summary.frames < n_frames):
@@ -356,6 +385,10 @@ class ClosedLoop:
             if self._io is not None:
                 self._io.stop()
                 self._io = None
+            if self._remote is not None:
+                self._remote.stop()
+                summary.frames_pushed += self._remote.frames_pushed()
+                self._remote = None
             sys.setswitchinterval(switch)
             self.pacer.stop()
             gc.unfreeze()
@@ -376,7 +409,7 @@ class ClosedLoop:
             before = self.tracker.link.stats.bytes_out
             try:
                 # Stamped with the measurement time (mid-exposure), as the attitude refers to it.
-                pushed = self.tracker.on_frame(result.output, result.output.t_ns)
+                pushed = self._on_frame(self.tracker, result.output)
             finally:
                 if tracker_fault is not None:
                     tracker_fault.telemetry = False
@@ -387,11 +420,35 @@ class ClosedLoop:
             if ep is None or part.output is None:
                 continue
             before = ep.link.stats.bytes_out
-            summary.frames_pushed += ep.on_frame(part.output, part.output.t_ns)
+            summary.frames_pushed += self._on_frame(ep, part.output)
             wire_ns = max(wire_ns, innermost(ep.link).wire_ns(ep.link.stats.bytes_out - before))
         if result.output is None:
             summary.dropped += 1
         return pushed, wire_ns
+
+    def _on_frame(self, ep: TrackerEndpoint, output) -> int:
+        """Push ``output``'s telemetry on ``ep``: here, or by the device I/O process serving it (which
+        counts what it writes; 0 here)."""
+        if self._remote is not None and ep.name in self._remote.endpoints:
+            self._remote.push(ep.name, output, output.t_ns, self._t_service_ns)
+            return 0
+        return ep.on_frame(output, output.t_ns)
+
+    def _start_io_process(self) -> IOProcess | None:
+        """The device I/O process for the eligible tracker endpoints (None: none, or not wanted)."""
+        if not self.io_process:
+            return None
+        eps = [ep for ep in [self.tracker, *self.heads.values()] if ep is not None and io_process_eligible(ep)]
+        if not eps:
+            return None
+        try:
+            remote = IOProcess({ep.name: ep for ep in eps}, priority=self.io_priority).start()
+        except BridgeError as exc:
+            log.warning("%s; serving the tracker links on the device I/O thread instead", exc)
+            return None
+        log.info("device I/O process %d serves %s (SCHED_FIFO %s)", remote.pid, ", ".join(ep.name for ep in eps),
+                 "granted" if remote.priority_granted else "not granted")
+        return remote
 
     def _frame_realtime(self, summary: LoopSummary, half_exposure_ns: int) -> None:
         """One frame in real time: the clock is the wall clock, the links are served meanwhile.

@@ -68,6 +68,19 @@ class PtyLink(Link):
             raise UrlError(f"pty URL takes no options, got {sorted(options)}", link=name or url)
         return cls(parts.path or None, name=name, url=url)
 
+    @classmethod
+    def adopt(cls, fd: int, device_path: str, *, name: str, url: str, connected: bool) -> PtyLink:
+        """A link around a master ``fd`` opened elsewhere (the device I/O process's copy; the
+        opener keeps the symbolic link, if any)."""
+        self = cls.__new__(cls)
+        Link.__init__(self, url, name)
+        os.set_blocking(fd, False)
+        self.device_path, self._fd, self.symlink = device_path, fd, None
+        self._poll = select.poll()
+        self._poll.register(fd, select.POLLIN | _HUP)
+        self._was_connected = connected
+        return self
+
     def _make_symlink(self, path: Path) -> None:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)

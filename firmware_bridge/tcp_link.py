@@ -56,6 +56,21 @@ class TcpLink(Link):
             raise UrlError("tcp URL needs a port, e.g. tcp://127.0.0.1:5000", link=name or url)
         return cls(parts.hostname or "127.0.0.1", port, name=name, url=url)
 
+    @classmethod
+    def adopt(cls, server_fd: int, client_fd: int | None, *, name: str, url: str) -> TcpLink:
+        """A link around a listening socket (and its client) opened elsewhere (the device I/O
+        process's copies)."""
+        self = cls.__new__(cls)
+        Link.__init__(self, url, name)
+        self._server = socket.socket(fileno=server_fd)
+        self._server.setblocking(False)
+        self.host, self.port = self._server.getsockname()[:2]
+        self._client = None
+        if client_fd is not None:
+            self._client = socket.socket(fileno=client_fd)
+            self._client.setblocking(False)
+        return self
+
     @property
     def description(self) -> str:
         return f"tcp {self.host}:{self.port} (pyserial: socket://{self.host}:{self.port})"

@@ -38,6 +38,7 @@ class WireLink(WrappedLink):
                  on_queued: Callable[[], None] | None = None) -> None:
         super().__init__(inner)
         self.baud = inner.baud
+        self.capacity_s, self.rx_burst_s = capacity_s, rx_burst_s
         self._clock = clock
         self.on_queued = on_queued
         paced = inner.baud is not None and not inner.hardware_paced
