@@ -101,6 +101,9 @@ CLIENT = textwrap.dedent(r"""
         from protocol import st16
         port.write(st16.encode_init())
         request = st16.encode_combination(0x0B, 0x1F)
+    t_wait = time.monotonic()  # the emulator serves once its loop runs: its first answer (or push)
+    while not frames and time.monotonic() - t_wait < 120:
+        pump(0.05)
     settle(1.0)
     frames.clear()
     sent = []

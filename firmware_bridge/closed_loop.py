@@ -342,20 +342,29 @@ class ClosedLoop:
         sim = self.sim
         summary = LoopSummary()
         half_exposure = lambda: nanoseconds(sim.exposure_s / 2)  # noqa: E731 - the OBC may change it
+        realtime = self.pacer.mode != "lockstep"
+        self._remote = self._start_io_process() if realtime else None  # it starts up meanwhile
         # The ~170k long-lived objects (modules, the catalogue, Numba's type system) leave the
         # collector's scans while the loop runs: a full collection over them takes ~30 ms of the
         # frame thread, which overran a real-time frame's 20 ms budget now and then (measured).
         gc.collect()
         gc.freeze()
         self.stop.armed = True
-        realtime = self.pacer.mode != "lockstep"
         switch = sys.getswitchinterval()
         if realtime:
             # a request arriving while the frame thread runs Python waits for the interpreter lock
             # at most this long (the default 5 ms would be most of a reply's latency budget)
             sys.setswitchinterval(self.switch_interval_s or SWITCH_INTERVAL_S)
             links, wires = self._links, self._wires
-            self._remote = self._start_io_process()
+            if self._remote is not None:
+                try:
+                    self._remote.wait_ready()
+                    log.info("device I/O process %d serves %s (SCHED_FIFO %s)", self._remote.pid,
+                             ", ".join(self._remote.endpoints), "granted" if self._remote.priority_granted
+                             else "not granted")
+                except BridgeError as exc:
+                    log.warning("%s; serving the tracker links on the device I/O thread instead", exc)
+                    self._remote = None
             if self._remote is not None:
                 served = {id(ep.link) for ep in self._remote.endpoints.values()}
                 links = [link for link in links if id(link) not in served] + [self._remote.control]
@@ -367,7 +376,7 @@ class ClosedLoop:
         self.pacer.start(sim.next_frame_time_ns())
         try:
             if self._remote is not None:
-                self._remote.set_clock(self.pacer._wall0, self.pacer._sim0)
+                self._remote.set_clock(*self.pacer.origin_ns())
             if self._io is not None:
                 self._io.start()
             while not sim.done() and (n_frames is None or summary.frames < n_frames):
@@ -442,13 +451,10 @@ class ClosedLoop:
         if not eps:
             return None
         try:
-            remote = IOProcess({ep.name: ep for ep in eps}, priority=self.io_priority).start()
+            return IOProcess({ep.name: ep for ep in eps}, priority=self.io_priority).start()
         except BridgeError as exc:
             log.warning("%s; serving the tracker links on the device I/O thread instead", exc)
             return None
-        log.info("device I/O process %d serves %s (SCHED_FIFO %s)", remote.pid, ", ".join(ep.name for ep in eps),
-                 "granted" if remote.priority_granted else "not granted")
-        return remote
 
     def _frame_realtime(self, summary: LoopSummary, half_exposure_ns: int) -> None:
         """One frame in real time: the clock is the wall clock, the links are served meanwhile.

@@ -131,7 +131,7 @@ class IOProcess:
         return self._proc.pid if self._proc is not None else None
 
     def start(self) -> IOProcess:
-        """Start the child and wait until it serves (raises :class:`BridgeError` if it cannot)."""
+        """Start the child (it imports while the caller prepares; then :meth:`wait_ready`)."""
         links, fds = [], []
         for name, ep in self.endpoints.items():
             spy, wire, transport = self._chains[name]
@@ -159,6 +159,13 @@ class IOProcess:
         try:
             self._conn.send(("init", {"links": links, "priority": self.priority,
                                       "log_level": log.getEffectiveLevel()}))
+        except OSError:
+            pass  # the child is gone already: wait_ready says so
+        return self
+
+    def wait_ready(self) -> IOProcess:
+        """Wait until the child serves (raises :class:`BridgeError` if it cannot)."""
+        try:
             deadline = time.monotonic() + START_TIMEOUT_S
             while True:
                 remaining = deadline - time.monotonic()

@@ -26,8 +26,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from .errors import LockstepTimeoutError
 
 __all__ = ["BytePacer", "LockstepPacer", "Pacer", "PacingSummary", "RealTimePacer"]
@@ -92,6 +90,10 @@ class Pacer(abc.ABC):
         self._wall0 = time.perf_counter_ns()
         self._sim0 = self._sim_last = t_start_ns
 
+    def origin_ns(self) -> tuple[int, int]:
+        """(``perf_counter_ns`` at the start, scenario time then): the origin :meth:`start` fixed."""
+        return self._wall0, self._sim0
+
     def stop(self) -> None:  # noqa: B027 - optional hook, a no-op unless a pacer overrides it
         """End of the run (restores anything ``start`` changed)."""
 
@@ -108,6 +110,8 @@ class Pacer(abc.ABC):
         return self._sim_last
 
     def summary(self) -> PacingSummary:
+        import numpy as np  # here: the device I/O process (firmware_bridge.io_child) starts without it
+
         lat = np.asarray(self.lateness_ns, dtype=float) / 1e3
         hist: dict[str, int] = {}
         if lat.size:
