@@ -195,8 +195,17 @@ class _Server:
             self._report_timing()
             for wire in self.wires:
                 wire.pump()
-        for wire in self.wires:
-            wire.pump()
+        self._drain_wires()
+
+    def _drain_wires(self) -> None:
+        """At the stop, the bytes already queued finish crossing the wire (at most its queue's
+        capacity in time, ~0.25 s): what the recording saw written reaches the flight computer."""
+        deadline = time.perf_counter_ns() + int(max(w.capacity_s for w in self.wires) * 1e9) + 50_000_000
+        while any(w.pending for w in self.wires) and time.perf_counter_ns() < deadline:
+            dues = [d for d in (w.next_due_ns() for w in self.wires) if d is not None]
+            time.sleep(max(0.0, min(0.01, (min(dues) - time.perf_counter_ns()) / 1e9)))
+            for wire in self.wires:
+                wire.pump()
 
     def final(self) -> dict:
         return {name: {"device": ep.device, "stats": vars(self.transports[name].stats).copy(),

@@ -346,3 +346,177 @@ def test_the_gyro_streams_at_its_own_rate_between_sparse_frames():
     outputs = {k * 500_000_000 + 10_000_000 + 20_000_000 for k in range(7)}  # t_k + exposure/2 + latency
     between = [t for t in stamps if all(abs(t - o) > 20_000_000 for o in outputs)]
     assert len(set(stamps)) >= 12 and len(between) >= 10  # one burst per frame would give <= 7 times
+
+
+# -- the device I/O process (pty and tcp tracker links are served by a process of their own) ----
+class _PtySession:
+    """A real-time closed loop with the tracker on a pty (served by the device I/O process), run on
+    a thread; ``fd`` is the flight computer's end (the slave), ``log`` the recording listener."""
+
+    def __init__(self, sim: FakeSimulation) -> None:
+        import os
+
+        from firmware_bridge.spy_link import ByteLog, SpyLink
+
+        self.inner = open_link("pty://", name="tracker")
+        self.fd = os.open(self.inner.device_path, os.O_RDWR | os.O_NOCTTY)
+        self.log = ByteLog()
+        wire = WireLink(self.inner)
+        loop_ref: list[ClosedLoop] = []
+        spy = SpyLink(wire, [self.log], sim_time_ns=lambda: loop_ref[0].now_ns())
+        self.endpoint = TrackerEndpoint("tracker", spy, _device(), backlog_ns=wire.backlog_ns)
+        sim.exposure_s = self.endpoint.device.config.exposure_s
+        sim.interval_ns = round(self.endpoint.device.config.interval_s * 1e6) * 1000
+        self.loop = ClosedLoop(sim, self.endpoint, [], RealTimePacer(), reply="none")
+        loop_ref.append(self.loop)
+        self.reader = sagitta.SagittaReader()
+        self.received = bytearray()
+        self.summary = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        self.summary = self.loop.run()
+
+    def messages(self, timeout_s: float, until=lambda msgs: False) -> list:
+        import os
+        import select
+
+        got: list = []
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not until(got):
+            if select.select([self.fd], [], [], 0.05)[0]:
+                data = os.read(self.fd, 4096)
+                self.received += data
+                got += self.reader.feed(data)
+        return got
+
+    def close(self):
+        import os
+
+        self._thread.join(60)
+        assert not self._thread.is_alive()
+        os.close(self.fd)
+        self.inner.close()
+        return self.summary
+
+
+def test_the_device_io_process_answers_while_the_frame_process_holds_every_lock():
+    """Frame 2's processing holds the closed loop's lock (which the in-process device I/O thread
+    needs for every reply): the request is still answered, by the device I/O process, with the
+    latest completed solution (frame 1)."""
+    import os
+
+    release, busy = threading.Event(), threading.Event()
+    session_ref: list[_PtySession] = []
+
+    def work(k: int) -> None:
+        if k == 2:
+            with session_ref[0].loop.lock, session_ref[0].loop.world_lock:
+                busy.set()
+                release.wait(30)
+
+    s = _PtySession(FakeSimulation(4, work, interval_ns=0))
+    session_ref.append(s)
+    s._thread.start()
+    try:
+        pushed = s.messages(60, until=lambda m: any(x.asynchronous for x in _solutions(m)))
+        first = [m for m in _solutions(pushed) if m.asynchronous]
+        assert first and first[0].counter == 1
+        assert busy.wait(30)
+        os.write(s.fd, sagitta.encode_request_telemetry(24))
+        replies = [m for m in _solutions(s.messages(30, until=lambda m: any(not x.asynchronous for x in
+                                                                               _solutions(m))))
+                   if not m.asynchronous]
+        assert not release.is_set() and len(replies) == 1
+        assert replies[0].counter == 1 and replies[0].unix_time_us == first[0].unix_time_us
+    finally:
+        release.set()
+    s.messages(30, until=lambda m: not s._thread.is_alive())
+    s.messages(0.5)
+    summary = s.close()
+    assert summary.frames + summary.skipped == 4
+    # the recording saw every byte both ways: what the flight computer sent and what it received
+    assert s.log.joined("tracker", "rx").startswith(sagitta.encode_request_telemetry(24))
+    assert s.log.joined("tracker", "tx") == bytes(s.received)
+    stamps = [e.t_ns for e in s.log.events]
+    assert stamps == sorted(stamps)
+    # the final device state came back into the caller's endpoint; the counters into the summary
+    assert s.endpoint.commands >= 1 and s.endpoint.frames_out == summary.frames_pushed == summary.frames
+    assert summary.link_stats["tracker"]["bytes_out"] == len(s.received)
+
+
+def test_the_device_io_process_applies_the_flight_computers_camera_timing():
+    """A Camera parameter set over the link (in the device I/O process) reaches the frame clock."""
+    import os
+
+    applied = []
+
+    class _Sim(FakeSimulation):
+        def set_tracker_timing(self, **kw) -> None:
+            applied.append(kw)
+            self.interval_ns = round(kw["interval_s"] * 1e6) * 1000
+
+    s = _PtySession(_Sim(6, interval_ns=0))
+    s._thread.start()
+    s.messages(60, until=lambda m: any(x.asynchronous for x in _solutions(m)))
+    os.write(s.fd, sagitta.encode_set_parameter(_camera(0.2)))
+    s.messages(60, until=lambda m: not s._thread.is_alive())
+    s.close()
+    assert applied and applied[0]["interval_s"] == pytest.approx(0.2) and applied[0]["wire_rounded"]
+
+
+_ORPHAN_SCRIPT = r"""
+import os, sys, threading, time
+sys.path.insert(0, sys.argv[1])
+from test_realtime import FakeSimulation, _device
+from firmware_bridge import open_link
+from firmware_bridge.closed_loop import ClosedLoop
+from firmware_bridge.endpoints import TrackerEndpoint
+from firmware_bridge.pacing import RealTimePacer
+from firmware_bridge.wire import WireLink
+inner = open_link("pty://", name="tracker")
+wire = WireLink(inner)
+ep = TrackerEndpoint("tracker", wire, _device(), backlog_ns=wire.backlog_ns)
+sim = FakeSimulation(10**6, interval_ns=100_000_000)
+sim.exposure_s = ep.device.config.exposure_s
+loop = ClosedLoop(sim, ep, [], RealTimePacer(), reply="none")
+def report():
+    while loop._remote is None or loop._remote.pid is None:
+        time.sleep(0.01)
+    print(loop._remote.pid, flush=True)
+threading.Thread(target=report, daemon=True).start()
+loop.run()
+"""
+
+
+def test_the_device_io_process_dies_with_its_parent():
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT, str(Path(__file__).parent)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        assert _alive(child)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(60)
+        deadline = time.monotonic() + 60  # generous: only that it goes, not how fast
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(child)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie waiting for a reaper counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
