@@ -14,6 +14,11 @@ for the dynamics step to each exposure (taken inside ``lock`` when both are need
 therefore carries the latest completed solution, as a real unit's does. Only this thread
 touches the transports; a write from the frame thread is queued and wakes it through a pipe.
 
+The tracker links on ``pty://`` or ``tcp://`` without timeline faults are not served here but by
+the device I/O process (:mod:`firmware_bridge.io_process`), which shares no interpreter lock with
+the frame pipeline; this thread then serves the rest (wheels, gyro, fault links, ``mem://``) and
+the control socket of that process (its byte events go to the recording listeners here).
+
 Lockstep runs do not use this thread: there everything happens on the frame thread in
 simulation time, deterministically.
 """
