@@ -49,8 +49,8 @@ from emulator.frames import nanoseconds
 
 from .device_io import DeviceIO
 from .endpoints import TrackerEndpoint, WheelEndpoint
-from .errors import BridgeError, LockstepTimeoutError
-from .io_process import IOProcess, io_process_eligible
+from .errors import LockstepTimeoutError
+from .io_process import IOProcess
 from .link import Link, innermost, wait_readable
 from .pacing import LockstepPacer, Pacer, PacingSummary
 from .stop import StopRequest, StopRequestedError
@@ -123,7 +123,7 @@ class ClosedLoop:
                  on_event: Callable[[str, int, dict], None] | None = None,
                  stop: StopRequest | None = None, switch_interval_s: float | None = None,
                  io_priority: int | None = None, gyros: list | None = None,
-                 heads: dict[str, TrackerEndpoint] | None = None, io_process: bool = True) -> None:
+                 heads: dict[str, TrackerEndpoint] | None = None, io_process: bool | IOProcess = True) -> None:
         reply = reply or ("wheels" if wheels else "none")
         if reply not in REPLIES:
             raise ValueError(f"reply must be one of {REPLIES}, got {reply!r}")
@@ -162,7 +162,9 @@ class ClosedLoop:
         self._io: DeviceIO | None = None
         self.io_process = io_process
         """Real time: serve the eligible tracker links (pty/tcp, no timeline faults) from a device
-        I/O process of their own (:mod:`firmware_bridge.io_process`); False: all on the thread."""
+        I/O process of their own (:mod:`firmware_bridge.io_process`); False: all on the thread; an
+        :class:`IOProcess` started earlier (the session starts it before the flight computer, so
+        it is serving by the time the flight computer talks): that one (``run`` stops it)."""
         self._remote: IOProcess | None = None
         self._camera_seen: tuple = (None, None)
 
@@ -356,16 +358,7 @@ class ClosedLoop:
             # at most this long (the default 5 ms would be most of a reply's latency budget)
             sys.setswitchinterval(self.switch_interval_s or SWITCH_INTERVAL_S)
             links, wires = self._links, self._wires
-            if self._remote is not None:
-                try:
-                    self._remote.wait_ready()
-                    log.info("device I/O process %d serves %s (SCHED_FIFO %s)", self._remote.pid,
-                             ", ".join(self._remote.endpoints), "granted" if self._remote.priority_granted
-                             else "not granted")
-                except BridgeError as exc:
-                    log.warning("%s; serving the tracker links on the device I/O thread instead", exc)
-                    self._remote = None
-            if self._remote is not None:
+            if self._remote is not None:  # not waited for: requests wait in the OS buffers meanwhile
                 served = {id(ep.link) for ep in self._remote.endpoints.values()}
                 links = [link for link in links if id(link) not in served] + [self._remote.control]
                 wires = [w for w in wires if id(w) not in {id(_find_wire(ep.link)) for ep in
@@ -445,16 +438,11 @@ class ClosedLoop:
 
     def _start_io_process(self) -> IOProcess | None:
         """The device I/O process for the eligible tracker endpoints (None: none, or not wanted)."""
+        if isinstance(self.io_process, IOProcess):
+            return self.io_process
         if not self.io_process:
             return None
-        eps = [ep for ep in [self.tracker, *self.heads.values()] if ep is not None and io_process_eligible(ep)]
-        if not eps:
-            return None
-        try:
-            return IOProcess({ep.name: ep for ep in eps}, priority=self.io_priority).start()
-        except BridgeError as exc:
-            log.warning("%s; serving the tracker links on the device I/O thread instead", exc)
-            return None
+        return IOProcess.for_endpoints([self.tracker, *self.heads.values()], priority=self.io_priority)
 
     def _frame_realtime(self, summary: LoopSummary, half_exposure_ns: int) -> None:
         """One frame in real time: the clock is the wall clock, the links are served meanwhile.

@@ -125,6 +125,7 @@ class IOProcess:
         self.control: _ControlLink | None = None
         self._final: dict | None = None
         self._ended = False
+        self._ready = False
 
     @property
     def pid(self) -> int | None:
@@ -163,21 +164,40 @@ class IOProcess:
             pass  # the child is gone already: wait_ready says so
         return self
 
+    @classmethod
+    def for_endpoints(cls, endpoints: list[TrackerEndpoint | None], priority: int | None = None) -> IOProcess | None:
+        """Start one for the eligible ``endpoints`` (None: none is eligible, or it could not start:
+        one warning, and they stay on the device I/O thread)."""
+        eps = [ep for ep in endpoints if ep is not None and io_process_eligible(ep)]
+        if not eps:
+            return None
+        try:
+            return cls({ep.name: ep for ep in eps}, priority=priority).start()
+        except BridgeError as exc:
+            log.warning("%s; serving the tracker links on the device I/O thread instead", exc)
+            return None
+
+    @property
+    def ready(self) -> bool:
+        """The child has started serving (its first message arrived)."""
+        return self._ready
+
     def wait_ready(self) -> IOProcess:
-        """Wait until the child serves (raises :class:`BridgeError` if it cannot)."""
+        """Wait until the child serves (raises :class:`BridgeError` if it cannot). The closed loop
+        does not wait: requests wait in the transports' buffers until the child serves them."""
+        if self._ready:
+            return self
         try:
             deadline = time.monotonic() + START_TIMEOUT_S
             while True:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or not self._conn.poll(remaining):
                     raise BridgeError(f"the device I/O process did not start within {START_TIMEOUT_S:.0f} s")
-                msg = self._conn.recv()
-                if msg[0] == "ready":
-                    self.priority_granted = bool(msg[1])
-                    break
-                self._dispatch(msg)
+                self._dispatch(self._conn.recv())
                 if self.error is not None:
                     raise self.error
+                if self._ready:
+                    break
         except (EOFError, OSError, BridgeError) as exc:
             self._kill()
             self._conn.close()
@@ -239,6 +259,10 @@ class IOProcess:
             self.timing[msg[1]] = (msg[2], msg[3])
         elif kind == "log":
             logging.getLogger(msg[2]).log(msg[1], "%s", msg[3])
+        elif kind == "ready":
+            self._ready, self.priority_granted = True, bool(msg[1])
+            log.info("device I/O process %d serves %s (SCHED_FIFO %s)", self.pid, ", ".join(self.endpoints),
+                     "granted" if self.priority_granted else "not granted")
         elif kind == "final":
             self._final = msg[1]
         elif kind == "error":

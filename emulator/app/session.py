@@ -33,6 +33,7 @@ from emulator.frames import xyzw_from_rotation
 from firmware_bridge.closed_loop import ClosedLoop, LoopSummary
 from firmware_bridge.endpoints import TrackerEndpoint, WheelEndpoint, emulated_wheels, wheel_config_overrides
 from firmware_bridge.errors import BridgeError, UrlError
+from firmware_bridge.io_process import IOProcess
 from firmware_bridge.link import Link, innermost
 from firmware_bridge.pacing import LockstepPacer, RealTimePacer
 from firmware_bridge.reference_obc.in_process import InProcessObc, InProcessPacer
@@ -290,6 +291,7 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         return loop_ref[0].now_ns() if loop_ref else 0
 
     wires: dict[str, WireLink] = {}
+    io_process: IOProcess | None = None
     try:
         for name, url in urls.items():
             link = open_link(url, name=name)
@@ -298,6 +300,8 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
             opened[name] = SpyLink(link, listeners, sim_time_ns=service_time_ns) if listeners else link
         opened = fault_links(scenario, opened, service_time_ns, events)
         tracker, heads = tracker_endpoints(scenario, opened, wires, max_reply_wait_s=MAX_REPLY_WAIT_S)
+        if pacing == "realtime":  # started now, it serves by the time the flight computer talks
+            io_process = IOProcess.for_endpoints([tracker, *heads.values()], priority=io_priority)
         n_wheels = len(sim.spacecraft.config.wheels)
         endpoints, addresses, wheel_urls = [], [], []
         for name, indices in wheel_links(opened, n_wheels):
@@ -364,7 +368,7 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         loop = ClosedLoop(sim, tracker, endpoints, pacer, reply=reply, on_frame=on_frame,
                           first_reply_timeout_s=first, device_factory=lambda: tracker_device(scenario),
                           on_event=on_event, stop=stop, io_priority=io_priority if pacing == "realtime" else None,
-                          gyros=gyros, heads=heads)
+                          gyros=gyros, heads=heads, io_process=io_process if io_process is not None else True)
         loop_ref.append(loop)
         summary.loop = loop.run()
         target = scenario.flight_computer.target_xyzw
@@ -374,6 +378,8 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
             err = sim.spacecraft.attitude() * Rotation.from_quat(target).inv()
             summary.final_pointing_error_arcsec = float(err.magnitude() * 180 / math.pi * 3600)
     finally:
+        if io_process is not None:
+            io_process.stop()  # (the loop stopped it already unless it never ran)
         if proc is not None:
             proc.terminate()
             try:
