@@ -3,6 +3,7 @@
     .venv/bin/python bench/realtime.py [--duration 60] [--device sagitta|st16|both] [--hog off|on|both]
                                        [--period-ms 37] [--baud 115200] [--pipeline full|truth]
                                        [--trace] [--frame-policy session|fifo|fifo1|nice] [--frame-nice N]
+                                       [--io process|thread] [--link pty|tcp]
 
 Each case runs ``emulator.app.session.run_session`` in real time (``stemu run ... --obc external``)
 with the tracker on a pty at ``--baud`` and a flight computer in a **separate process** that
@@ -27,6 +28,10 @@ Before the cases one line calibrates the machine: the median time of a 1-megapix
 GaussianBlur (5x5, float32), and the load average; absolute figures are only comparable
 between machines through it. ``--pipeline truth`` replaces the image pipeline by the true
 attitude (the transport alone).
+
+The tracker link is served by the device I/O process (``firmware_bridge.io_process``, the
+session's default since session 6); ``--io thread`` serves it on the in-process device I/O
+thread instead, the design before (a comparison within one tree).
 
 ``--trace`` splits every reply's latency into where it went, from timestamps taken inside the
 emulator's process (``bench/realtime_trace.py``: the kernel's pty hop in, the interpreter lock,
@@ -264,6 +269,11 @@ def run_case(device: str, hog: bool, args) -> dict:
     saved_switch = closed_loop_module.SWITCH_INTERVAL_S
     if args.switch_ms is not None:
         closed_loop_module.SWITCH_INTERVAL_S = args.switch_ms / 1e3
+    import firmware_bridge.io_process as io_process_module
+
+    saved_for_endpoints = io_process_module.IOProcess.__dict__["for_endpoints"]
+    if args.io == "thread" or args.trace:  # the tracker links on the in-process device I/O thread
+        io_process_module.IOProcess.for_endpoints = classmethod(lambda cls, eps, priority=None: None)
     trace = None
     if args.trace:
         from realtime_trace import Trace
@@ -282,6 +292,7 @@ def run_case(device: str, hog: bool, args) -> dict:
         loop_module.Simulation.finish_frame = orig_finish
         session_module.FRAME_PRIORITY, session_module.FRAME_NICE = saved_priority
         closed_loop_module.SWITCH_INTERVAL_S = saved_switch
+        io_process_module.IOProcess.for_endpoints = saved_for_endpoints
         if trace is not None:
             trace.uninstall()
         if hog_proc is not None:
@@ -330,7 +341,11 @@ def main() -> int:
     p.add_argument("--switch-ms", type=float, default=None,
                    help="the interpreter's switch interval in real time (default: the loop's, 0.2 ms)")
     p.add_argument("--trace", action="store_true",
-                   help="split each reply's latency inside the emulator (bench/realtime_trace.py)")
+                   help="split each reply's latency inside the emulator (bench/realtime_trace.py; it sees one "
+                        "process: implies --io thread)")
+    p.add_argument("--io", choices=("process", "thread"), default="process",
+                   help="who serves the tracker link: the device I/O process (the session's default) or the "
+                        "in-process device I/O thread (the design before session 6)")
     args = p.parse_args()
     print(calibration(), flush=True)
     devices = ("sagitta", "st16") if args.device == "both" else (args.device,)
@@ -343,7 +358,8 @@ def main() -> int:
                       f"workers nice {args.frame_nice}", "fifo": "SCHED_FIFO 10"}.get(args.frame_policy, "session's")
             print(f"{device:7s} {'hog ' if hog else 'quiet'} {args.duration:.0f} s, poll every "
                   f"{args.period_ms:.0f} ms, {args.baud} baud over {args.link}, {args.pipeline} pipeline, "
-                  f"frame policy {policy}, switch interval "
+                  f"frame policy {policy}, tracker I/O {'thread' if args.io == 'thread' or args.trace else 'process'}"
+                  f", switch interval "
                   f"{args.switch_ms if args.switch_ms is not None else 'default'} ms; "
                   f"load {load0:.1f} -> {os.getloadavg()[0]:.1f}", flush=True)
             print(f"    requests {r['requests']}, unanswered within 1 s: {r['unanswered']}, "
