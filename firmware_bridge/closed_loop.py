@@ -49,8 +49,8 @@ from emulator.frames import nanoseconds
 
 from .device_io import DeviceIO
 from .endpoints import TrackerEndpoint, WheelEndpoint
-from .errors import LockstepTimeoutError
-from .io_process import IOProcess
+from .errors import BridgeError, LockstepTimeoutError
+from .io_process import START_TIMEOUT_S, IOProcess
 from .link import Link, innermost, wait_readable
 from .pacing import LockstepPacer, Pacer, PacingSummary
 from .stop import StopRequest, StopRequestedError
@@ -358,7 +358,7 @@ class ClosedLoop:
             # at most this long (the default 5 ms would be most of a reply's latency budget)
             sys.setswitchinterval(self.switch_interval_s or SWITCH_INTERVAL_S)
             links, wires = self._links, self._wires
-            if self._remote is not None:  # not waited for: requests wait in the OS buffers meanwhile
+            if self._remote is not None:
                 served = {id(ep.link) for ep in self._remote.endpoints.values()}
                 links = [link for link in links if id(link) not in served] + [self._remote.control]
                 wires = [w for w in wires if id(w) not in {id(_find_wire(ep.link)) for ep in
@@ -366,12 +366,14 @@ class ClosedLoop:
             self._io = DeviceIO(links, wires, self.lock, self.serve,
                                 self._next_due_ns if self._faulty or self.gyros else None,
                                 priority=self.io_priority)
-        self.pacer.start(sim.next_frame_time_ns())
         try:
+            if self._io is not None:  # serving the other links (the clock stands until the pacer starts)
+                self._io.start()
+            if self._remote is not None:
+                self._wait_for_io_process()
+            self.pacer.start(sim.next_frame_time_ns())
             if self._remote is not None:
                 self._remote.set_clock(*self.pacer.origin_ns())
-            if self._io is not None:
-                self._io.start()
             while not sim.done() and (n_frames is None or summary.frames < n_frames):
                 if realtime:
                     self._frame_realtime(summary, half_exposure())
@@ -443,6 +445,19 @@ class ClosedLoop:
         if not self.io_process:
             return None
         return IOProcess.for_endpoints([self.tracker, *self.heads.values()], priority=self.io_priority)
+
+    def _wait_for_io_process(self) -> None:
+        """Before the clock starts: the device I/O process serves (a stop request ends the wait; a
+        process that does not start stops the run with its error)."""
+        remote = self._remote
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not remote.ready:
+            if self.stop.wait(0.01):
+                raise StopRequestedError(self.stop.reason)
+            if remote.error is not None:
+                raise remote.error
+            if time.monotonic() > deadline:
+                raise BridgeError(f"the device I/O process did not start within {START_TIMEOUT_S:.0f} s")
 
     def _frame_realtime(self, summary: LoopSummary, half_exposure_ns: int) -> None:
         """One frame in real time: the clock is the wall clock, the links are served meanwhile.

@@ -184,7 +184,7 @@ class IOProcess:
 
     def wait_ready(self) -> IOProcess:
         """Wait until the child serves (raises :class:`BridgeError` if it cannot). The closed loop
-        does not wait: requests wait in the transports' buffers until the child serves them."""
+        waits for :attr:`ready` itself, its device I/O thread serving the other links meanwhile."""
         if self._ready:
             return self
         try:

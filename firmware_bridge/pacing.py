@@ -216,6 +216,8 @@ class RealTimePacer(Pacer):
         return self._wall0 + (t_ns - self._sim0)
 
     def sim_now_ns(self) -> int:
+        if not self._wall0:  # not started yet (the device I/O thread may serve before): the clock stands
+            return self._sim_last
         return self._sim0 + (time.perf_counter_ns() - self._wall0)
 
     def wait_until(self, t_ns: int, service: Service, *, output: bool = True) -> None:
