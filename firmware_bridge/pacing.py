@@ -26,6 +26,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .errors import LockstepTimeoutError
 
 __all__ = ["BytePacer", "LockstepPacer", "Pacer", "PacingSummary", "RealTimePacer"]
@@ -77,6 +79,7 @@ class Pacer(abc.ABC):
 
     def __init__(self) -> None:
         self._wall0 = 0
+        self._started = False
         self._sim0 = 0
         self._sim_last = 0
         self.lateness_ns: list[int] = []
@@ -89,6 +92,7 @@ class Pacer(abc.ABC):
         """Fix the origin: scenario time ``t_start_ns`` is now."""
         self._wall0 = time.perf_counter_ns()
         self._sim0 = self._sim_last = t_start_ns
+        self._started = True
 
     def origin_ns(self) -> tuple[int, int]:
         """(``perf_counter_ns`` at the start, scenario time then): the origin :meth:`start` fixed."""
@@ -110,8 +114,6 @@ class Pacer(abc.ABC):
         return self._sim_last
 
     def summary(self) -> PacingSummary:
-        import numpy as np  # here: the device I/O process (firmware_bridge.io_child) starts without it
-
         lat = np.asarray(self.lateness_ns, dtype=float) / 1e3
         hist: dict[str, int] = {}
         if lat.size:
@@ -216,7 +218,7 @@ class RealTimePacer(Pacer):
         return self._wall0 + (t_ns - self._sim0)
 
     def sim_now_ns(self) -> int:
-        if not self._wall0:  # not started yet (the device I/O thread may serve before): the clock stands
+        if not self._started:  # not started yet (the device I/O thread may serve before): the clock stands
             return self._sim_last
         return self._sim0 + (time.perf_counter_ns() - self._wall0)
 
