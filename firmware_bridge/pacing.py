@@ -79,6 +79,7 @@ class Pacer(abc.ABC):
 
     def __init__(self) -> None:
         self._wall0 = 0
+        self._started = False
         self._sim0 = 0
         self._sim_last = 0
         self.lateness_ns: list[int] = []
@@ -91,6 +92,11 @@ class Pacer(abc.ABC):
         """Fix the origin: scenario time ``t_start_ns`` is now."""
         self._wall0 = time.perf_counter_ns()
         self._sim0 = self._sim_last = t_start_ns
+        self._started = True
+
+    def origin_ns(self) -> tuple[int, int]:
+        """(``perf_counter_ns`` at the start, scenario time then): the origin :meth:`start` fixed."""
+        return self._wall0, self._sim0
 
     def stop(self) -> None:  # noqa: B027 - optional hook, a no-op unless a pacer overrides it
         """End of the run (restores anything ``start`` changed)."""
@@ -212,6 +218,8 @@ class RealTimePacer(Pacer):
         return self._wall0 + (t_ns - self._sim0)
 
     def sim_now_ns(self) -> int:
+        if not self._started:  # not started yet (the device I/O thread may serve before): the clock stands
+            return self._sim_last
         return self._sim0 + (time.perf_counter_ns() - self._wall0)
 
     def wait_until(self, t_ns: int, service: Service, *, output: bool = True) -> None:
