@@ -286,7 +286,8 @@ def run_case(device: str, hog: bool, args) -> dict:
             old_err = sys.stderr
             sys.stderr = devnull  # the session's log lines (skips) are counted in the summary instead
             try:
-                summary = run_session(scenario, None, "realtime", obc="external", print_links=print_links)
+                summary = run_session(scenario, None, "realtime", obc="external", print_links=print_links,
+                                      cpu_isolation=args.isolation == "on")
             finally:
                 sys.stderr = old_err
     finally:
@@ -314,7 +315,7 @@ def run_case(device: str, hog: bool, args) -> dict:
     result.update(frames=summary.frames, skipped=summary.loop.skipped, overruns=p.overruns,
                   lateness_p50_ms=p.lateness_median_us / 1e3, lateness_p99_ms=p.lateness_p99_us / 1e3,
                   clock_lag_ms=p.clock_lag_max_us / 1e3, step_ms=np.asarray(frame_step_ms),
-                  replies_dropped=summary.loop.replies_dropped)
+                  replies_dropped=summary.loop.replies_dropped, isolation=p.cpu_isolation or "CPU isolation: n/a")
     return result
 
 
@@ -348,34 +349,39 @@ def main() -> int:
     p.add_argument("--io", choices=("process", "thread"), default="process",
                    help="who serves the tracker link: the device I/O process (the session's default) or the "
                         "in-process device I/O thread (the design before session 6)")
+    p.add_argument("--isolation", choices=("on", "off", "both"), default="on",
+                   help="CPU isolation (the session's default: on, when permitted): the frame threads on one "
+                        "CPU, the kernel's pty workers on the others; both: off and on, alternating")
     args = p.parse_args()
     print(calibration(), flush=True)
     devices = ("sagitta", "st16") if args.device == "both" else (args.device,)
     hogs = (False, True) if args.hog == "both" else (args.hog == "on",)
-    for device in devices:
-        for hog in hogs:
-            load0 = os.getloadavg()[0]
-            r = run_case(device, hog, args)
-            policy = {"nice": f"normal, nice {args.frame_nice}", "fifo1": f"SCHED_FIFO 10 for the frame thread, "
-                      f"workers nice {args.frame_nice}", "fifo": "SCHED_FIFO 10"}.get(args.frame_policy, "session's")
-            print(f"{device:7s} {f'{args.hogs} hog' + 's' * (args.hogs > 1) if hog else 'quiet'} "
-                  f"{args.duration:.0f} s, poll every "
-                  f"{args.period_ms:.0f} ms, {args.baud} baud over {args.link}, {args.pipeline} pipeline, "
-                  f"frame policy {policy}, tracker I/O {'thread' if args.io == 'thread' or args.trace else 'process'}"
-                  f", switch interval "
-                  f"{args.switch_ms if args.switch_ms is not None else 'default'} ms; "
-                  f"load {load0:.1f} -> {os.getloadavg()[0]:.1f}", flush=True)
-            print(f"    requests {r['requests']}, unanswered within 1 s: {r['unanswered']}, "
-                  f"not answered (wire busy): {r['replies_dropped']}; client SCHED_FIFO 30: "
-                  f"{'yes' if r['client_fifo'] else 'refused'}")
-            print(f"    reply latency as measured: {_pct(r['raw'])}")
-            print(f"    beyond the reply's wire time: {_pct(r['beyond'])}")
-            print(f"    frames {r['frames']}, skipped {r['skipped']}, late (overruns) {r['overruns']}, "
-                  f"emission lateness p50 {r['lateness_p50_ms']:.1f} p99 {r['lateness_p99_ms']:.1f} ms, "
-                  f"clock lag max {r['clock_lag_ms']:.1f} ms (interval 100 ms); frame processing "
-                  f"{_pct(r['step_ms'])}", flush=True)
-            for line in r.get("trace", []):
-                print(line, flush=True)
+    isolations = ("off", "on") if args.isolation == "both" else (args.isolation,)
+    cases = [(d, h, i) for d in devices for h in hogs for i in isolations]
+    for device, hog, isolation in cases:
+        load0 = os.getloadavg()[0]
+        r = run_case(device, hog, argparse.Namespace(**{**vars(args), "isolation": isolation}))
+        policy = {"nice": f"normal, nice {args.frame_nice}", "fifo1": f"SCHED_FIFO 10 for the frame thread, "
+                  f"workers nice {args.frame_nice}", "fifo": "SCHED_FIFO 10"}.get(args.frame_policy, "session's")
+        print(f"{device:7s} {f'{args.hogs} hog' + 's' * (args.hogs > 1) if hog else 'quiet'} "
+              f"{args.duration:.0f} s, poll every "
+              f"{args.period_ms:.0f} ms, {args.baud} baud over {args.link}, {args.pipeline} pipeline, "
+              f"frame policy {policy}, tracker I/O {'thread' if args.io == 'thread' or args.trace else 'process'}"
+              f", switch interval "
+              f"{args.switch_ms if args.switch_ms is not None else 'default'} ms; "
+              f"load {load0:.1f} -> {os.getloadavg()[0]:.1f}", flush=True)
+        print(f"    {r['isolation']}")
+        print(f"    requests {r['requests']}, unanswered within 1 s: {r['unanswered']}, "
+              f"not answered (wire busy): {r['replies_dropped']}; client SCHED_FIFO 30: "
+              f"{'yes' if r['client_fifo'] else 'refused'}")
+        print(f"    reply latency as measured: {_pct(r['raw'])}")
+        print(f"    beyond the reply's wire time: {_pct(r['beyond'])}")
+        print(f"    frames {r['frames']}, skipped {r['skipped']}, late (overruns) {r['overruns']}, "
+              f"emission lateness p50 {r['lateness_p50_ms']:.1f} p99 {r['lateness_p99_ms']:.1f} ms, "
+              f"clock lag max {r['clock_lag_ms']:.1f} ms (interval 100 ms); frame processing "
+              f"{_pct(r['step_ms'])}", flush=True)
+        for line in r.get("trace", []):
+            print(line, flush=True)
     return 0
 
 

@@ -18,6 +18,7 @@ from firmware_bridge.errors import (
     UnknownSchemeError,
     UrlError,
 )
+from firmware_bridge.cpu_isolation import CpuIsolation, IsolationReport
 from firmware_bridge.link import Link, LinkStats, WrappedLink, innermost, wait_readable
 from firmware_bridge.memory_link import MemoryLink, memory_pair
 from firmware_bridge.pacing import BytePacer, LockstepPacer, Pacer, PacingSummary, RealTimePacer
@@ -34,6 +35,8 @@ __all__ = [
     "ByteListener",
     "ByteLog",
     "BytePacer",
+    "CpuIsolation",
+    "IsolationReport",
     "Link",
     "LinkClosedError",
     "LinkError",

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .cpu_isolation import CpuIsolation
 from .errors import LockstepTimeoutError
 
 __all__ = ["BytePacer", "LockstepPacer", "Pacer", "PacingSummary", "RealTimePacer"]
@@ -55,6 +56,7 @@ class PacingSummary:
     reply_timeouts: int = 0
     skipped: int = 0
     clock_lag_max_us: float = 0.0
+    cpu_isolation: str = ""
 
     @property
     def real_time_factor(self) -> float:
@@ -69,6 +71,8 @@ class PacingSummary:
             out.append("  histogram (us): " + ", ".join(f"{k}: {v}" for k, v in self.histogram_us.items()))
             out.append(f"  frames skipped (processor busy when the next exposure ended): {self.skipped}; "
                        f"clock lag max {self.clock_lag_max_us / 1e3:.1f} ms")
+            if self.cpu_isolation:
+                out.append(f"  {self.cpu_isolation}")
         return out
 
 
@@ -138,7 +142,8 @@ class RealTimePacer(Pacer):
     mode = "realtime"
 
     def __init__(self, spin_s: float = 0.0004, overrun_threshold_s: float = 0.0,
-                 priority: int | None = None, nice: int | None = None) -> None:
+                 priority: int | None = None, nice: int | None = None,
+                 isolate: bool | CpuIsolation = False) -> None:
         super().__init__()
         if not 0 <= spin_s <= 0.01:
             raise ValueError(f"spin_s must be in [0, 0.01] s, got {spin_s}")
@@ -153,6 +158,8 @@ class RealTimePacer(Pacer):
         self.priority_granted = False
         self._saved_policy: dict[int, tuple[int, os.sched_param]] = {}
         self._saved_nice: dict[int, int] = {}
+        self.isolate = isolate
+        self.isolation: CpuIsolation | None = None
 
     def start(self, t_start_ns: int = 0) -> None:
         """Fix the origin and ask the OS for the scheduling of the run's threads (refused -> one log
@@ -175,7 +182,13 @@ class RealTimePacer(Pacer):
 
         The session uses ``priority`` alone; in the normal policy the frame thread, preempted by
         other programs while it holds the interpreter lock, holds up the I/O thread instead
-        (BENCHMARKS.md, issue 16)."""
+        (BENCHMARKS.md, issue 16).
+
+        ``isolate`` (with ``priority``, once SCHED_FIFO is granted): the threads made real time are
+        pinned to one CPU and the kernel's unbound workers (the pty's) moved to the others for the
+        run (:class:`~firmware_bridge.cpu_isolation.CpuIsolation`, all or nothing), so the frame
+        thread no longer starves the worker that carries the flight computer's bytes (a
+        ``CpuIsolation`` given: that one, e.g. with a mask file of a test's own)."""
         if (self.priority is not None or self.nice is not None) and hasattr(os, "sched_setscheduler"):
             self._set_policies()
         super().start(t_start_ns)
@@ -195,11 +208,22 @@ class RealTimePacer(Pacer):
                     self._saved_nice[tid] = os.getpriority(os.PRIO_PROCESS, tid)
                     os.setpriority(os.PRIO_PROCESS, tid, self.nice)
             self.priority_granted = self.priority is not None or self.nice is not None
+            if self.isolate and self._saved_policy:
+                self.isolation = self.isolate if isinstance(self.isolate, CpuIsolation) else CpuIsolation()
+                self.isolation.apply(list(self._saved_policy))
         except (PermissionError, OSError) as exc:
             log.warning("real-time priority %s / nice %s refused (%s); pacing with the normal scheduler",
                         self.priority, self.nice, exc)
 
+    def summary(self) -> PacingSummary:
+        out = super().summary()
+        if self.isolation is not None:
+            out.cpu_isolation = self.isolation.report.line()
+        return out
+
     def stop(self) -> None:
+        if self.isolation is not None:
+            self.isolation.restore()
         for tid, (policy, param) in self._saved_policy.items():
             try:
                 os.sched_setscheduler(tid, policy, param)

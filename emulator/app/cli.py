@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     run.add_argument("--obc", choices=("reference", "external", "none"), default=None,
                      help="who reads the tracker: the reference flight computer, yours, or nobody")
+    run.add_argument("--no-cpu-isolation", action="store_true",
+                     help="real time: do not pin the frame threads to one CPU and the kernel's pty workers to "
+                          "the others (done by default when permitted: root)")
     _live_arguments(run, images=True)
 
     sub.add_parser("devices", help="list the emulator's stable device links (e.g. /tmp/stemu/*) and their targets")

@@ -66,6 +66,8 @@ def cli_run(args) -> int:
     live = _start_live(args, scenario, pacing)
     on_frame, extra = (status, {}) if live is None else (_both(status, live), {
         "listeners": [live], "on_event": live.on_event, "keep_images": True})
+    if getattr(args, "no_cpu_isolation", False):
+        extra["cpu_isolation"] = False
     with stop_signals() as stop:
         try:
             if record:

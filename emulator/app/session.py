@@ -62,6 +62,10 @@ or a wheel's reply before it gives up (its own defaults, 10 s and 1 s, are for d
 themselves); the emulator's own reply timeout still ends a run whose flight computer is stuck."""
 IO_PRIORITY = 20
 FRAME_PRIORITY: int | None = 10
+CPU_ISOLATION = True
+"""In real time with SCHED_FIFO granted: pin the frame process's real-time threads to one CPU and the
+kernel's unbound workers (which carry pty bytes) to the others for the run, when permitted
+(:class:`firmware_bridge.cpu_isolation.CpuIsolation`; ``stemu run --no-cpu-isolation`` turns it off)."""
 """The frame thread's SCHED_FIFO priority in real time (below the I/O thread's), when granted."""
 FRAME_NICE: int | None = None
 """Instead (or, with both, for the frame thread's workers): a nice value in the normal policy.
@@ -256,7 +260,7 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
                 on_event: Callable[[str, int, dict], None] | None = None,
                 keep_images: bool = False, full_image_every: int | None = None, obc_in_process: bool = False,
                 on_obc: Callable[[InProcessObc], None] | None = None, stop: StopRequest | None = None,
-                io_priority: int | None = IO_PRIORITY) -> SessionSummary:
+                io_priority: int | None = IO_PRIORITY, cpu_isolation: bool | None = None) -> SessionSummary:
     """Run ``scenario`` against its flight computer; ``links`` overrides the scenario's URLs.
 
     ``on_event(name, t_ns, fields)`` gets every timeline event and fault effect (a recorder's
@@ -268,6 +272,8 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
     In real time every link is put behind a :class:`~firmware_bridge.wire.WireLink` (bytes leave
     at the link's baud) served by the device I/O thread, which asks for SCHED_FIFO
     ``io_priority`` (``None``: never; refused without privileges: the normal scheduler).
+    ``cpu_isolation`` (real time; default :data:`CPU_ISOLATION`): the frame threads on one CPU, the
+    kernel's pty workers on the others, when permitted.
     """
     from emulator.sim.loop import Simulation
 
@@ -377,7 +383,8 @@ def run_session(scenario, links: dict[str, str] | None = None, pacing: str = "lo
         else:
             pacer = LockstepPacer(timeout) if pacing == "lockstep" else RealTimePacer(
                 priority=FRAME_PRIORITY if io_priority is not None else None,
-                nice=FRAME_NICE if io_priority is not None else None)
+                nice=FRAME_NICE if io_priority is not None else None,
+                isolate=CPU_ISOLATION if cpu_isolation is None else cpu_isolation)
         reply = None if kind != "none" else "none"
         # The first step also waits for the flight computer to start (unless told otherwise).
         first = reply_timeout_s if reply_timeout_s is not None else max(30.0, timeout)

@@ -1,0 +1,163 @@
+"""CPU isolation for real time: the computing real-time threads on one CPU, the kernel's
+unbound workers on the others.
+
+Why (issue 16, BENCHMARKS.md "CPU isolation"): Linux carries every byte of a pseudo-terminal
+from one side to the other in a kernel worker of the *normal* policy (``flush_to_ldisc``, queued
+on the unbound workqueue). A SCHED_FIFO frame thread that computes for ~10 ms starves that worker
+whenever the worker is woken on the frame thread's CPU, however high the priorities of the
+device I/O process and of the flight computer: the flight computer's request and the tracker's
+reply each wait for the rest of the frame's computation. ``bench/pty_latency.py`` (no emulator
+code, one core hogged): write -> read p99 29 ms with a computing SCHED_FIFO thread, 0.14 ms when
+that thread is pinned to one CPU and the unbound workqueue to the others.
+
+:class:`CpuIsolation` does both for a run and undoes them after it:
+
+* the frame process's real-time threads are pinned to the **last** CPU the process may use
+  (``sched_setaffinity``; a process may always pin its own threads). Threads they start later
+  inherit the pin;
+* the kernel's unbound-workqueue CPU mask (``/sys/devices/virtual/workqueue/cpumask``, writable
+  by root) is set to the other CPUs, and put back at the end only if nobody changed it meanwhile
+  (a second emulator, an administrator).
+
+It is all or nothing: pinning alone does not help (the worker still runs on the pinned CPU) and
+costs the frame process its other cores, so when the mask cannot be written (no privilege, one
+CPU, a kernel without the file) nothing is changed and the reason is reported. A run killed with
+SIGKILL cannot put the mask back: the log line that announces the change says how.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["WORKQUEUE_CPUMASK", "CpuIsolation", "IsolationReport", "format_cpumask", "parse_cpumask"]
+
+log = logging.getLogger("firmware_bridge")
+
+WORKQUEUE_CPUMASK = Path("/sys/devices/virtual/workqueue/cpumask")
+
+
+def parse_cpumask(text: str) -> int:
+    """The kernel's CPU-mask text (hex, comma-separated 32-bit groups: ``3``,
+    ``ffffffff,00000001``) as an integer bit mask (bit N: CPU N)."""
+    digits = text.strip().replace(",", "")
+    if not digits:
+        raise ValueError(f"empty CPU mask {text!r}; expected hex digits like '3' or 'ff,00000001'")
+    try:
+        return int(digits, 16)
+    except ValueError:
+        raise ValueError(f"CPU mask {text!r} is not hex digits in comma-separated 32-bit groups") from None
+
+
+def format_cpumask(mask: int) -> str:
+    """``mask`` in the kernel's format: hex, a comma between 32-bit groups (the kernel refuses a
+    group longer than 8 digits)."""
+    if mask <= 0:
+        raise ValueError(f"a CPU mask needs at least one CPU, got {mask}")
+    groups = []
+    while mask:
+        groups.append(mask & 0xFFFFFFFF)
+        mask >>= 32
+    return ",".join([f"{groups[-1]:x}", *(f"{g:08x}" for g in reversed(groups[:-1]))])
+
+
+def _cpus(mask: int) -> tuple[int, ...]:
+    return tuple(i for i in range(mask.bit_length()) if mask >> i & 1)
+
+
+@dataclass
+class IsolationReport:
+    """What :meth:`CpuIsolation.apply` did (``applied`` False: nothing; ``reason`` says why)."""
+
+    applied: bool
+    rt_cpu: int | None = None
+    workqueue_cpus: tuple[int, ...] = ()
+    threads: int = 0
+    reason: str = ""
+
+    def line(self) -> str:
+        if self.applied:
+            return (f"CPU isolation: {self.threads} real-time frame threads on CPU {self.rt_cpu}, kernel "
+                    f"unbound workers on CPU {','.join(map(str, self.workqueue_cpus))}")
+        return f"CPU isolation: off ({self.reason})"
+
+
+class CpuIsolation:
+    """Pins real-time threads to one CPU and the kernel's unbound workers to the others, for one run.
+
+    ``cpus``: the CPUs the process may use (default: its affinity); ``workqueue_path``: the
+    kernel's unbound-workqueue mask file (a test passes a file of its own)."""
+
+    def __init__(self, *, cpus: set[int] | None = None, workqueue_path: Path | str = WORKQUEUE_CPUMASK) -> None:
+        self.cpus = set(os.sched_getaffinity(0) if cpus is None else cpus)
+        self.workqueue_path = Path(workqueue_path)
+        self._saved_affinity: dict[int, set[int]] = {}
+        self._saved_mask: str | None = None
+        self._written_mask: int | None = None
+        self.report = IsolationReport(False, reason="not applied yet")
+
+    def apply(self, tids: list[int]) -> IsolationReport:
+        """Pin ``tids`` (native thread ids) to the last CPU and move the kernel's unbound workers
+        off it; on any refusal nothing stays changed."""
+        if len(self.cpus) < 2:
+            return self._off(f"{len(self.cpus)} CPU available: nothing to isolate from")
+        if not tids:
+            return self._off("no real-time threads to pin")
+        rt_cpu = max(self.cpus)
+        try:
+            current_text = self.workqueue_path.read_text()
+            current = parse_cpumask(current_text)
+        except (OSError, ValueError) as exc:
+            return self._off(f"cannot read {self.workqueue_path}: {exc}")
+        wanted = current & ~(1 << rt_cpu)
+        if not wanted & sum(1 << c for c in self.cpus):
+            wanted = sum(1 << c for c in self.cpus if c != rt_cpu)
+        try:
+            if wanted != current:
+                self.workqueue_path.write_text(format_cpumask(wanted))
+                self._saved_mask, self._written_mask = current_text.strip(), wanted
+        except OSError as exc:
+            return self._off(f"cannot write {self.workqueue_path} ({exc.strerror or exc}); needs root")
+        try:
+            for tid in tids:
+                saved = os.sched_getaffinity(tid)
+                os.sched_setaffinity(tid, {rt_cpu})
+                self._saved_affinity[tid] = saved
+        except OSError as exc:
+            self.restore()
+            return self._off(f"cannot pin thread to CPU {rt_cpu} ({exc.strerror or exc})")
+        self.report = IsolationReport(True, rt_cpu, _cpus(wanted), len(tids))
+        if self._saved_mask is not None:
+            log.info("%s (kernel mask %s was %s; if this process is killed, restore it with: echo %s > %s)",
+                     self.report.line(), format_cpumask(wanted), self._saved_mask, self._saved_mask,
+                     self.workqueue_path)
+        else:
+            log.info("%s (the kernel mask already kept them off it)", self.report.line())
+        return self.report
+
+    def restore(self) -> None:
+        """Undo :meth:`apply`: thread affinities back, the mask back unless changed since."""
+        for tid, cpus in self._saved_affinity.items():
+            try:
+                os.sched_setaffinity(tid, cpus)
+            except OSError:  # the thread has ended
+                pass
+        self._saved_affinity = {}
+        if self._saved_mask is not None:
+            try:
+                if parse_cpumask(self.workqueue_path.read_text()) == self._written_mask:
+                    self.workqueue_path.write_text(self._saved_mask)
+                else:
+                    log.info("CPU isolation: the kernel mask %s was changed by someone else; left as it is",
+                             self.workqueue_path)
+            except (OSError, ValueError) as exc:
+                log.warning("CPU isolation: could not restore %s to %s (%s)", self.workqueue_path,
+                            self._saved_mask, exc)
+        self._saved_mask = self._written_mask = None
+
+    def _off(self, reason: str) -> IsolationReport:
+        self.report = IsolationReport(False, reason=reason)
+        log.info(self.report.line())
+        return self.report
