@@ -275,6 +275,9 @@ def run_case(device: str, hog: bool, args) -> dict:
     saved_for_endpoints = io_process_module.IOProcess.__dict__["for_endpoints"]
     if args.io == "thread" or args.trace:  # the tracker links on the in-process device I/O thread
         io_process_module.IOProcess.for_endpoints = classmethod(lambda cls, eps, priority=None: None)
+    from firmware_bridge import ByteLog
+
+    byte_log = ByteLog()
     trace = None
     if args.trace:
         from realtime_trace import Trace
@@ -287,7 +290,7 @@ def run_case(device: str, hog: bool, args) -> dict:
             sys.stderr = devnull  # the session's log lines (skips) are counted in the summary instead
             try:
                 summary = run_session(scenario, None, "realtime", obc="external", print_links=print_links,
-                                      cpu_isolation=args.isolation == "on")
+                                      cpu_isolation=args.isolation == "on", listeners=[byte_log])
             finally:
                 sys.stderr = old_err
     finally:
@@ -311,12 +314,35 @@ def run_case(device: str, hog: bool, args) -> dict:
         setup, request = _client_bytes(device)
         parts = trace.split(data["sent"], result["arrival"], len(setup), len(request), 10 * 10**9 // args.baud)
         result["trace"] = report(parts, result["beyond_req"])
+    result["split"] = _split(data["sent"], result["beyond_req"], byte_log)
     p = summary.loop.pacing
     result.update(frames=summary.frames, skipped=summary.loop.skipped, overruns=p.overruns,
                   lateness_p50_ms=p.lateness_median_us / 1e3, lateness_p99_ms=p.lateness_p99_us / 1e3,
                   clock_lag_ms=p.clock_lag_max_us / 1e3, step_ms=np.asarray(frame_step_ms),
                   replies_dropped=summary.loop.replies_dropped, isolation=p.cpu_isolation or "CPU isolation: n/a")
     return result
+
+
+def _split(sent: list[int], beyond_req: np.ndarray, byte_log) -> list[str]:
+    """Each request's beyond-the-wire latency split at the moment the emulator read it (the device
+    I/O process's own stamp, as recorded): ``in`` = client wrote -> the emulator had read the
+    request (the kernel's pty hop and the reader's wake-up); ``rest`` = beyond - in (the device,
+    the wire pacing, the hop out and the client's wake-up)."""
+    offset = time.time_ns() - time.monotonic_ns()  # the recording's wall clock -> the client's
+    rx = np.asarray(sorted(e.wall_ns - offset for e in byte_log.events if e.direction == "rx"), dtype=np.int64)
+    if not rx.size or not len(sent):
+        return []
+    sent_a = np.asarray(sent, dtype=np.int64)
+    k = np.searchsorted(rx, sent_a - 200_000)  # (the two clocks agree to well under 0.2 ms)
+    ok = k < rx.size
+    hop = np.full(sent_a.size, np.nan)
+    hop[ok] = (rx[k[ok]] - sent_a[ok]) / 1e6
+    good = ok & np.isfinite(beyond_req) & (hop < 1000)
+    rest = beyond_req[good] - hop[good]
+    worst = np.argsort(beyond_req[good])[-max(1, good.sum() // 100):]  # the worst 1 %
+    return [f"    split: in (write -> emulator read) {_pct(hop[good])}",
+            f"           rest (device, pacing, hop out) {_pct(rest)}",
+            f"           worst 1 %: in mean {hop[good][worst].mean():.2f} ms, rest mean {rest[worst].mean():.2f} ms"]
 
 
 def _pct(a: np.ndarray) -> str:
@@ -380,7 +406,7 @@ def main() -> int:
               f"emission lateness p50 {r['lateness_p50_ms']:.1f} p99 {r['lateness_p99_ms']:.1f} ms, "
               f"clock lag max {r['clock_lag_ms']:.1f} ms (interval 100 ms); frame processing "
               f"{_pct(r['step_ms'])}", flush=True)
-        for line in r.get("trace", []):
+        for line in [*r.get("split", []), *r.get("trace", [])]:
             print(line, flush=True)
     return 0
 
