@@ -7,6 +7,7 @@ every URL takes ``?baud=`` (the wire rate; pty and tcp default to 115200, 8N1).
 
 from __future__ import annotations
 
+from firmware_bridge.cpu_isolation import CpuIsolation, IsolationReport
 from firmware_bridge.errors import (
     BackendImportError,
     BridgeError,
@@ -18,7 +19,6 @@ from firmware_bridge.errors import (
     UnknownSchemeError,
     UrlError,
 )
-from firmware_bridge.cpu_isolation import CpuIsolation, IsolationReport
 from firmware_bridge.link import Link, LinkStats, WrappedLink, innermost, wait_readable
 from firmware_bridge.memory_link import MemoryLink, memory_pair
 from firmware_bridge.pacing import BytePacer, LockstepPacer, Pacer, PacingSummary, RealTimePacer

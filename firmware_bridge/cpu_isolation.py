@@ -17,26 +17,41 @@ that thread is pinned to one CPU and the unbound workqueue to the others.
   inherit the pin;
 * the kernel's unbound-workqueue CPU mask (``/sys/devices/virtual/workqueue/cpumask``, writable
   by root) is set to the other CPUs, and put back at the end only if nobody changed it meanwhile
-  (a second emulator, an administrator).
+  (a second emulator, an administrator). A note of the change is kept in
+  ``/tmp/stemu-workqueue-cpumask.json`` (:data:`STATE_FILE`) while the run lasts: a run killed
+  with SIGKILL cannot put the mask back, so the next run that finds the note of a dead process
+  and the mask it wrote still in place takes the note's original mask as the one to restore.
 
 It is all or nothing: pinning alone does not help (the worker still runs on the pinned CPU) and
 costs the frame process its other cores, so when the mask cannot be written (no privilege, one
-CPU, a kernel without the file) nothing is changed and the reason is reported. A run killed with
-SIGKILL cannot put the mask back: the log line that announces the change says how.
+CPU, a kernel without the file) nothing is changed and the reason is reported.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["WORKQUEUE_CPUMASK", "CpuIsolation", "IsolationReport", "format_cpumask", "parse_cpumask"]
+__all__ = ["STATE_FILE", "WORKQUEUE_CPUMASK", "CpuIsolation", "IsolationReport", "format_cpumask", "parse_cpumask"]
 
 log = logging.getLogger("firmware_bridge")
 
 WORKQUEUE_CPUMASK = Path("/sys/devices/virtual/workqueue/cpumask")
+STATE_FILE = Path(tempfile.gettempdir()) / "stemu-workqueue-cpumask.json"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def parse_cpumask(text: str) -> int:
@@ -90,9 +105,11 @@ class CpuIsolation:
     ``cpus``: the CPUs the process may use (default: its affinity); ``workqueue_path``: the
     kernel's unbound-workqueue mask file (a test passes a file of its own)."""
 
-    def __init__(self, *, cpus: set[int] | None = None, workqueue_path: Path | str = WORKQUEUE_CPUMASK) -> None:
+    def __init__(self, *, cpus: set[int] | None = None, workqueue_path: Path | str = WORKQUEUE_CPUMASK,
+                 state_file: Path | str = STATE_FILE) -> None:
         self.cpus = set(os.sched_getaffinity(0) if cpus is None else cpus)
         self.workqueue_path = Path(workqueue_path)
+        self.state_file = Path(state_file)
         self._saved_affinity: dict[int, set[int]] = {}
         self._saved_mask: str | None = None
         self._written_mask: int | None = None
@@ -111,13 +128,19 @@ class CpuIsolation:
             current = parse_cpumask(current_text)
         except (OSError, ValueError) as exc:
             return self._off(f"cannot read {self.workqueue_path}: {exc}")
+        original = self._left_by_a_killed_run(current)
+        if original is not None:  # a killed run's mask: ours to put back at the end
+            log.info("CPU isolation: %s was left at %s by a killed run; its original %s is restored after this run",
+                     self.workqueue_path, current_text.strip(), original)
+            current_text, current = original, parse_cpumask(original)
         wanted = current & ~(1 << rt_cpu)
         if not wanted & sum(1 << c for c in self.cpus):
             wanted = sum(1 << c for c in self.cpus if c != rt_cpu)
         try:
-            if wanted != current:
+            if wanted != current or original is not None:
                 self.workqueue_path.write_text(format_cpumask(wanted))
                 self._saved_mask, self._written_mask = current_text.strip(), wanted
+                self._note()
         except OSError as exc:
             return self._off(f"cannot write {self.workqueue_path} ({exc.strerror or exc}); needs root")
         try:
@@ -130,7 +153,7 @@ class CpuIsolation:
             return self._off(f"cannot pin thread to CPU {rt_cpu} ({exc.strerror or exc})")
         self.report = IsolationReport(True, rt_cpu, _cpus(wanted), len(tids))
         if self._saved_mask is not None:
-            log.info("%s (kernel mask %s was %s; if this process is killed, restore it with: echo %s > %s)",
+            log.info("%s (kernel mask %s was %s; restored at the end; by hand: echo %s > %s)",
                      self.report.line(), format_cpumask(wanted), self._saved_mask, self._saved_mask,
                      self.workqueue_path)
         else:
@@ -155,7 +178,35 @@ class CpuIsolation:
             except (OSError, ValueError) as exc:
                 log.warning("CPU isolation: could not restore %s to %s (%s)", self.workqueue_path,
                             self._saved_mask, exc)
+            self._forget()
         self._saved_mask = self._written_mask = None
+
+    def _note(self) -> None:
+        try:
+            self.state_file.write_text(json.dumps({"pid": os.getpid(), "path": str(self.workqueue_path),
+                                                   "saved": self._saved_mask, "written": self._written_mask}))
+        except OSError as exc:  # the change is still undone at the end of this run
+            log.info("CPU isolation: no note of the change in %s (%s)", self.state_file, exc)
+
+    def _forget(self) -> None:
+        try:
+            note = json.loads(self.state_file.read_text())
+            if note.get("pid") == os.getpid() and note.get("path") == str(self.workqueue_path):
+                self.state_file.unlink()
+        except (OSError, ValueError):
+            pass
+
+    def _left_by_a_killed_run(self, current: int) -> str | None:
+        """The original mask a killed run noted, if the mask it wrote is still in place."""
+        try:
+            note = json.loads(self.state_file.read_text())
+            if (note.get("path") == str(self.workqueue_path) and note.get("written") == current
+                    and not _alive(int(note["pid"])) and note.get("saved")):
+                parse_cpumask(note["saved"])
+                return str(note["saved"])
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+        return None
 
     def _off(self, reason: str) -> IsolationReport:
         self.report = IsolationReport(False, reason=reason)
