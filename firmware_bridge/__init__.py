@@ -7,6 +7,7 @@ every URL takes ``?baud=`` (the wire rate; pty and tcp default to 115200, 8N1).
 
 from __future__ import annotations
 
+from firmware_bridge.cpu_isolation import CpuIsolation, IsolationReport
 from firmware_bridge.errors import (
     BackendImportError,
     BridgeError,
@@ -34,6 +35,8 @@ __all__ = [
     "ByteListener",
     "ByteLog",
     "BytePacer",
+    "CpuIsolation",
+    "IsolationReport",
     "Link",
     "LinkClosedError",
     "LinkError",
