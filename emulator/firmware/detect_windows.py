@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -47,7 +47,7 @@ from emulator.firmware.detect import (
 from emulator.firmware.psf_fit import _ABS_TOL, _LOWER, _REL_TOL, _UPPER
 from emulator.firmware.window_kernels import windows_fit, windows_front
 
-__all__ = ["detect_windows"]
+__all__ = ["detect_windows", "windows_detector"]
 
 
 def detect_windows(
@@ -78,22 +78,52 @@ def detect_windows(
     opts = _options_cached(threshold_sigma, min_pixels, max_stars, bin_factor, psf_sigma_px, gain_e_per_adu,
                            max_peak_fraction, min_sigma_px, max_sigma_px, streak_min_px, saturation_adu, iterations,
                            false_alarms_per_frame, min_sigma_fraction, merge_radius_sigma)
-    h, w = img.shape
-    b = bin_factor
-    hb, wb = h // b, w // b
     arr = np.asarray(windows)
     if arr.size == 0:
         return _no_detections(0.0, 0.3, 0)
     if arr.ndim != 2 or arr.shape[1] != 4 or arr.dtype.kind not in "iu":
         raise ValueError(f"windows must be (x0, y0, x1, y1) integer boxes, got an array of shape {arr.shape} "
                          f"and dtype {arr.dtype}")
+    return _detect(img, arr if arr.dtype == np.int64 else arr.astype(np.int64), opts)
+
+
+def windows_detector(**options) -> Callable[[np.ndarray, np.ndarray], Detections]:
+    """:func:`detect_windows` with its ``options`` checked and resolved once: a function of
+    (image, windows as an (M, 4) int64 array) giving the same :class:`Detections` (the
+    tracker's per-frame call; ValueError for a bad option here, for a bad image at the call)."""
+    names = ("threshold_sigma", "min_pixels", "max_stars", "bin_factor", "psf_sigma_px", "gain_e_per_adu",
+             "max_peak_fraction", "min_sigma_px", "max_sigma_px", "streak_min_px", "saturation_adu", "iterations",
+             "false_alarms_per_frame", "min_sigma_fraction", "merge_radius_sigma")
+    unknown = sorted(set(options) - set(names))
+    if unknown:
+        raise ValueError(f"unknown detection options {unknown}; accepted: {', '.join(names)}")
+    defaults = detect_windows.__kwdefaults__
+    opts = _options_cached(*(options.get(k, defaults[k]) for k in names))
+
+    def run(image: np.ndarray, boxes: np.ndarray) -> Detections:
+        img = _check_image(image)
+        if boxes.shape[0] == 0:
+            return _no_detections(0.0, 0.3, 0)
+        return _detect(img, boxes, opts)
+
+    return run
+
+
+def _detect(img: np.ndarray, arr: np.ndarray, opts: dict) -> Detections:
+    """The windowed detection of checked image and (M, 4) int64 windows with resolved options."""
+    h, w = img.shape
+    b = opts["bin_factor"]
+    hb, wb = h // b, w // b
     mask = _scratch("wmask", (hb, wb), np.uint8)  # defined inside the windows only
     labels = _scratch("wlabels", (hb, wb), np.int32)
-    dtype_max = float(np.iinfo(img.dtype).max) if img.dtype.kind in "ui" else 0.0
+    dtype_max = _dtype_max(img.dtype)
+    saturation_adu, psf_sigma_px = opts["saturation_adu"], opts["psf_sigma_px"]
+    max_stars = opts["max_stars"]
     (status, box_arr, medians, noise, bg_med, stats, cents, box_of, peak, bounds, bg0, s_est, sat_adu,
-     n_rejected) = windows_front(img, arr.astype(np.int64), b, float(threshold_sigma), mask, labels, int(min_pixels),
-                                 float(streak_min_px), math.nan if saturation_adu is None else float(saturation_adu),
-                                 dtype_max, float(max_peak_fraction),
+     n_rejected) = windows_front(img, arr, b, float(opts["threshold_sigma"]), mask, labels, int(opts["min_pixels"]),
+                                 float(opts["streak_min_px"]),
+                                 math.nan if saturation_adu is None else float(saturation_adu),
+                                 dtype_max, float(opts["max_peak_fraction"]),
                                  math.nan if psf_sigma_px is None else float(psf_sigma_px), int(max_stars))
     if status == 0:
         return _no_detections(bg_med, noise, n_rejected)
@@ -101,13 +131,25 @@ def detect_windows(
         return _from_components(img, stats, cents, labels, opts, None, bg_med, noise,
                                 bounds=box_arr[box_of], cand_bg=medians[box_of].astype(np.float64))
     fit_sigma = psf_sigma_px is None
-    min_sig = max(min_sigma_px, min_sigma_fraction * s_est) if fit_sigma else min_sigma_px
-    min_snr = _min_snr(false_alarms_per_frame, img.size, s_est)
+    min_sigma_px = opts["min_sigma_px"]
+    min_sig = max(min_sigma_px, opts["min_sigma_fraction"] * s_est) if fit_sigma else min_sigma_px
+    min_snr = _min_snr(opts["false_alarms"], img.size, s_est)
     xy, flux, snr, sig, sat, n_bad = windows_fit(
-        img, peak, bounds, bg0, s_est, fit_sigma, sat_adu, float(noise), float(gain_e_per_adu), int(iterations),
-        _ABS_TOL, _REL_TOL, _LOWER, _UPPER, float(min_sig), float(max_sigma_px), min_snr, int(max_stars),
-        float(merge_radius_sigma))
+        img, peak, bounds, bg0, s_est, fit_sigma, sat_adu, float(noise), float(opts["gain"]),
+        int(opts["iterations"]), _ABS_TOL, _REL_TOL, _LOWER, _UPPER, float(min_sig), float(opts["max_sigma_px"]),
+        min_snr, int(max_stars), float(opts["merge_radius_sigma"]))
     return Detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected + n_bad)
+
+
+_DTYPE_MAX: dict = {}
+
+
+def _dtype_max(dtype: np.dtype) -> float:
+    """The largest value of an integer image type (0 for a float one), once per type."""
+    v = _DTYPE_MAX.get(dtype)
+    if v is None:
+        v = _DTYPE_MAX[dtype] = float(np.iinfo(dtype).max) if dtype.kind in "ui" else 0.0
+    return v
 
 
 @functools.lru_cache(maxsize=64)

@@ -211,6 +211,25 @@ def plan_windows(unit_icrf: np.ndarray, mag: np.ndarray, camera: Camera, sensor_
     return _readout(status, n_pred, boxes)
 
 
+def plan_pinhole(unit_icrf: np.ndarray, mag: np.ndarray, sensor_from_icrf: np.ndarray, rate_sensor_rad_s: np.ndarray,
+                 exposure_s: float, f: float, cx: float, cy: float, width: int, height: int, cos_reach: float,
+                 pad: float, max_windows: int, min_stars: int, max_window_px: int, align: int
+                 ) -> tuple[Readout, np.ndarray]:
+    """:func:`plan_windows` for a pinhole camera with its constants resolved by the caller (the
+    tracker, once per camera): float64 C-contiguous ``unit_icrf`` (N, 3), ``mag`` (N),
+    ``sensor_from_icrf`` (3, 3) and ``rate_sensor_rad_s`` (3), the focal length and principal
+    point in pixels, ``cos_reach`` (``_cos_reach(camera)``) and the windows' ``pad`` (3.5 PSF
+    sigmas + 1 px + 3 sigmas of the prediction). The same plan, and its merged boxes as an
+    (M, 4) int64 array as well (what the windowed detector reads).
+
+    Raises ValueError for a non-finite attitude or rate, as :func:`plan_windows` does."""
+    if not math.isfinite(np.add.reduce(sensor_from_icrf, None) + np.add.reduce(rate_sensor_rad_s, None)):
+        raise ValueError("sensor_from_icrf must be a finite 3x3 matrix and the rate 3 finite numbers")
+    status, n_pred, boxes = _plan_pinhole(unit_icrf, mag, sensor_from_icrf, rate_sensor_rad_s, exposure_s, f, cx, cy,
+                                          width, height, cos_reach, pad, max_windows, min_stars, max_window_px, align)
+    return _readout(status, n_pred, boxes), boxes
+
+
 def _readout(status: int, n_pred: int, boxes: np.ndarray) -> Readout:
     """The :class:`Readout` of a plan's status (see :func:`_windows_from_tracks`)."""
     if status == 0 and len(boxes) == 0:

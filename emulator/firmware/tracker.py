@@ -34,7 +34,9 @@ from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
 from emulator.firmware.attitude import quaternion_from_matrix, rotvec_matrix
-from emulator.firmware.readout import Readout, plan_windows, project
+from emulator.firmware.detect import detect
+from emulator.firmware.detect_windows import detect_windows, windows_detector
+from emulator.firmware.readout import Readout, _cos_reach, plan_pinhole, plan_windows, project
 from emulator.firmware.tracker_kernels import accept_attitude
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, canonical_xyzw
 from emulator.sensor.camera import Camera
@@ -202,6 +204,11 @@ class Tracker:
         self._unit = np.ascontiguousarray(catalog.unit_icrf, dtype=np.float64)
         self._mag = np.ascontiguousarray(catalog.mag, dtype=np.float64)
         self._f, self._cx, self._cy = float(camera.focal_length_px), float(camera.cx), float(camera.cy)
+        self._pinhole = not camera.has_distortion
+        self._cos_reach = _cos_reach(camera)
+        self._prior_cache: tuple | None = None  # (t_ns, last matrix, rate, the prior at t_ns)
+        self._plan_boxes: tuple | None = None  # (the Readout of the last plan, its boxes as an int64 array)
+        self._detector: tuple | None = None  # (settings, windowed detector with the settings' options)
 
     def warm_up(self) -> None:
         """Build the identifiers' lazy tables now (one solve of a synthetic frame), so the first
@@ -279,8 +286,8 @@ class Tracker:
         if cfg.search_interval and st.since_full + 1 >= cfg.search_interval:
             return Readout((), "search")
         dt = (t_ns - st.last_t_ns) / NS_PER_S
-        prior = rotvec_matrix(*(-st.rate * dt).tolist()) @ st.last_matrix
-        f = self.camera.focal_length_px
+        prior = self._prior(t_ns)
+        f = self._f
         sx, sy, sz = st.sigma_rad
         # the prediction's 1-sigma: the attitude's (roll at the field's corner), the rate's change
         # over the last update carried over dt (unmodelled acceleration), growing while coasting,
@@ -292,9 +299,30 @@ class Tracker:
         psf = cfg.psf_sigma_px if cfg.psf_sigma_px is not None else st.psf_sigma_px
         b = int(cfg.detect_options.get("bin_factor", 2))
         unit, mag = self._near(prior[2])
+        if self._pinhole:  # the same plan with the camera's constants resolved once
+            if not (math.isfinite(unc) and unc >= 0):
+                raise ValueError(f"uncertainty_px must be finite and >= 0, got {unc}")
+            readout, boxes = plan_pinhole(unit, mag, prior, st.rate, t_exp, self._f, self._cx, self._cy,
+                                          self.camera.width, self.camera.height, self._cos_reach,
+                                          3.5 * psf + 1.0 + 3.0 * unc, cfg.max_windows, max(cfg.min_identified, 3),
+                                          cfg.max_window_px, b)
+            self._plan_boxes = (readout, boxes)
+            return readout
         return plan_windows(unit, mag, self.camera, prior, st.rate, t_exp,
                             uncertainty_px=unc, psf_sigma_px=psf, max_windows=cfg.max_windows,
                             min_stars=max(cfg.min_identified, 3), max_window_px=cfg.max_window_px, align=b)
+
+    def _prior(self, t_ns: int) -> np.ndarray:
+        """The lock propagated with the estimated rate to ``t_ns`` (the plan's and the frame's
+        tracking prior: made once per frame)."""
+        st = self._state
+        c = self._prior_cache
+        if c is not None and c[0] == t_ns and c[1] is st.last_matrix and c[2] is st.rate:
+            return c[3]
+        dt = (t_ns - st.last_t_ns) / NS_PER_S
+        prior = rotvec_matrix(*(-st.rate * dt).tolist()) @ st.last_matrix
+        self._prior_cache = (t_ns, st.last_matrix, st.rate, prior)
+        return prior
 
     def _near(self, boresight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Catalogue stars within the half diagonal + 2 deg of a boresight, kept while the
@@ -339,21 +367,21 @@ class Tracker:
             raise
 
     def _solve(self, image: np.ndarray, t_ns: int, blinded_by: str | None) -> TrackerOutput:
-        from emulator.firmware.detect import detect
-        from emulator.firmware.detect_windows import detect_windows
-
         st, cfg = self._state, self.settings
         readout = self._readout if self._readout is not None else self.plan(t_ns)
         self._readout = readout
         if st.mode == "TRACKING" and readout.reason in LOCK_LOSING_READOUTS:  # the plan failed: lost
             st.mode, st.last_matrix, st.misses = "LOST_IN_SPACE", None, 0
-        options = {"max_stars": cfg.max_stars, **cfg.detect_options}
         windowed = bool(readout.windows)
         if windowed:
-            det = detect_windows(image, readout.windows, **options)
+            planned = self._plan_boxes
+            if planned is not None and planned[0] is readout:  # the plan's boxes, options resolved once
+                det = self._windows_detector()(image, planned[1])
+            else:
+                det = detect_windows(image, readout.windows, **{"max_stars": cfg.max_stars, **cfg.detect_options})
             st.since_full += 1
         else:
-            det = detect(image, **options)
+            det = detect(image, **{"max_stars": cfg.max_stars, **cfg.detect_options})
             st.since_full = 0
             point = det.sigma_px[~det.streak]
             if point.size >= 3:  # the PSF the windows must hold
@@ -361,19 +389,27 @@ class Tracker:
         n_det = len(det.xy)
         xy = det.xy[: cfg.max_stars]
         flux = det.flux[: cfg.max_stars]
-        centroids = tuple(zip(xy[:16, 0].tolist(), xy[:16, 1].tolist(), self._magnitudes(flux[:16]).tolist(),
-                              strict=True))
+        zp = self._zero_point if self._zero_point is not None else 20.0
+        centroids = tuple(zip(xy[:16, 0].tolist(), xy[:16, 1].tolist(),
+                              [zp - 2.5 * math.log10(max(v, 1e-9)) for v in flux[:16].tolist()], strict=True))
         if blinded_by is not None:
             return self._fail(t_ns, f"{blinded_by}_in_fov", n_det, centroids)
         if len(xy) < 3:
             return self._fail(t_ns, "too_few_stars", n_det, centroids)
         solution, strategy = None, "lisa"
         if st.mode == "TRACKING" and self._tracking is not None and st.last_matrix is not None:
-            dt = (t_ns - st.last_t_ns) / NS_PER_S
-            prior = rotvec_matrix(*(-st.rate * dt).tolist()) @ st.last_matrix
-            solution = self._tracking.identify(xy, flux, prior=prior)
+            prior = self._prior(t_ns)
             strategy = "tracking"
-            if solution is None and (windowed or st.misses + 1 < cfg.lost_after):
+            if self._pinhole and math.isfinite(np.add.reduce(xy, None)):
+                # the tracking identifier's attitude as its matrix: no Solution (nor its scipy Rotation)
+                track = self._tracking.track(xy, prior)
+                if track is not None:
+                    return self._checked(track.matches, track.rows, track.covariance_rad2,
+                                         track.false_match_probability, strategy, t_ns, xy, flux, n_det, centroids,
+                                         None, track.matrix)
+            else:
+                track = solution = self._tracking.identify(xy, flux, prior=prior)
+            if track is None and (windowed or st.misses + 1 < cfg.lost_after):
                 # A tracking miss: coast on the prior and try tracking again next frame; the
                 # (expensive) lost-in-space search runs only once the lock is declared lost (on
                 # the full frame: a windowed frame's stars are too few to search in).
@@ -381,35 +417,60 @@ class Tracker:
         if solution is None:
             solution = self._lis.identify(xy, flux)
             strategy = "lisa"
-        if solution is None or len(solution.matches) < cfg.min_identified:
+        if solution is None:
             return self._fail(t_ns, "no_match" if len(xy) >= cfg.min_identified else "too_few_stars",
                               n_det, centroids)
-        if solution.false_match_probability > cfg.max_false_match_probability:
-            return self._fail(t_ns, "low_confidence", n_det, centroids)
-        return self._accept(solution, strategy, t_ns, xy, flux, n_det, centroids)
-
-    def _accept(self, solution, strategy, t_ns, xy, flux, n_det, centroids) -> TrackerOutput:
-        st, cfg = self._state, self.settings
         rows = self._id_order[np.searchsorted(self._sorted_ids, solution.matches[:, 1])]  # catalogue rows
-        obs_idx = solution.matches[:, 0].astype(int)
+        return self._checked(solution.matches, rows, solution.covariance_rad2, solution.false_match_probability,
+                             strategy, t_ns, xy, flux, n_det, centroids, solution, None)
+
+    def _windows_detector(self):
+        """The windowed detector with the settings' options (made again when the settings change)."""
+        d = self._detector
+        if d is None or d[0] is not self.settings:
+            cfg = self.settings
+            d = self._detector = (cfg, windows_detector(**{"max_stars": cfg.max_stars, **cfg.detect_options}))
+        return d[1]
+
+    def _checked(self, matches, rows, cov, prob, strategy, t_ns, xy, flux, n_det, centroids, solution,
+                 matrix) -> TrackerOutput:
+        """The identification's acceptance rules (enough matches, confident enough), then :meth:`_accept`."""
+        cfg = self.settings
+        if len(matches) < cfg.min_identified:
+            return self._fail(t_ns, "no_match" if len(xy) >= cfg.min_identified else "too_few_stars",
+                              n_det, centroids)
+        if prob > cfg.max_false_match_probability:
+            return self._fail(t_ns, "low_confidence", n_det, centroids)
+        return self._accept(matches, rows, cov, prob, strategy, t_ns, xy, flux, n_det, centroids, solution, matrix)
+
+    def _accept(self, matches, rows, cov, prob, strategy, t_ns, xy, flux, n_det, centroids, solution,
+                matrix) -> TrackerOutput:
+        """Lock on an identified frame: ``matches`` (K, 2: observation, catalogue id), ``rows``
+        their catalogue rows, ``cov`` and ``prob`` the identification's covariance and
+        false-match probability; the attitude is the ``solution``'s (a Solution) or ``matrix``."""
+        st, cfg = self._state, self.settings
+        obs_idx = matches[:, 0].astype(int)
         if st.mode != "TRACKING" or st.last_matrix is None:
             st.history = []
         history = st.history[-(cfg.rate_window - 1):]
-        if self.camera.has_distortion:
+        if not self._pinhole:
             m, q, rate, predicted = self._accept_general(solution, rows, obs_idx, xy, flux, history, t_ns)
         else:  # the attitude, rate, zero point and predicted pixels in one compiled call
             if self._velocity is not None:
                 beta = _checked_velocity(self._velocity) / SPEED_OF_LIGHT_M_S
                 matrix = _NO_MATRIX
-            else:
+            elif solution is not None:
                 beta, matrix = _NO_BETA, solution.sensor_from_icrf.as_matrix()
+            else:
+                beta = _NO_BETA
             hist_t = np.array([(ti - t_ns) / NS_PER_S for ti, _ in history])
             hist_m = np.array([mi for _, mi in history]) if history else _NO_HISTORY
             m, q, rate, zp, predicted = accept_attitude(
                 xy[obs_idx], self._unit[rows], self._mag[rows], flux[obs_idx], beta, matrix,
                 self._f, self._cx, self._cy, hist_t, hist_m, 0.0, 16)
             if self._velocity is None:
-                q = canonical_xyzw(solution.sensor_from_icrf.as_quat())
+                q = canonical_xyzw(solution.sensor_from_icrf.as_quat() if solution is not None
+                                   else quaternion_from_matrix(matrix))
             if zp == zp:  # not NaN: some matched flux was positive
                 self._zero_point = float(zp)
         st.history = [*history, (t_ns, m)]
@@ -420,22 +481,24 @@ class Tracker:
         st.stable += 1
         mxy = xy[obs_idx[:16]]
         d = mxy - predicted
-        matched = tuple(zip(solution.matches[:16, 1].tolist(), mxy[:, 0].tolist(), mxy[:, 1].tolist(),
+        matched = tuple(zip(matches[:16, 1].tolist(), mxy[:, 0].tolist(), mxy[:, 1].tolist(),
                             d[:, 0].tolist(), d[:, 1].tolist(), strict=True))
-        cov = solution.covariance_rad2
-        st.sigma_rad = tuple(math.sqrt(max(float(cov[i, i]), 0.0)) for i in range(3))
-        sigma = [v * ARCSEC_PER_RAD for v in st.sigma_rad]
+        c00, c11, c22 = cov[0, 0], cov[1, 1], cov[2, 2]
+        st.sigma_rad = (math.sqrt(max(float(c00), 0.0)), math.sqrt(max(float(c11), 0.0)),
+                        math.sqrt(max(float(c22), 0.0)))
         wx, wy, wz = st.rate.tolist()
         rate_ok = math.degrees(math.sqrt(wx * wx + wy * wy + wz * wz)) <= cfg.max_rate_deg_s
+        n_id = len(matches)
+        prob = float(prob)
         return TrackerOutput(
             t_ns=t_ns, frame=st.frame, mode="TRACKING", valid=bool(rate_ok),
             reason="ok" if rate_ok else "rate_too_high",
             quaternion_xyzw=tuple(q.tolist()), rate_rad_s=(wx, wy, wz),
-            confidence=float(max(0.0, 1.0 - solution.false_match_probability)),
-            n_detected=n_det, n_identified=len(solution.matches),
-            n_removed=max(0, len(xy) - len(solution.matches)), stable_count=st.stable,
-            centroids=centroids, matched=matched, sigma_arcsec=tuple(float(s) for s in sigma),
-            strategy=strategy, false_match_probability=float(solution.false_match_probability),
+            confidence=float(max(0.0, 1.0 - prob)),
+            n_detected=n_det, n_identified=n_id,
+            n_removed=max(0, len(xy) - n_id), stable_count=st.stable,
+            centroids=centroids, matched=matched, sigma_arcsec=tuple(v * ARCSEC_PER_RAD for v in st.sigma_rad),
+            strategy=strategy, false_match_probability=prob,
             **self._readout_fields(),
         )
 
@@ -500,9 +563,6 @@ class Tracker:
             k = len(zp)
             self._zero_point = zp[k // 2] if k % 2 else 0.5 * (zp[k // 2 - 1] + zp[k // 2])
 
-    def _magnitudes(self, flux: np.ndarray) -> np.ndarray:
-        zp = self._zero_point if self._zero_point is not None else 20.0
-        return zp - 2.5 * np.log10(np.maximum(flux, 1e-9))
 
 
 _NO_BETA = np.zeros(0)

@@ -20,7 +20,7 @@ numpy calls.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -33,7 +33,7 @@ from emulator.firmware.starid.numeric import binomial_tail, rotvec_matrix
 from emulator.firmware.starid.tracking_kernel import track_core
 from emulator.sensor.camera import Camera
 
-__all__ = ["TrackingIdentifier"]
+__all__ = ["Track", "TrackingIdentifier"]
 
 _NO_DIRECTIONS = np.zeros((0, 3))
 
@@ -107,12 +107,24 @@ class TrackingIdentifier:
         self._region_rows = np.zeros(0, dtype=np.intp)
         self._region_unit = np.zeros((0, 3))
         self._region_ids = np.zeros(0, dtype=np.int64)
-        self.last: Solution | None = None
+        self._last: Solution | None = None
+        self._last_track: Track | None = None  # a track() result whose Solution is made on demand
         self._last_matrix: np.ndarray | None = None
         self._history: list[tuple[np.ndarray, float]] = []
         self.n_fallbacks = 0
 
     # -- public ---------------------------------------------------------------------------
+    @property
+    def last(self) -> Solution | None:
+        """The last frame's solution (None: not identified)."""
+        if self._last is None and self._last_track is not None:
+            self._last = self._solution(self._last_track)
+        return self._last
+
+    @last.setter
+    def last(self, solution: Solution | None) -> None:
+        self._last, self._last_track = solution, None
+
     def reset(self) -> None:
         """Forget the track (the next frame is lost-in-space unless a prior is given)."""
         self.last = None
@@ -208,7 +220,37 @@ class TrackingIdentifier:
             self._region_ids = self._ids[self._region_rows]
         return self._region_rows, self._region_unit
 
+    def track(self, xy: np.ndarray, prior: np.ndarray) -> Track | None:
+        """:meth:`identify` from a prior matrix with no rate and no fallback, for a caller that
+        needs the attitude as a matrix (the tracker's windowed frames): ``xy`` (N, 2) float64
+        finite centroids, ``prior`` the finite float64 3x3 ``sensor_from_icrf``; the same
+        association, refinement and score, never the fallback. Returns the :class:`Track` or
+        None, and remembers it as :meth:`identify` does (``last`` is its :class:`Solution`)."""
+        track = self._track_core(xy, None, prior, None, 0.0, False) if len(xy) >= self.min_matches else None
+        self._tracked = None
+        if track is None:
+            self._remember(None, 0.0)
+            return None
+        self.last = None
+        self._last_track = track
+        self._last_matrix = track.matrix
+        self._history.append((track.matrix, 0.0))
+        del self._history[:-2]
+        return track
+
     def _track(self, xy, index, base, rate, dt_s, own) -> Solution | None:
+        track = self._track_core(xy, index, base, rate, dt_s, own)
+        if track is None:
+            return None
+        self._tracked = track.matrix
+        return self._solution(track)
+
+    def _solution(self, track: Track) -> Solution:
+        q = quaternion_from_matrix(track.matrix)
+        return Solution(rotation_from_quaternion(q), q, track.matches, track.residuals_rad, track.covariance_rad2,
+                        track.false_match_probability, self.name, 1)
+
+    def _track_core(self, xy, index, base, rate, dt_s, own) -> Track | None:
         a, gate = self._predict(base, rate, dt_s, own)
         rows, unit = self._region(a[2])
         if len(rows) < self.min_matches:
@@ -233,11 +275,23 @@ class TrackingIdentifier:
             s2 = self._sigma_rad**2
         else:
             s2 = max(sum(sq) / max(2 * k - 3, 1), 1e-6 * self._inv_f**2)
-        q = quaternion_from_matrix(a)
         matches = np.empty((k, 2), dtype=np.int64)
         matches[:, 0] = obs if index is None else index[obs]
         matches[:, 1] = self._region_ids[best]
-        self._tracked = a
         cov = info * s2
         np.sqrt(res2, out=res2)
-        return Solution(rotation_from_quaternion(q), q, matches, res2, cov, prob, self.name, 1)
+        return Track(a, matches, self._region_rows[best], res2, cov, prob)
+
+
+class Track(NamedTuple):
+    """A tracked frame as :meth:`TrackingIdentifier.track` gives it (a :class:`Solution`'s
+    contents, the attitude as its matrix): ``matrix`` sensor_from_icrf (3x3), ``matches`` (K, 2:
+    observation index, catalogue id), ``rows`` the matched stars' catalogue rows (K),
+    ``residuals_rad`` (K), ``covariance_rad2`` (3x3), ``false_match_probability``."""
+
+    matrix: np.ndarray
+    matches: np.ndarray
+    rows: np.ndarray
+    residuals_rad: np.ndarray
+    covariance_rad2: np.ndarray
+    false_match_probability: float
