@@ -17,6 +17,16 @@ and their ratios (the issue's floor: a TRACKING frame <= 0.25x a full-frame fram
 thread and in total CPU); "firmware CPU" is the tracker's share of the frame thread (``plan`` +
 ``process``: detection, identification, attitude), the part of the frame this issue's firmware
 side changes. The renderer renders only the windows (``Renderer.render(..., windows=...)``).
+
+Each simulation runs in a process of its own (spawned; the parent steps them alternately, one
+frame at a time, and waits for each), so that "process CPU" is that simulation's own: its frame
+thread's CPU in the step plus its noise worker's CPU until its next step (the worker draws the
+next frame's field ahead, while the other simulation steps). Until session 7 the two ran in one
+process, whose ``process_time`` billed one simulation's worker to the other's frame (the
+full-frame run's 1 Mpx draw-ahead fell in the windowed frame's step, inflating the numerator
+and deflating the denominator); ``--one-process`` still measures that way. The amortised line
+adds the windowed run's periodic full-frame searches: CPU per TRACKING-mode frame over all of
+them, against the full-frame run's.
 """
 
 from __future__ import annotations
@@ -65,19 +75,62 @@ def _step(sim, rows: list, fw: list) -> None:
     fw[0] = 0
     w, t, p = time.perf_counter_ns(), time.thread_time_ns(), time.process_time_ns()
     fr = sim.step_frame()
-    rows.append(((time.perf_counter_ns() - w) / 1e6, (time.thread_time_ns() - t) / 1e6,
+    rows.append([(time.perf_counter_ns() - w) / 1e6, (time.thread_time_ns() - t) / 1e6,
                  (time.process_time_ns() - p) / 1e6, fw[0] / 1e6, fr.output.mode, fr.output.readout,
-                 fr.output.n_windows))
+                 fr.output.n_windows])
 
 
-def main() -> int:
-    from machine import calibration_line
+def _child(conn, duration_s: float, windowed: bool) -> None:
+    """One simulation in this (forked) process: a frame per message, its rows at the end. The
+    CPU of this process's other threads (the noise worker) between two steps is added to the
+    process CPU of the frame before (what it drew ahead was that frame's work)."""
+    sim = _sim(duration_s, windowed)
+    fw = _timed_firmware(sim)
+    rows: list = []
+    conn.send(True)
+    p0, t0 = time.process_time_ns(), time.thread_time_ns()
+    while conn.recv():
+        side = (time.process_time_ns() - p0) - (time.thread_time_ns() - t0)
+        if rows:
+            rows[-1][2] += side / 1e6
+        _step(sim, rows, fw)
+        p0, t0 = time.process_time_ns(), time.thread_time_ns()
+        conn.send(not sim.done())
+    side = (time.process_time_ns() - p0) - (time.thread_time_ns() - t0)
+    if rows:
+        rows[-1][2] += side / 1e6
+    conn.send(rows)
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0)
-    args = ap.parse_args()
-    print(calibration_line())
-    win, full = _sim(args.duration, True), _sim(args.duration, False)
+
+def _run_processes(duration_s: float) -> tuple[list, list]:
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # not fork: OpenCV's and the parent's threads do not survive a fork
+    pipes, procs = [], []
+    for windowed in (True, False):
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_child, args=(child, duration_s, windowed), daemon=True)
+        proc.start()
+        pipes.append(parent)
+        procs.append(proc)
+    for conn in pipes:
+        conn.recv()  # built and warmed up
+    running = [True, True]
+    while any(running):
+        for i, conn in enumerate(pipes):
+            if running[i]:
+                conn.send(True)
+                running[i] = conn.recv()
+    out = []
+    for conn, proc in zip(pipes, procs, strict=True):
+        conn.send(False)
+        out.append(conn.recv())
+        proc.join()
+    return out[0], out[1]
+
+
+def _run_one_process(duration_s: float) -> tuple[list, list]:
+    win, full = _sim(duration_s, True), _sim(duration_s, False)
     fw_w, fw_f = _timed_firmware(win), _timed_firmware(full)
     rw: list = []
     rf: list = []
@@ -86,11 +139,25 @@ def main() -> int:
             _step(win, rw, fw_w)
         if not full.done():
             _step(full, rf, fw_f)
+    return rw, rf
+
+
+def main() -> int:
+    from machine import calibration_line
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--one-process", action="store_true",
+                    help="both simulations in one process (the bench before session 7: process CPU cross-billed)")
+    args = ap.parse_args()
+    print(calibration_line())
+    rw, rf = (_run_one_process if args.one_process else _run_processes)(args.duration)
     tracking = np.array([r[:4] for r in rw[1:] if r[5] == "tracking"])
     searches = np.array([r[:4] for r in rw[1:] if r[5] != "tracking"])
     full_frames = np.array([r[:4] for r in rf[1:] if r[4] == "TRACKING"])
-    print(f"{len(rw)} + {len(rf)} frames, load average {os.getloadavg()[0]:.2f}; renderer "
-          "renders the windows only")
+    in_tracking = np.array([r[:4] for r in rw[1:] if r[4] == "TRACKING"])
+    print(f"{len(rw)} + {len(rf)} frames, load average {os.getloadavg()[0]:.2f}; "
+          f"{'one process' if args.one_process else 'a process per simulation'}; renderer renders the windows only")
     print(f"windowed run: {len(tracking)} windowed TRACKING frames (median {np.median([r[6] for r in rw if r[6]]):.0f}"
           f" windows), {len(searches)} full-frame frames (search / lost-in-space)")
     names = ("wall", "frame-thread CPU", "process CPU", "firmware CPU")
@@ -102,6 +169,9 @@ def main() -> int:
     ratios = [np.median(tracking[:, i]) / np.median(full_frames[:, i]) for i in range(4)]
     print("ratio windowed TRACKING / full-frame (medians): " + ", ".join(
         f"{n} {r:.3f}" for n, r in zip(names, ratios, strict=True)) + "  (floor <= 0.25: frame thread, process CPU)")
+    amort = [np.mean(in_tracking[:, i]) / np.mean(full_frames[:, i]) for i in range(1, 4)]
+    print("amortised, every TRACKING-mode frame of the windowed run (searches included) / the full-frame run's "
+          "(means): " + ", ".join(f"{n} {r:.3f}" for n, r in zip(names[1:], amort, strict=True)))
     print(calibration_line())
     return 0
 
