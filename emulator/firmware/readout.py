@@ -223,10 +223,10 @@ def plan_pinhole(unit_icrf: np.ndarray, mag: np.ndarray, sensor_from_icrf: np.nd
     (M, 4) int64 array as well (what the windowed detector reads).
 
     Raises ValueError for a non-finite attitude or rate, as :func:`plan_windows` does."""
-    if not math.isfinite(np.add.reduce(sensor_from_icrf, None) + np.add.reduce(rate_sensor_rad_s, None)):
-        raise ValueError("sensor_from_icrf must be a finite 3x3 matrix and the rate 3 finite numbers")
     status, n_pred, boxes = _plan_pinhole(unit_icrf, mag, sensor_from_icrf, rate_sensor_rad_s, exposure_s, f, cx, cy,
                                           width, height, cos_reach, pad, max_windows, min_stars, max_window_px, align)
+    if status == 4:
+        raise ValueError("sensor_from_icrf must be a finite 3x3 matrix and the rate 3 finite numbers")
     return _readout(status, n_pred, boxes), boxes
 
 
@@ -247,7 +247,14 @@ def _plan_pinhole(unit: np.ndarray, mag: np.ndarray, m: np.ndarray, rate: np.nda
     """:func:`plan_windows` for a pinhole camera in one pass: the catalogue stars within the
     reach of the prior ``m``'s boresight, their mid-exposure, start and end positions (the prior
     turned by -/+ half the exposure's rotation, ``rotvec_matrix(-/+ exposure/2 rate) @ m``, projected
-    as :func:`project` does), then :func:`_windows_from_tracks`."""
+    as :func:`project` does), then :func:`_windows_from_tracks`; status 4 for a non-finite ``m``
+    or ``rate``."""
+    for i in range(3):
+        ok = np.isfinite(rate[i])
+        for j in range(3):
+            ok = ok and np.isfinite(m[i, j])
+        if not ok:
+            return 4, 0, np.empty((0, 4), np.int64)
     n = unit.shape[0]
     near = np.empty(n, np.int64)
     k = 0

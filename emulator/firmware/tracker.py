@@ -33,11 +33,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
-from emulator.firmware.attitude import quaternion_from_matrix, rotvec_matrix
+from emulator.firmware.attitude import quaternion_from_matrix
 from emulator.firmware.detect import detect
 from emulator.firmware.detect_windows import detect_windows, windows_detector
 from emulator.firmware.readout import Readout, _cos_reach, plan_pinhole, plan_windows, project
-from emulator.firmware.tracker_kernels import accept_attitude
+from emulator.firmware.tracker_kernels import accept_attitude, accept_matched, propagate
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, canonical_xyzw
 from emulator.sensor.camera import Camera
 from emulator.sensor.sky import _MAX_SPEED_M_S, SPEED_OF_LIGHT_M_S
@@ -319,8 +319,7 @@ class Tracker:
         c = self._prior_cache
         if c is not None and c[0] == t_ns and c[1] is st.last_matrix and c[2] is st.rate:
             return c[3]
-        dt = (t_ns - st.last_t_ns) / NS_PER_S
-        prior = rotvec_matrix(*(-st.rate * dt).tolist()) @ st.last_matrix
+        prior = propagate(st.last_matrix, st.rate, (t_ns - st.last_t_ns) / NS_PER_S)
         self._prior_cache = (t_ns, st.last_matrix, st.rate, prior)
         return prior
 
@@ -449,12 +448,15 @@ class Tracker:
         their catalogue rows, ``cov`` and ``prob`` the identification's covariance and
         false-match probability; the attitude is the ``solution``'s (a Solution) or ``matrix``."""
         st, cfg = self._state, self.settings
-        obs_idx = matches[:, 0].astype(int)
         if st.mode != "TRACKING" or st.last_matrix is None:
             st.history = []
         history = st.history[-(cfg.rate_window - 1):]
         if not self._pinhole:
+            obs_idx = matches[:, 0].astype(int)
             m, q, rate, predicted = self._accept_general(solution, rows, obs_idx, xy, flux, history, t_ns)
+            mxy = xy[obs_idx[:16]]
+            d = mxy - predicted
+            resid = np.column_stack([mxy, d])
         else:  # the attitude, rate, zero point and predicted pixels in one compiled call
             if self._velocity is not None:
                 beta = _checked_velocity(self._velocity) / SPEED_OF_LIGHT_M_S
@@ -465,9 +467,9 @@ class Tracker:
                 beta = _NO_BETA
             hist_t = np.array([(ti - t_ns) / NS_PER_S for ti, _ in history])
             hist_m = np.array([mi for _, mi in history]) if history else _NO_HISTORY
-            m, q, rate, zp, predicted = accept_attitude(
-                xy[obs_idx], self._unit[rows], self._mag[rows], flux[obs_idx], beta, matrix,
-                self._f, self._cx, self._cy, hist_t, hist_m, 0.0, 16)
+            m, q, rate, zp, resid = accept_matched(xy, flux, np.ascontiguousarray(matches, dtype=np.int64), rows,
+                                                   self._unit, self._mag, beta, matrix, self._f, self._cx, self._cy,
+                                                   hist_t, hist_m, 16)
             if self._velocity is None:
                 q = canonical_xyzw(solution.sensor_from_icrf.as_quat() if solution is not None
                                    else quaternion_from_matrix(matrix))
@@ -479,10 +481,7 @@ class Tracker:
         st.last_matrix, st.last_t_ns = m, t_ns
         st.mode, st.misses = "TRACKING", 0
         st.stable += 1
-        mxy = xy[obs_idx[:16]]
-        d = mxy - predicted
-        matched = tuple(zip(matches[:16, 1].tolist(), mxy[:, 0].tolist(), mxy[:, 1].tolist(),
-                            d[:, 0].tolist(), d[:, 1].tolist(), strict=True))
+        matched = tuple(zip(matches[:16, 1].tolist(), *resid.T.tolist(), strict=True))
         c00, c11, c22 = cov[0, 0], cov[1, 1], cov[2, 2]
         st.sigma_rad = (math.sqrt(max(float(c00), 0.0)), math.sqrt(max(float(c11), 0.0)),
                         math.sqrt(max(float(c22), 0.0)))

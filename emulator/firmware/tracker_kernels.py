@@ -13,7 +13,8 @@ aberrate``, ``emulator.firmware.readout.project``), so the results agree to floa
   solution (SVD of the attitude profile matrix), its quaternion; the attitude rate fitted over
   the locked history with the new attitude; the magnitude zero point; the predicted pixels of the
   first 16 matched stars;
-* :func:`rate_fit`: the least-squares slope of the rotation vectors of the history.
+* :func:`rate_fit`: the least-squares slope of the rotation vectors of the history;
+* :func:`propagate`: the lock carried to the frame's time at the estimated rate (the prior).
 
 Pinhole cameras only (``Camera.has_distortion`` False); the tracker keeps the general NumPy path
 for a camera with distortion.
@@ -24,7 +25,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["accept_attitude", "quaternion_from_matrix_nb", "rate_fit", "rotvec_matrix_nb"]
+__all__ = ["accept_attitude", "accept_matched", "propagate", "quaternion_from_matrix_nb", "rate_fit",
+           "rotvec_matrix_nb"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -51,6 +53,13 @@ def matmul3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         for j in range(3):
             out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def propagate(m: np.ndarray, rate: np.ndarray, dt: float) -> np.ndarray:
+    """``rotvec_matrix(-rate dt) @ m``: the attitude ``m`` (sensor_from_icrf) carried over ``dt``
+    seconds at the sensor-frame rate ``rate`` (rad/s)."""
+    return matmul3(rotvec_matrix_nb(-rate[0] * dt, -rate[1] * dt, -rate[2] * dt), m)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -216,3 +225,31 @@ def accept_attitude(xy: np.ndarray, unit: np.ndarray, mag: np.ndarray, flux: np.
         else:
             pred[i, 0], pred[i, 1] = np.nan, np.nan
     return m, q, rate, zp, pred
+
+
+@numba.njit(cache=True, nogil=True)
+def accept_matched(xy: np.ndarray, flux: np.ndarray, matches: np.ndarray, rows: np.ndarray, unit: np.ndarray,
+                   mag: np.ndarray, beta: np.ndarray, matrix: np.ndarray, f: float, cx: float, cy: float,
+                   hist_t: np.ndarray, hist_m: np.ndarray, n_pred: int):
+    """:func:`accept_attitude` of the matched stars gathered here: observations ``matches[:, 0]``
+    (K) of the frame's centroids ``xy`` (N, 2) and fluxes ``flux`` (N), catalogue rows ``rows`` (K) of
+    ``unit`` (C, 3) and ``mag`` (C); the new attitude at time 0 after the history.
+
+    Returns its (attitude, quaternion, rate, zero point) and, for the first ``n_pred`` matches,
+    (x, y, x - predicted x, y - predicted y) as rows of an (min(n_pred, K), 4) array."""
+    k = matches.shape[0]
+    mxy = np.empty((k, 2))
+    mflux = np.empty(k)
+    munit = np.empty((k, 3))
+    mmag = np.empty(k)
+    for i in range(k):
+        o, r = matches[i, 0], rows[i]
+        mxy[i, 0], mxy[i, 1], mflux[i] = xy[o, 0], xy[o, 1], flux[o]
+        munit[i, 0], munit[i, 1], munit[i, 2], mmag[i] = unit[r, 0], unit[r, 1], unit[r, 2], mag[r]
+    m, q, rate, zp, pred = accept_attitude(mxy, munit, mmag, mflux, beta, matrix, f, cx, cy, hist_t, hist_m, 0.0,
+                                           n_pred)
+    out = np.empty((pred.shape[0], 4))
+    for i in range(pred.shape[0]):
+        out[i, 0], out[i, 1] = mxy[i, 0], mxy[i, 1]
+        out[i, 2], out[i, 3] = mxy[i, 0] - pred[i, 0], mxy[i, 1] - pred[i, 1]
+    return m, q, rate, zp, out

@@ -30,13 +30,10 @@ from emulator.firmware.attitude import quaternion_from_matrix, rotation_from_qua
 from emulator.firmware.starid.base import Solution, sanitize_observations
 from emulator.firmware.starid.fast import FastIdentifier
 from emulator.firmware.starid.numeric import binomial_tail, rotvec_matrix
-from emulator.firmware.starid.tracking_kernel import track_core
+from emulator.firmware.starid.tracking_kernel import track_core, track_frame
 from emulator.sensor.camera import Camera
 
 __all__ = ["Track", "TrackingIdentifier"]
-
-_NO_DIRECTIONS = np.zeros((0, 3))
-
 
 class TrackingIdentifier:
     """Star tracking with a lost-in-space fallback.
@@ -255,7 +252,24 @@ class TrackingIdentifier:
         rows, unit = self._region(a[2])
         if len(rows) < self.min_matches:
             return None
-        directions = _NO_DIRECTIONS if self._pinhole else np.ascontiguousarray(self.camera.unproject(xy))
+        if self._pinhole:  # the association, refinement and the result's arrays in one compiled call
+            ok, a, matches, rows, res, cov, m, worst2 = track_frame(
+                np.ascontiguousarray(xy), self._f, self._c[0], self._c[1], np.ascontiguousarray(a), unit,
+                math.cos(gate * self._inv_f), self._match_rad2, self.min_matches, self._cos_half_diag,
+                self._region_ids, self._region_rows, math.nan if self._sigma_rad is None else self._sigma_rad**2,
+                1e-6 * self._inv_f**2)
+            if not ok:
+                return None
+            n, k = len(xy), len(matches)
+            radius = max(math.sqrt(worst2), self._floor_rad)
+            p = min(1.0, m * math.pi * radius * radius / self._omega_sr)
+            prob = binomial_tail(k - 2, n - 2, p) if k > 2 and n > 2 else 1.0  # P(>= k-2 of n-2)
+            if prob > self.max_false_probability or k < 0.5 * min(n, m):
+                return None
+            if index is not None:
+                matches[:, 0] = index[matches[:, 0]]
+            return Track(a, matches, rows, res, cov, prob)
+        directions = np.ascontiguousarray(self.camera.unproject(xy))
         ok, a, obs, best, res2, info, m = track_core(
             np.ascontiguousarray(xy), directions, self._pinhole, self._f, self._c[0], self._c[1],
             np.ascontiguousarray(a), unit, math.cos(gate * self._inv_f), self._match_rad2, self.min_matches,

@@ -17,7 +17,7 @@ import numpy as np
 
 from emulator.firmware.tracker_kernels import matmul3, rotvec_matrix_nb
 
-__all__ = ["track_core"]
+__all__ = ["track_core", "track_frame"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -176,3 +176,37 @@ def track_core(xy: np.ndarray, b_in: np.ndarray, pinhole: bool, f: float, cx: fl
         if vp[j, 2] > cos_half_diag:
             m += 1
     return True, a, obs, rows, res2, info, max(m, k)
+
+
+@numba.njit(cache=True, nogil=True)
+def track_frame(xy: np.ndarray, f: float, cx: float, cy: float, a0: np.ndarray, unit: np.ndarray, cos_gate: float,
+                match_rad2: float, min_matches: int, cos_half_diag: float, region_ids: np.ndarray,
+                region_rows: np.ndarray, sigma2: float, floor2: float):
+    """:func:`track_core` for a pinhole camera with the result assembled: the matches (K, 2:
+    observation index, catalogue id ``region_ids[row]``), their catalogue rows
+    (``region_rows[row]``), the residuals (K, rad), the covariance (M^-1 times ``sigma2``, or,
+    for ``sigma2`` NaN, times the residuals' variance ``sum(res^2) / max(2K - 3, 1)`` but at
+    least ``floor2``), the predicted-star count and the largest squared residual; the
+    arithmetic of ``TrackingIdentifier._track_core``'s NumPy and float code.
+
+    Returns (ok, attitude, matches, rows, residuals, covariance, predicted count, worst^2)."""
+    ok, a, obs, best, res2, info, m = track_core(xy, np.empty((0, 3)), True, f, cx, cy, a0, unit, cos_gate,
+                                                 match_rad2, min_matches, cos_half_diag)
+    k = obs.shape[0]
+    matches = np.empty((k, 2), np.int64)
+    rows = np.empty(k, np.int64)
+    res = np.empty(k)
+    worst2 = 0.0
+    total = 0.0
+    for u in range(k):
+        matches[u, 0], matches[u, 1] = obs[u], region_ids[best[u]]
+        rows[u] = region_rows[best[u]]
+        worst2 = max(worst2, res2[u])
+        total += res2[u]
+        res[u] = np.sqrt(res2[u])
+    s2 = sigma2 if not np.isnan(sigma2) else max(total / max(2 * k - 3, 1), floor2)
+    cov = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            cov[i, j] = info[i, j] * s2
+    return ok, a, matches, rows, res, cov, m, worst2
