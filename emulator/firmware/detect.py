@@ -258,9 +258,9 @@ def _scratch(name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
     bufs = getattr(_SCRATCH, "bufs", None)
     if bufs is None:
         bufs = _SCRATCH.bufs = {}
-    key = (name, shape, np.dtype(dtype).str)
-    buf = bufs.get(key)
+    buf = bufs.get((name, shape, dtype))  # (the dtype as the caller spells it: another spelling is another buffer)
     if buf is None:
+        key = (name, shape, dtype)
         if len(bufs) >= 16:  # many image sizes in one thread: start over
             bufs.clear()
         buf = bufs[key] = np.empty(shape, dtype)

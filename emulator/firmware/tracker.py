@@ -221,12 +221,16 @@ class Tracker:
         # a new machine): the plan, the tracking association, the accept path; no state is kept
         m = scene.sensor_from_icrf.as_matrix() if solution is None else solution.sensor_from_icrf.as_matrix()
         unit, mag = self._near(m[2])
+        m = propagate(m, np.zeros(3), 0.0)
         plan_windows(unit, mag, self.camera, m, np.zeros(3), self.settings.exposure_s, uncertainty_px=1.0)
         if self._tracking is not None:
             self._tracking.identify(scene.xy, scene.brightness, prior=m)
+            self._tracking.track(np.ascontiguousarray(scene.xy, dtype=np.float64), m)
             self._tracking.reset()
         accept_attitude(np.zeros((2, 2)), np.eye(3)[:2].copy(), np.zeros(2), np.ones(2), np.zeros(3), m,
                         self._f, self._cx, self._cy, np.zeros(1), m[None].copy(), 0.1, 2)
+        accept_matched(np.zeros((2, 2)), np.ones(2), np.zeros((2, 2), np.int64), np.zeros(2, np.int64), self._unit,
+                       self._mag, np.zeros(3), m, self._f, self._cx, self._cy, np.zeros(1), m[None].copy(), 2)
 
     # -- mode commands -------------------------------------------------------------------
     @property
@@ -328,11 +332,14 @@ class Tracker:
         boresight stays within 1 deg of the one they were chosen for (a frame's plan then
         projects a few dozen stars, not the catalogue)."""
         cached = self._near_cache
-        if cached is None or float(boresight @ cached[0]) < math.cos(math.radians(1.0)):
-            reach = math.cos(min(self._half_diagonal_rad + math.radians(2.0), math.pi / 2))
-            rows = np.flatnonzero(self.catalog.unit_icrf @ boresight > reach)
-            cached = self._near_cache = (boresight.copy(), np.ascontiguousarray(self.catalog.unit_icrf[rows]),
-                                         np.ascontiguousarray(self.catalog.mag[rows], dtype=np.float64))
+        if cached is not None:
+            (x, y, z), (u, v, w) = boresight.tolist(), cached[0]
+            if x * u + y * v + z * w >= _COS_1DEG:
+                return cached[1], cached[2]
+        reach = math.cos(min(self._half_diagonal_rad + math.radians(2.0), math.pi / 2))
+        rows = np.flatnonzero(self.catalog.unit_icrf @ boresight > reach)
+        cached = self._near_cache = (boresight.tolist(), np.ascontiguousarray(self.catalog.unit_icrf[rows]),
+                                     np.ascontiguousarray(self.catalog.mag[rows], dtype=np.float64))
         return cached[1], cached[2]
 
     # -- one frame -------------------------------------------------------------------------
@@ -419,9 +426,13 @@ class Tracker:
         if solution is None:
             return self._fail(t_ns, "no_match" if len(xy) >= cfg.min_identified else "too_few_stars",
                               n_det, centroids)
-        rows = self._id_order[np.searchsorted(self._sorted_ids, solution.matches[:, 1])]  # catalogue rows
-        return self._checked(solution.matches, rows, solution.covariance_rad2, solution.false_match_probability,
-                             strategy, t_ns, xy, flux, n_det, centroids, solution, None)
+        return self._checked(solution.matches, self._rows(solution), solution.covariance_rad2,
+                             solution.false_match_probability, strategy, t_ns, xy, flux, n_det, centroids, solution,
+                             None)
+
+    def _rows(self, solution) -> np.ndarray:
+        """The catalogue rows of a solution's matched stars."""
+        return self._id_order[np.searchsorted(self._sorted_ids, solution.matches[:, 1])]
 
     def _windows_detector(self):
         """The windowed detector with the settings' options (made again when the settings change)."""
@@ -440,10 +451,15 @@ class Tracker:
                               n_det, centroids)
         if prob > cfg.max_false_match_probability:
             return self._fail(t_ns, "low_confidence", n_det, centroids)
-        return self._accept(matches, rows, cov, prob, strategy, t_ns, xy, flux, n_det, centroids, solution, matrix)
+        return self._lock(matches, rows, cov, prob, strategy, t_ns, xy, flux, n_det, centroids, solution, matrix)
 
-    def _accept(self, matches, rows, cov, prob, strategy, t_ns, xy, flux, n_det, centroids, solution,
-                matrix) -> TrackerOutput:
+    def _accept(self, solution, strategy, t_ns, xy, flux, n_det, centroids) -> TrackerOutput:
+        """Lock on an identified frame's ``solution`` (a Solution)."""
+        return self._lock(solution.matches, self._rows(solution), solution.covariance_rad2,
+                          solution.false_match_probability, strategy, t_ns, xy, flux, n_det, centroids, solution, None)
+
+    def _lock(self, matches, rows, cov, prob, strategy, t_ns, xy, flux, n_det, centroids, solution,
+              matrix) -> TrackerOutput:
         """Lock on an identified frame: ``matches`` (K, 2: observation, catalogue id), ``rows``
         their catalogue rows, ``cov`` and ``prob`` the identification's covariance and
         false-match probability; the attitude is the ``solution``'s (a Solution) or ``matrix``."""
@@ -564,6 +580,7 @@ class Tracker:
 
 
 
+_COS_1DEG = math.cos(math.radians(1.0))
 _NO_BETA = np.zeros(0)
 _NO_MATRIX = np.eye(3)
 _NO_HISTORY = np.zeros((0, 3, 3))
