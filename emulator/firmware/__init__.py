@@ -17,7 +17,7 @@ frame runs as a few compiled calls (``window_kernels``, ``starid.tracking_kernel
 
 from emulator.firmware.attitude import AttitudeSolution, solve_wahba
 from emulator.firmware.detect import Detections
-from emulator.firmware.detect_windows import detect_windows
+from emulator.firmware.detect_windows import detect_windows, windows_detector
 from emulator.firmware.readout import DEFAULT_MAX_WINDOWS, Readout, default_max_windows, merge_windows, plan_windows
 from emulator.firmware.starid import Solution, make_identifier
 from emulator.firmware.tracker import MODES, REASONS, Tracker, TrackerOutput, TrackerSettings
@@ -39,4 +39,5 @@ __all__ = [
     "merge_windows",
     "plan_windows",
     "solve_wahba",
+    "windows_detector",
 ]
