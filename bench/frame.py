@@ -40,7 +40,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+# the code measured: this checkout, or another one (``--root DIR``, e.g. main, for a ratio in the
+# same session; passed to the spawned simulations through the environment)
+ROOT = Path(os.environ.get("FRAME_BENCH_ROOT") or Path(__file__).resolve().parent.parent).resolve()
 sys.path.insert(0, str(ROOT))
 
 
@@ -87,7 +89,9 @@ def _child(conn, duration_s: float, windowed: bool) -> None:
     sim = _sim(duration_s, windowed)
     fw = _timed_firmware(sim)
     rows: list = []
-    conn.send(True)
+    import emulator
+
+    conn.send(str(Path(emulator.__file__).resolve().parent.parent))
     p0, t0 = time.process_time_ns(), time.thread_time_ns()
     while conn.recv():
         side = (time.process_time_ns() - p0) - (time.thread_time_ns() - t0)
@@ -113,8 +117,8 @@ def _run_processes(duration_s: float) -> tuple[list, list]:
         proc.start()
         pipes.append(parent)
         procs.append(proc)
-    for conn in pipes:
-        conn.recv()  # built and warmed up
+    roots = {conn.recv() for conn in pipes}  # built and warmed up: the code they run
+    print(f"simulations run the code in {', '.join(sorted(roots))}")
     running = [True, True]
     while any(running):
         for i, conn in enumerate(pipes):
@@ -147,9 +151,14 @@ def main() -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--root", type=Path, help="measure the code in DIR instead of this checkout")
     ap.add_argument("--one-process", action="store_true",
                     help="both simulations in one process (the bench before session 7: process CPU cross-billed)")
     args = ap.parse_args()
+    if args.root is not None:
+        os.environ["FRAME_BENCH_ROOT"] = str(args.root.resolve())
+        sys.path.insert(0, str(args.root.resolve()))
+    print(f"code: {os.environ.get('FRAME_BENCH_ROOT') or ROOT}")
     print(calibration_line())
     rw, rf = (_run_one_process if args.one_process else _run_processes)(args.duration)
     tracking = np.array([r[:4] for r in rw[1:] if r[5] == "tracking"])
