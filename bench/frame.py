@@ -18,13 +18,17 @@ thread and in total CPU); "firmware CPU" is the tracker's share of the frame thr
 ``process``: detection, identification, attitude), the part of the frame this issue's firmware
 side changes. The renderer renders only the windows (``Renderer.render(..., windows=...)``).
 
-Each simulation runs in a process of its own (spawned; the parent steps them alternately, one
-frame at a time, and waits for each), so that "process CPU" is that simulation's own: its frame
+Each simulation runs in a process of its own (spawned; the parent steps them alternately,
+``--block`` frames at a time (10), and waits for each), so that "process CPU" is that
+simulation's own: its frame
 thread's CPU in the step plus its noise worker's CPU until its next step (the worker draws the
 next frame's field ahead, while the other simulation steps). Until session 7 the two ran in one
 process, whose ``process_time`` billed one simulation's worker to the other's frame (the
 full-frame run's 1 Mpx draw-ahead fell in the windowed frame's step, inflating the numerator
-and deflating the denominator); ``--one-process`` still measures that way. The amortised line
+and deflating the denominator); ``--one-process`` still measures that way. Blocks and not single
+frames: a windowed frame right after the other simulation's full frame starts with cold caches,
+which a run alone does not have (it costs the small windowed frame far more than the full one).
+The amortised line
 adds the windowed run's periodic full-frame searches: CPU per TRACKING-mode frame over all of
 them, against the full-frame run's.
 """
@@ -93,12 +97,15 @@ def _child(conn, duration_s: float, windowed: bool) -> None:
 
     conn.send(str(Path(emulator.__file__).resolve().parent.parent))
     p0, t0 = time.process_time_ns(), time.thread_time_ns()
-    while conn.recv():
-        side = (time.process_time_ns() - p0) - (time.thread_time_ns() - t0)
-        if rows:
-            rows[-1][2] += side / 1e6
-        _step(sim, rows, fw)
-        p0, t0 = time.process_time_ns(), time.thread_time_ns()
+    while n := conn.recv():
+        for _ in range(n):
+            if sim.done():
+                break
+            side = (time.process_time_ns() - p0) - (time.thread_time_ns() - t0)
+            if rows:
+                rows[-1][2] += side / 1e6
+            _step(sim, rows, fw)
+            p0, t0 = time.process_time_ns(), time.thread_time_ns()
         conn.send(not sim.done())
     side = (time.process_time_ns() - p0) - (time.thread_time_ns() - t0)
     if rows:
@@ -106,7 +113,7 @@ def _child(conn, duration_s: float, windowed: bool) -> None:
     conn.send(rows)
 
 
-def _run_processes(duration_s: float) -> tuple[list, list]:
+def _run_processes(duration_s: float, block: int) -> tuple[list, list]:
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # not fork: OpenCV's and the parent's threads do not survive a fork
@@ -123,11 +130,11 @@ def _run_processes(duration_s: float) -> tuple[list, list]:
     while any(running):
         for i, conn in enumerate(pipes):
             if running[i]:
-                conn.send(True)
+                conn.send(block)
                 running[i] = conn.recv()
     out = []
     for conn, proc in zip(pipes, procs, strict=True):
-        conn.send(False)
+        conn.send(0)
         out.append(conn.recv())
         proc.join()
     return out[0], out[1]
@@ -151,6 +158,9 @@ def main() -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--block", type=int, default=10,
+                    help="frames each simulation steps before the other's turn (1: frame by frame, each frame "
+                         "then starts with the caches the other simulation left)")
     ap.add_argument("--root", type=Path, help="measure the code in DIR instead of this checkout")
     ap.add_argument("--one-process", action="store_true",
                     help="both simulations in one process (the bench before session 7: process CPU cross-billed)")
@@ -160,13 +170,14 @@ def main() -> int:
         sys.path.insert(0, str(args.root.resolve()))
     print(f"code: {os.environ.get('FRAME_BENCH_ROOT') or ROOT}")
     print(calibration_line())
-    rw, rf = (_run_one_process if args.one_process else _run_processes)(args.duration)
+    rw, rf = _run_one_process(args.duration) if args.one_process else _run_processes(args.duration, max(args.block, 1))
     tracking = np.array([r[:4] for r in rw[1:] if r[5] == "tracking"])
     searches = np.array([r[:4] for r in rw[1:] if r[5] != "tracking"])
     full_frames = np.array([r[:4] for r in rf[1:] if r[4] == "TRACKING"])
     in_tracking = np.array([r[:4] for r in rw[1:] if r[4] == "TRACKING"])
-    print(f"{len(rw)} + {len(rf)} frames, load average {os.getloadavg()[0]:.2f}; "
-          f"{'one process' if args.one_process else 'a process per simulation'}; renderer renders the windows only")
+    how = "one process, frame by frame" if args.one_process else f"a process per simulation, blocks of {args.block}"
+    print(f"{len(rw)} + {len(rf)} frames, load average {os.getloadavg()[0]:.2f}; {how}; renderer renders the windows "
+          "only")
     print(f"windowed run: {len(tracking)} windowed TRACKING frames (median {np.median([r[6] for r in rw if r[6]]):.0f}"
           f" windows), {len(searches)} full-frame frames (search / lost-in-space)")
     names = ("wall", "frame-thread CPU", "process CPU", "firmware CPU")
