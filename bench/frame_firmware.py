@@ -15,7 +15,8 @@ TRACKING, full-frame search, lost-in-space...).
 code versions replay the same frames; ``--save-outputs`` writes the replay's ``TrackerOutput``
 list, ``--compare`` checks it against one written earlier (discrete fields equal, floats within
 a tolerance) -- "all tracker outputs identical" before/after a change. ``--profile N`` prints
-cProfile's top N functions of one replay of the windowed TRACKING frames.
+cProfile's top N functions (thread CPU) of one replay of the frames; a sampling profile of the
+compiled calls in place is ``py-spy record -r 2000 -f raw`` on a replay loop (session 7).
 """
 
 from __future__ import annotations
@@ -167,7 +168,9 @@ def main() -> int:
     if args.profile:
         tracker = make_tracker(data)
         replay(tracker, frames[:0])
-        prof = cProfile.Profile()
+        # thread CPU, not wall: on a loaded machine a wall-clock profile bills the time the thread
+        # was preempted to whatever call it was in (a 0.5 us clock read showed as 180 us)
+        prof = cProfile.Profile(time.thread_time_ns, 1e-9)
         prof.enable()
         replay(tracker, frames)
         prof.disable()
