@@ -17,6 +17,14 @@ and their ratios (the issue's floor: a TRACKING frame <= 0.25x a full-frame fram
 thread and in total CPU); "firmware CPU" is the tracker's share of the frame thread (``plan`` +
 ``process``: detection, identification, attitude), the part of the frame this issue's firmware
 side changes. The renderer renders only the windows (``Renderer.render(..., windows=...)``).
+
+The two simulations share the process's one noise worker (``emulator.sensor.noise``): after a
+full frame the full-frame run's worker draws its next megapixel of noise (~2-3 ms CPU), which
+ran while the windowed run stepped and was counted in the windowed frames' process CPU
+(session 6: process CPU ~1-2.5 ms above frame-thread CPU in windowed frames whose own worker is
+idle). Each step is therefore followed by a wait until the worker is idle, and a step's process
+CPU runs to the end of that wait: what the worker draws after a frame counts in that frame
+(wall and frame-thread CPU stop when ``step_frame`` returns).
 """
 
 from __future__ import annotations
@@ -61,13 +69,21 @@ def _timed_firmware(sim) -> list:
     return acc
 
 
+def _worker_idle() -> None:
+    """Wait until the process's noise worker (one thread, first in, first out) is idle."""
+    from emulator.sensor.noise import _pool
+
+    _pool().submit(int).result()
+
+
 def _step(sim, rows: list, fw: list) -> None:
     fw[0] = 0
     w, t, p = time.perf_counter_ns(), time.thread_time_ns(), time.process_time_ns()
     fr = sim.step_frame()
-    rows.append(((time.perf_counter_ns() - w) / 1e6, (time.thread_time_ns() - t) / 1e6,
-                 (time.process_time_ns() - p) / 1e6, fw[0] / 1e6, fr.output.mode, fr.output.readout,
-                 fr.output.n_windows))
+    wall, thread = time.perf_counter_ns() - w, time.thread_time_ns() - t
+    _worker_idle()  # this frame's work ahead is counted here, not in the other run's next frame
+    rows.append((wall / 1e6, thread / 1e6, (time.process_time_ns() - p) / 1e6, fw[0] / 1e6, fr.output.mode,
+                 fr.output.readout, fr.output.n_windows))
 
 
 def main() -> int:
