@@ -16,7 +16,7 @@ from scipy.special import erf
 
 from emulator.sensor.camera import Camera
 from emulator.sensor.model import SensorModel
-from emulator.sensor.render_kernels import add_stars, near_windows, stamp_boxes
+from emulator.sensor.render_kernels import add_stars, near_windows, pinhole_tracks, stamp_boxes
 from emulator.sensor.sky import StarsInView
 
 __all__ = ["StarImager", "pixel_psf"]
@@ -68,13 +68,30 @@ class StarImager:
         """Pixel positions (K, N, 2) of the stars at K midpoint times over the exposure
         (``xy_mid``: the stars' projections at mid-exposure, if already known)."""
         cam = self.camera
-        k = int(np.clip(np.ceil(self.smear_px(rate, exposure_s) / (0.2 * self.sensor.psf_sigma_px)), 1, 2000))
-        t = (np.arange(k) + 0.5) / k * exposure_s - exposure_s / 2.0
+        t = self._track_times(self.smear_px(rate, exposure_s), exposure_s)
+        k = len(t)
         if k == 1 or not np.any(rate):
             return (cam.project(v) if xy_mid is None else xy_mid)[None, :, :]
         rot = Rotation.from_rotvec(-np.outer(t, rate)).as_matrix()  # (K, 3, 3)
         vk = np.einsum("kij,nj->kni", rot, v)
         return cam.project(vk.reshape(-1, 3)).reshape(k, len(v), 2)
+
+    def _track_times(self, smear_px: float, exposure_s: float) -> np.ndarray:
+        """The midpoint times (s from mid-exposure) of the track: steps of <= 0.2 sigma."""
+        k = int(np.clip(np.ceil(smear_px / (0.2 * self.sensor.psf_sigma_px)), 1, 2000))
+        return (np.arange(k) + 0.5) / k * exposure_s - exposure_s / 2.0
+
+    def _track_xy(self, v: np.ndarray, rate: np.ndarray, exposure_s: float, xy_mid: np.ndarray,
+                  smear_px: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`tracks` as two contiguous (K, N) arrays ``(xs, ys)``; without distortion in one
+        compiled pass (:func:`~emulator.sensor.render_kernels.pinhole_tracks`, the same bits)."""
+        cam = self.camera
+        t = self._track_times(smear_px, exposure_s)
+        if len(t) > 1 and not cam.has_distortion and np.any(rate):
+            return pinhole_tracks(np.ascontiguousarray(v, dtype=float), rate, t, float(cam.focal_length_px),
+                                  float(cam.cx), float(cam.cy))
+        tracks = self.tracks(v, rate, exposure_s, xy_mid)
+        return np.ascontiguousarray(tracks[:, :, 0]), np.ascontiguousarray(tracks[:, :, 1])
 
     def star_times(self, v: np.ndarray, rate: np.ndarray) -> np.ndarray:
         """Rolling shutter: each star is imaged at its own row's mid-exposure (2 fixed-point passes)."""
@@ -105,18 +122,20 @@ class StarImager:
         sx, sy = s.psf_sigma_px, s.psf_sigma_px * s.psf_aspect
         pad_x = int(np.ceil(4.5 * sx + s.psf_defocus_px)) + 1
         pad_y = int(np.ceil(4.5 * sy + s.psf_defocus_px)) + 1
+        smear = self.smear_px(rate, exposure_s)
         if boxes is None:
             xy_mid, e_near, boxes = truth_xy, electrons, _NO_BOXES
         else:  # a windowed frame: first the stars that may reach a window (a generous margin)
-            margin = 2.0 * self.smear_px(rate, exposure_s) + max(pad_x, pad_y) + 4.0
+            margin = 2.0 * smear + max(pad_x, pad_y) + 4.0
             near = near_windows(truth_xy, boxes, margin)
             v_mid, xy_mid, e_near = v_mid[near], truth_xy[near], electrons[near]
-        tracks = self.tracks(v_mid, rate, exposure_s, xy_mid)  # (K, N, 2)
+        xs, ys = self._track_xy(v_mid, rate, exposure_s, xy_mid, smear)  # (K, N) each
         offsets = disc_offsets(s.psf_defocus_px)
         if len(offsets) > 1:
-            tracks = (tracks[:, None, :, :] + offsets[None, :, None, :]).reshape(-1, len(v_mid), 2)
+            n = xs.shape[1]
+            xs = (xs[:, None, :] + offsets[None, :, 0, None]).reshape(-1, n)
+            ys = (ys[:, None, :] + offsets[None, :, 1, None]).reshape(-1, n)
         h, w = frame.shape
-        xs, ys = np.ascontiguousarray(tracks[:, :, 0]), np.ascontiguousarray(tracks[:, :, 1])
         index, x_lo, y_lo, wx, wy = stamp_boxes(xs, ys, pad_x, pad_y, w, h, boxes)
         if len(index) == 0:
             return truth_xy, electrons

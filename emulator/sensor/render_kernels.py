@@ -16,7 +16,7 @@ import numba
 import numpy as np
 
 __all__ = ["add_stars", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes", "first_empty",
-           "glare_in_boxes", "lit_compose_boxes", "lit_noise_maps", "near_windows", "stamp_boxes"]
+           "glare_in_boxes", "lit_compose_boxes", "lit_noise_maps", "near_windows", "pinhole_tracks", "stamp_boxes"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -285,3 +285,41 @@ def first_empty(boxes: np.ndarray) -> int:
         if boxes[i, 2] <= boxes[i, 0] or boxes[i, 3] <= boxes[i, 1]:
             return i
     return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def pinhole_tracks(v: np.ndarray, rate: np.ndarray, t: np.ndarray, focal_px: float, cx: float,
+                   cy: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel tracks ``(xs, ys)``, each (K, N), of N sensor-frame directions ``v`` (N, 3) seen by a
+    pinhole camera without distortion at K times ``t`` (s) while the sensor turns at ``rate``
+    (rad/s, its own axes): ``v`` rotated by the rotation vector ``-t[k] * rate`` and projected,
+    ``x = cx + f (v_x / v_z)`` (NaN behind the camera). The arithmetic is scipy's
+    ``Rotation.from_rotvec(..).as_matrix()`` (Taylor scale below 1e-3 rad, the quaternion's
+    matrix), the 3-term dot products in the order ``np.einsum`` adds them, and
+    :meth:`emulator.sensor.camera.Camera.project`'s, in the same order: the tracks are those bits."""
+    k, n = t.shape[0], v.shape[0]
+    xs, ys = np.empty((k, n)), np.empty((k, n))
+    for q in range(k):
+        rx, ry, rz = -t[q] * rate[0], -t[q] * rate[1], -t[q] * rate[2]
+        angle = np.sqrt(rx * rx + ry * ry + rz * rz)
+        if angle <= 1e-3:
+            a2 = angle * angle
+            scale = 0.5 - a2 / 48 + a2 * a2 / 3840
+        else:
+            scale = np.sin(angle / 2) / angle
+        x, y, z, w = rx * scale, ry * scale, rz * scale, np.cos(angle / 2)
+        x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+        xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+        m00, m01, m02 = x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)
+        m10, m11, m12 = 2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)
+        m20, m21, m22 = 2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2
+        for s in range(n):
+            a, b, c = v[s, 0], v[s, 1], v[s, 2]
+            vz = (m20 * a + m22 * c) + m21 * b  # (NumPy 2.4's einsum adds terms 0 and 2 first)
+            if vz > 0:
+                xs[q, s] = cx + focal_px * (((m00 * a + m02 * c) + m01 * b) / vz)
+                ys[q, s] = cy + focal_px * (((m10 * a + m12 * c) + m11 * b) / vz)
+            else:
+                xs[q, s] = np.nan
+                ys[q, s] = np.nan
+    return xs, ys
