@@ -20,6 +20,8 @@ from functools import cached_property
 
 import numpy as np
 
+from emulator.sensor.camera_kernels import pinhole_project
+
 __all__ = ["Camera", "PRESETS"]
 
 _NEWTON_TOL = 1e-12  # in normalised units: 1e-12 * f (< 1e4 px) = 1e-8 px
@@ -186,18 +188,9 @@ class Camera:
         v = np.atleast_2d(np.asarray(v_sensor, dtype=float))
         if v.shape[-1] != 3:
             raise ValueError(f"v_sensor must have shape (N, 3), got {v.shape}")
-        if not self.has_distortion:  # the same arithmetic, without the error-state context
-            z = v[:, 2]
-            front = z > 0
-            out = np.full((len(v), 2), np.nan)
-            if front.all():
-                out[:, 0] = self.cx + self.focal_length_px * (v[:, 0] / z)
-                out[:, 1] = self.cy + self.focal_length_px * (v[:, 1] / z)
-            else:
-                zf = z[front]
-                out[front, 0] = self.cx + self.focal_length_px * (v[front, 0] / zf)
-                out[front, 1] = self.cy + self.focal_length_px * (v[front, 1] / zf)
-            return out
+        if not self.has_distortion:  # the same arithmetic in one compiled pass (the same bits)
+            return pinhole_project(np.ascontiguousarray(v), float(self.focal_length_px), float(self.cx),
+                                   float(self.cy))
         with np.errstate(divide="ignore", invalid="ignore"):
             z = np.where(v[:, 2] > 0, v[:, 2], np.nan)
             ab = np.stack([v[:, 0] / z, v[:, 1] / z], axis=1)

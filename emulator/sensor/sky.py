@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
 from emulator.sensor.camera import Camera
+from emulator.sensor.camera_kernels import aberrate_rows, in_bounds
 
 __all__ = [
     "BodyEnvironment",
@@ -84,13 +85,17 @@ def _check_velocity(v: np.ndarray | None, name: str) -> np.ndarray | None:
 
 def aberrate(u_icrf: np.ndarray, observer_velocity_icrf_m_s: np.ndarray) -> np.ndarray:
     """Apparent unit vectors (N, 3) of true directions ``u_icrf`` seen by a moving observer."""
-    beta = _check_velocity(observer_velocity_icrf_m_s, "observer_velocity_icrf_m_s") / SPEED_OF_LIGHT_M_S
-    u = np.atleast_2d(np.asarray(u_icrf, dtype=float))
+    return _aberrate(np.atleast_2d(np.asarray(u_icrf, dtype=float)),
+                     _check_velocity(observer_velocity_icrf_m_s, "observer_velocity_icrf_m_s"))
+
+
+def _aberrate(u: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """:func:`aberrate` of (N, 3) unit vectors for a checked velocity: the dot products in NumPy,
+    the per-star rest in one compiled pass (the same arithmetic, the same bits)."""
+    beta = velocity / SPEED_OF_LIGHT_M_S
     b2 = float(beta @ beta)
     gamma = 1.0 / np.sqrt(1.0 - b2)
-    ub = u @ beta
-    out = (u / gamma + beta + (gamma / (1.0 + gamma)) * ub[:, None] * beta) / (1.0 + ub)[:, None]
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    return aberrate_rows(np.ascontiguousarray(u), beta, float(gamma), u @ beta)
 
 
 def earth_velocity_icrf_m_s(t_tt_jd: float) -> np.ndarray:
@@ -178,10 +183,12 @@ class Sky:
         rows = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
         u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
-            u = aberrate(u, vel)
+            u = _aberrate(u, vel)
         v = u @ m.T if rows.size else np.zeros((0, 3))
         xy = camera.project(v) if rows.size else np.zeros((0, 2))
-        keep = np.isfinite(xy[:, 0]) & camera.in_image(xy, -margin_px)
+        # camera.in_image(xy, -margin_px) and a finite x, in one pass
+        grow = -margin_px
+        keep = in_bounds(xy, -0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
         mag = self.stars.mag[rows][keep]
         order = np.argsort(mag, kind="stable")
         sel = np.flatnonzero(keep)[order]
