@@ -23,6 +23,7 @@ from emulator.world import disturbances as dist
 from emulator.world.config import OrbitConfig, SpacecraftConfig, parse_utc
 from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment, environment_at, sunlit_fraction
 from emulator.world.ephemeris import sun_position_icrf_m
+from emulator.world.gravity_kernel import gravity_gradient_into
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
 from emulator.world.orbit import make_propagator
 from emulator.world.timescale import check_in_range
@@ -96,6 +97,9 @@ class Spacecraft:
         # and the wheels' indices as slices when contiguous (a slice assignment is cheaper)
         d = self.data
         self._views = (d.qvel, d.ctrl, d.qfrc_applied, d.xfrc_applied)
+        # the fast path's compiled torque writes the bus's row of xfrc_applied in place
+        self._gg_args = (d.xfrc_applied[self._bus, 3:6], d.qpos, self._qpos_bus + 3,
+                         np.ascontiguousarray(self._inertia_body, dtype=float))
         self._wheel_dof_ix = _as_slice(self._wheel_dof)
         self._wheel_act_ix = _as_slice(self._wheel_act)
 
@@ -200,30 +204,15 @@ class Spacecraft:
         self._friction[:] = friction
         ctrl[self._wheel_act_ix] = requested
         qfrc[self._wheel_dof_ix] = friction
-        if self._gg_fast:
-            xfrc[self._bus, 3:6] = self._gravity_gradient_icrf()
+        if self._gg_fast:  # _gravity_gradient_icrf's arithmetic, compiled (the same bits)
+            out, qpos, q0, inertia = self._gg_args
+            x, y, z = self._propagator.position_xyz(self._epoch_unix_s + self.t_ns * 1e-9)
+            gravity_gradient_into(out, qpos, q0, x, y, z, inertia, dist.EARTH_MU_M3_S2)
             return
         torque = self._disturbance_torque_body()
         if torque is not None:
             rot = _mat_from_wxyz(d.qpos[self._qpos_bus + 3 : self._qpos_bus + 7])
             d.xfrc_applied[self._bus, 3:6] = rot @ torque
-
-    def _gravity_gradient_icrf(self) -> tuple[float, float, float]:
-        """The gravity-gradient torque (N m, ICRF axes) now: ``icrf_from_body @ 3 mu / r^5 (r_b x
-        I r_b)`` with ``r_b = body_from_icrf @ r``, as :func:`dist.gravity_gradient_torque_body`
-        computes it, in plain floats (the same formula; ~10x cheaper than on numpy 3-vectors)."""
-        x, y, z = self._propagator.position_xyz(self._epoch_unix_s + self.t_ns * 1e-9)
-        w, qx, qy, qz = self.data.qpos[self._qpos_bus + 3 : self._qpos_bus + 7].tolist()
-        # icrf_from_body rows (MuJoCo's scalar-first bus quaternion)
-        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * w), 2 * (qx * qz + qy * w)
-        r10, r11, r12 = 2 * (qx * qy + qz * w), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * w)
-        r20, r21, r22 = 2 * (qx * qz - qy * w), 2 * (qy * qz + qx * w), 1 - 2 * (qx * qx + qy * qy)
-        bx, by, bz = r00 * x + r10 * y + r20 * z, r01 * x + r11 * y + r21 * z, r02 * x + r12 * y + r22 * z
-        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._inertia_rows
-        ix, iy, iz = i00 * bx + i01 * by + i02 * bz, i10 * bx + i11 * by + i12 * bz, i20 * bx + i21 * by + i22 * bz
-        k = 3.0 * dist.EARTH_MU_M3_S2 / math.sqrt(bx * bx + by * by + bz * bz) ** 5
-        tx, ty, tz = k * (by * iz - bz * iy), k * (bz * ix - bx * iz), k * (bx * iy - by * ix)
-        return r00 * tx + r01 * ty + r02 * tz, r10 * tx + r11 * ty + r12 * tz, r20 * tx + r21 * ty + r22 * tz
 
     def _disturbance_torque_body(self) -> np.ndarray | None:
         c = self.config
