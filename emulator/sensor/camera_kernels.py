@@ -1,6 +1,6 @@
-"""Compiled passes of the per-frame geometry: the pinhole projection, the detector test and the
-stellar aberration's per-star arithmetic, one pass each instead of a dozen NumPy calls on
-(N, 3) arrays of ~100 stars (a frame asks for them several times; each NumPy call costs
+"""Compiled passes of the per-frame geometry: the pinhole projection, the detector test, the
+stellar aberration's per-star arithmetic and the attitude matrix's check, one pass each instead
+of a dozen NumPy calls on (N, 3) arrays of ~100 stars (a frame asks for them several times; each NumPy call costs
 microseconds there, the arithmetic nanoseconds).
 
 Every operation is the one the NumPy code it replaces does, in the same order and in float64,
@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["aberrate_rows", "in_bounds", "pinhole_project"]
+__all__ = ["aberrate_rows", "in_bounds", "pinhole_project", "rotation_matrix_ok"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -61,3 +61,18 @@ def aberrate_rows(u: np.ndarray, beta: np.ndarray, gamma: float, ub: np.ndarray)
         norm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
         out[s, 0], out[s, 1], out[s, 2] = a0 / norm, a1 / norm, a2 / norm
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def rotation_matrix_ok(m: np.ndarray, tol: float) -> bool:
+    """A (3, 3) matrix is finite and ``max |m m^T - I| <= tol`` (a check: not bit-critical)."""
+    for i in range(3):
+        for j in range(3):
+            if not np.isfinite(m[i, j]):
+                return False
+    for i in range(3):
+        for j in range(3):
+            dot = m[i, 0] * m[j, 0] + m[i, 1] * m[j, 1] + m[i, 2] * m[j, 2]
+            if abs(dot - (1.0 if i == j else 0.0)) > tol:
+                return False
+    return True

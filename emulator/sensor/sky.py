@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
 from emulator.sensor.camera import Camera
-from emulator.sensor.camera_kernels import aberrate_rows, in_bounds
+from emulator.sensor.camera_kernels import aberrate_rows, in_bounds, rotation_matrix_ok
 
 __all__ = [
     "BodyEnvironment",
@@ -45,7 +45,6 @@ __all__ = [
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 _AU_M = 149_597_870_700.0
 _MAX_SPEED_M_S = 0.01 * SPEED_OF_LIGHT_M_S
-_EYE = np.eye(3)
 
 
 def check_rotation(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -> None:
@@ -62,7 +61,7 @@ def _matrix(sensor_from_icrf: Rotation | np.ndarray, name: str = "sensor_from_ic
     its (3, 3) rotation matrix (the frame loop's, built from floats without scipy)."""
     if isinstance(sensor_from_icrf, np.ndarray):
         m = sensor_from_icrf
-        if m.shape != (3, 3) or not np.all(np.isfinite(m)) or np.abs(m @ m.T - _EYE).max() > 1e-9:
+        if m.shape != (3, 3) or m.dtype.kind not in "fiu" or not rotation_matrix_ok(np.asarray(m, float), 1e-9):
             raise ValueError(f"{name} as a matrix must be a finite (3, 3) rotation matrix, got {m!r}")
         return m
     if not isinstance(sensor_from_icrf, Rotation) or not sensor_from_icrf.single:
@@ -246,7 +245,8 @@ class BodyEnvironment:
     def __post_init__(self) -> None:
         for name in ("sun_icrf", "moon_icrf", "earth_icrf"):
             v = np.asarray(getattr(self, name), dtype=float)
-            n = np.linalg.norm(v) if v.shape == (3,) and np.all(np.isfinite(v)) else 0.0
+            # np.linalg.norm's arithmetic (sqrt of the dot product) without its overhead
+            n = math.sqrt(float(v.dot(v))) if v.shape == (3,) and all(map(math.isfinite, v.tolist())) else 0.0
             if n < 1e-12:
                 raise ValueError(f"{name} must be a finite non-zero 3-vector, got {getattr(self, name)}")
             object.__setattr__(self, name, v / n)

@@ -60,7 +60,7 @@ def sunlit_fraction(sun_radius_rad: float, earth_radius_rad: float, separation_r
 
 
 def _unit(v: np.ndarray) -> tuple[np.ndarray, float]:
-    n = float(np.linalg.norm(v))
+    n = math.sqrt(float(v.dot(v)))  # np.linalg.norm's arithmetic for a 1-D float array, without its overhead
     return v / n, n
 
 

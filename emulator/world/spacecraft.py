@@ -204,7 +204,7 @@ class Spacecraft:
         self._friction[:] = friction
         ctrl[self._wheel_act_ix] = requested
         qfrc[self._wheel_dof_ix] = friction
-        if self._gg_fast:  # _gravity_gradient_icrf's arithmetic, compiled (the same bits)
+        if self._gg_fast:  # gravity gradient alone: compiled, in plain float64 (gravity_kernel.py)
             out, qpos, q0, inertia = self._gg_args
             x, y, z = self._propagator.position_xyz(self._epoch_unix_s + self.t_ns * 1e-9)
             gravity_gradient_into(out, qpos, q0, x, y, z, inertia, dist.EARTH_MU_M3_S2)
