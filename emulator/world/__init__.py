@@ -2,8 +2,9 @@
 
 Owns the MuJoCo bus with its reaction wheels (``spacecraft``, ``mjcf``, ``wheels``, ``config``),
 the orbit (``orbit``), Sun/Moon/Earth (``ephemeris``, ``environment``), disturbance torques
-(``disturbances``) and time scales (``timescale``). It may import ``emulator.frames`` (the
-conventions), numpy, scipy, sgp4 and MuJoCo; nothing else of the project. The sensor, the firmware
+(``disturbances``; the substep's gravity gradient compiled in ``gravity_kernel``) and time scales
+(``timescale``). It may import ``emulator.frames`` (the conventions), numpy, scipy, sgp4, MuJoCo and
+Numba; nothing else of the project. The sensor, the firmware
 and the simulation read the world; the world knows none of them.
 
 MuJoCo's scalar-first quaternions stay inside this package; everything public uses scipy
