@@ -169,9 +169,12 @@ class Simulation:
             # this renderer's state and bits are untouched, and the first TRACKING frame of the
             # paced loop no longer loads ~0.2 s of kernels
             twin = head.renderer.twin()
-            for lit in (bodies, None):
-                twin.render(stars, rng=np.random.default_rng(0), exposure_s=self.exposure_s, bodies=lit,
-                            windows=boxes or [(0, 0, 32, 32)])
+            for lit, rate in ((bodies, None), (None, np.array([1e-3, 0.0, 0.0]))):  # a turn: the tracks' kernel
+                twin.render(stars, rng=np.random.default_rng(0), rate_sensor_rad_s=rate, exposure_s=self.exposure_s,
+                            bodies=lit, windows=boxes or [(0, 0, 32, 32)])
+            # the sky's compiled passes of a frame (attitude matrix check, aberration), answer unused
+            head.sky.stars_in_view(sensor_from_icrf.as_matrix(), head.camera,
+                                   observer_velocity_icrf_m_s=np.array([7.5e3, 0.0, 0.0]))
 
     # -- control hooks (used by firmware_bridge and the scenario timeline) ------------------
     def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None,

@@ -100,6 +100,9 @@ class Spacecraft:
         # the fast path's compiled torque writes the bus's row of xfrc_applied in place
         self._gg_args = (d.xfrc_applied[self._bus, 3:6], d.qpos, self._qpos_bus + 3,
                          np.ascontiguousarray(self._inertia_body, dtype=float))
+        if self._gg_fast:  # load the compiled kernel now (into a scratch vector), not in the first frame
+            gravity_gradient_into(np.zeros(3), d.qpos, self._qpos_bus + 3, 7.0e6, 0.0, 0.0, self._gg_args[3],
+                                  dist.EARTH_MU_M3_S2)
         self._wheel_dof_ix = _as_slice(self._wheel_dof)
         self._wheel_act_ix = _as_slice(self._wheel_act)
 
