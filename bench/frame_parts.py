@@ -73,7 +73,10 @@ if args.tracking_only:
     wrap(psf.StarImager, "add", "render: stars")
     wrap(background_field.BackgroundField, "draw", "render: background")
 
+from machine import calibration_line  # noqa: E402  (bench/, this script's directory)
+
 print(f"code: {ROOT}; load average {os.getloadavg()[0]:.2f}")
+print(calibration_line())
 scenario = dataclasses.replace(load_scenario(ROOT / "scenarios" / "slew.toml"), duration_s=args.duration)
 sim = loop.Simulation(scenario)
 sim.spacecraft.data.qvel[3:6] = np.radians([0.3, 0.0, 0.0])
@@ -92,3 +95,4 @@ firmware = acc["firmware: plan"] + acc["firmware: process"]
 for label, ns in sorted(acc.items(), key=lambda kv: -kv[1]):
     print(f"  {label:20s} {ns / 1e6 / n:7.3f} ms/frame")
 print(f"  {'outside the firmware':20s} {(acc['whole step_frame'] - firmware) / 1e6 / n:7.3f} ms/frame ({n} frames)")
+print(calibration_line())
