@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from catalog import StarCatalog
 from emulator.sensor.camera import Camera
+from emulator.sensor.camera_kernels import aberrate_rows, in_bounds, rotation_matrix_ok
 
 __all__ = [
     "BodyEnvironment",
@@ -44,7 +45,6 @@ __all__ = [
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 _AU_M = 149_597_870_700.0
 _MAX_SPEED_M_S = 0.01 * SPEED_OF_LIGHT_M_S
-_EYE = np.eye(3)
 
 
 def check_rotation(sensor_from_icrf: Rotation, name: str = "sensor_from_icrf") -> None:
@@ -61,7 +61,7 @@ def _matrix(sensor_from_icrf: Rotation | np.ndarray, name: str = "sensor_from_ic
     its (3, 3) rotation matrix (the frame loop's, built from floats without scipy)."""
     if isinstance(sensor_from_icrf, np.ndarray):
         m = sensor_from_icrf
-        if m.shape != (3, 3) or not np.all(np.isfinite(m)) or np.abs(m @ m.T - _EYE).max() > 1e-9:
+        if m.shape != (3, 3) or m.dtype.kind not in "fiu" or not rotation_matrix_ok(np.asarray(m, float), 1e-9):
             raise ValueError(f"{name} as a matrix must be a finite (3, 3) rotation matrix, got {m!r}")
         return m
     if not isinstance(sensor_from_icrf, Rotation) or not sensor_from_icrf.single:
@@ -84,13 +84,17 @@ def _check_velocity(v: np.ndarray | None, name: str) -> np.ndarray | None:
 
 def aberrate(u_icrf: np.ndarray, observer_velocity_icrf_m_s: np.ndarray) -> np.ndarray:
     """Apparent unit vectors (N, 3) of true directions ``u_icrf`` seen by a moving observer."""
-    beta = _check_velocity(observer_velocity_icrf_m_s, "observer_velocity_icrf_m_s") / SPEED_OF_LIGHT_M_S
-    u = np.atleast_2d(np.asarray(u_icrf, dtype=float))
+    return _aberrate(np.atleast_2d(np.asarray(u_icrf, dtype=float)),
+                     _check_velocity(observer_velocity_icrf_m_s, "observer_velocity_icrf_m_s"))
+
+
+def _aberrate(u: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """:func:`aberrate` of (N, 3) unit vectors for a checked velocity: the dot products in NumPy,
+    the per-star rest in one compiled pass (the same arithmetic, the same bits)."""
+    beta = velocity / SPEED_OF_LIGHT_M_S
     b2 = float(beta @ beta)
     gamma = 1.0 / np.sqrt(1.0 - b2)
-    ub = u @ beta
-    out = (u / gamma + beta + (gamma / (1.0 + gamma)) * ub[:, None] * beta) / (1.0 + ub)[:, None]
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    return aberrate_rows(np.ascontiguousarray(u), beta, float(gamma), u @ beta)
 
 
 def earth_velocity_icrf_m_s(t_tt_jd: float) -> np.ndarray:
@@ -178,10 +182,12 @@ class Sky:
         rows = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
         u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
-            u = aberrate(u, vel)
+            u = _aberrate(u, vel)
         v = u @ m.T if rows.size else np.zeros((0, 3))
         xy = camera.project(v) if rows.size else np.zeros((0, 2))
-        keep = np.isfinite(xy[:, 0]) & camera.in_image(xy, -margin_px)
+        # camera.in_image(xy, -margin_px) and a finite x, in one pass
+        grow = -margin_px
+        keep = in_bounds(xy, -0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
         mag = self.stars.mag[rows][keep]
         order = np.argsort(mag, kind="stable")
         sel = np.flatnonzero(keep)[order]
@@ -239,7 +245,8 @@ class BodyEnvironment:
     def __post_init__(self) -> None:
         for name in ("sun_icrf", "moon_icrf", "earth_icrf"):
             v = np.asarray(getattr(self, name), dtype=float)
-            n = np.linalg.norm(v) if v.shape == (3,) and np.all(np.isfinite(v)) else 0.0
+            # np.linalg.norm's arithmetic (sqrt of the dot product) without its overhead
+            n = math.sqrt(float(v.dot(v))) if v.shape == (3,) and all(map(math.isfinite, v.tolist())) else 0.0
             if n < 1e-12:
                 raise ValueError(f"{name} must be a finite non-zero 3-vector, got {getattr(self, name)}")
             object.__setattr__(self, name, v / n)
