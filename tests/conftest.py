@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +19,43 @@ DATA = Path(__file__).resolve().parent / "data"
 # Property tests judge behaviour, not speed: on a shared 2-core machine a slow example is load, not a bug.
 settings.register_profile("stemu", deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile("stemu")
+
+
+# The Numba kernels (``cache=True``) compile on first use and are then loaded from ``__pycache__``.
+# In a fresh clone nothing is cached: every process the suite starts before the cache is filled
+# (``stemu run`` subprocesses, replays) compiles the same kernels again, and the pytest process
+# compiles them under the coverage tracer (~1.7x the CPU time of the same compilation untraced).
+# One short lockstep flight in a plain subprocess before the first test compiles them once and
+# fills the caches (the catalogue's too); every later process loads them. Warm caches: ~5 s.
+WARM_UP = [sys.executable, "-m", "emulator.app.cli", "run", "hold", "--pacing", "lockstep", "--obc", "none",
+           "--link", "tracker=mem://warm-up-tracker", "--link", "wheels=mem://warm-up-wheels"]
+WARM_UP_TIMEOUT_S = 3600.0  # a cold compilation on a slow, loaded machine; a hung warm-up still ends
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if os.environ.get("STEMU_TEST_NO_WARM_UP"):  # the suite's own pytest subprocesses: already warm
+        return
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    start = time.monotonic()
+    try:
+        done = subprocess.run(WARM_UP, cwd=ROOT, env=env, capture_output=True, text=True, timeout=WARM_UP_TIMEOUT_S)
+        failed = f"exit {done.returncode}: {(done.stdout + done.stderr)[-2000:]}" if done.returncode else ""
+    except subprocess.TimeoutExpired:
+        failed = f"no exit after {WARM_UP_TIMEOUT_S:.0f} s"
+    note = f"Numba kernel warm-up ({' '.join(WARM_UP[1:])}): {time.monotonic() - start:.1f} s"
+    if failed:  # not fatal: the tests that fly the same code fail on their own, with their own message
+        note += f", FAILED ({failed})"
+    session.config.stash[_WARM_UP_NOTE] = note
+
+
+_WARM_UP_NOTE = pytest.StashKey[str]()
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
+    note = config.stash.get(_WARM_UP_NOTE, None)
+    if note:
+        terminalreporter.write_line(note)
 
 
 @pytest.fixture
