@@ -25,15 +25,27 @@ settings.load_profile("stemu")
 # In a fresh clone nothing is cached: every process the suite starts before the cache is filled
 # (``stemu run`` subprocesses, replays) compiles the same kernels again, and the pytest process
 # compiles them under the coverage tracer (~1.7x the CPU time of the same compilation untraced).
-# One short lockstep flight in a plain subprocess before the first test compiles them once and
+# One short lockstep flight in a plain subprocess before the first test (after collection) compiles them once and
 # fills the caches (the catalogue's too); every later process loads them. Warm caches: ~5 s.
 WARM_UP = [sys.executable, "-m", "emulator.app.cli", "run", "hold", "--pacing", "lockstep", "--obc", "none",
            "--link", "tracker=mem://warm-up-tracker", "--link", "wheels=mem://warm-up-wheels"]
 WARM_UP_TIMEOUT_S = 3600.0  # a cold compilation on a slow, loaded machine; a hung warm-up still ends
 
 
-def pytest_sessionstart(session: pytest.Session) -> None:
-    if os.environ.get("STEMU_TEST_NO_WARM_UP"):  # the suite's own pytest subprocesses: already warm
+NO_KERNELS = ("protocol", "catalog")  # test folders that never run a kernel: a selection of only these skips it
+
+
+def _needs_kernels(items: list[pytest.Item]) -> bool:
+    tests = ROOT / "tests"
+    for item in items:
+        path = Path(item.path).resolve()
+        if not path.is_relative_to(tests) or path.relative_to(tests).parts[0] not in NO_KERNELS:
+            return True
+    return False
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    if os.environ.get("STEMU_TEST_NO_WARM_UP") or not _needs_kernels(session.items):  # opt out: a warm checkout
         return
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
