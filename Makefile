@@ -15,8 +15,14 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/stemu demo
 
+# protocol/'s 100 % line coverage is measured on its own tests (tests/protocol); the rest of the suite
+# runs without the coverage tracer, which costs Python-heavy tests ~1/3 more CPU time (BENCHMARKS.md,
+# "Test suite"). Both runs always run; either failing fails the target.
 test: $(STAMP)
-	$(PY) -m pytest -q -p no:cacheprovider --cov=protocol --cov-report=term-missing:skip-covered --cov-fail-under=100
+	$(PY) -m pytest -q -p no:cacheprovider --cov=protocol --cov-report=term-missing:skip-covered \
+		--cov-fail-under=100 tests/protocol; a=$$?; \
+	$(PY) -m pytest -q -p no:cacheprovider --ignore=tests/protocol; b=$$?; \
+	test $$a -eq 0 && test $$b -eq 0
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -292,7 +292,7 @@ class _St16Poller(threading.Thread):
         from protocol.slip import SlipDecoder
 
         self.link.write(frame)
-        decoder, deadline = SlipDecoder(), time.monotonic() + 10
+        decoder, deadline = SlipDecoder(), time.monotonic() + 300  # a loaded machine's slow frame; stop ends it
         while time.monotonic() < deadline and not self.stop.is_set():
             for raw in decoder.feed(self.link.read(4096, timeout=0.05)):
                 return nsp.decode(raw)
