@@ -19,6 +19,7 @@ from firmware_bridge.errors import (
     UnknownSchemeError,
     UrlError,
 )
+from firmware_bridge.kernel_workers import WorkerBoost
 from firmware_bridge.link import Link, LinkStats, WrappedLink, innermost, wait_readable
 from firmware_bridge.memory_link import MemoryLink, memory_pair
 from firmware_bridge.pacing import BytePacer, LockstepPacer, Pacer, PacingSummary, RealTimePacer
@@ -57,6 +58,7 @@ __all__ = [
     "UrlError",
     "WrappedLink",
     "WireLink",
+    "WorkerBoost",
     "innermost",
     "link_baud",
     "memory_pair",

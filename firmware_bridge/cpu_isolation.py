@@ -10,7 +10,7 @@ reply each wait for the rest of the frame's computation. ``bench/pty_latency.py`
 code, one core hogged): write -> read p99 29 ms with a computing SCHED_FIFO thread, 0.14 ms when
 that thread is pinned to one CPU and the unbound workqueue to the others.
 
-:class:`CpuIsolation` does both for a run and undoes them after it:
+:class:`CpuIsolation` does this for a run and undoes it after it:
 
 * the frame process's real-time threads are pinned to the **last** CPU the process may use
   (``sched_setaffinity``; a process may always pin its own threads). Threads they start later
@@ -20,7 +20,11 @@ that thread is pinned to one CPU and the unbound workqueue to the others.
   (a second emulator, an administrator). A note of the change is kept in
   ``/tmp/stemu-workqueue-cpumask.json`` (:data:`STATE_FILE`) while the run lasts: a run killed
   with SIGKILL cannot put the mask back, so the next run that finds the note of a dead process
-  and the mask it wrote still in place takes the note's original mask as the one to restore.
+  and the mask it wrote still in place takes the note's original mask as the one to restore;
+* those workers at nice -20 while the run lasts (:mod:`firmware_bridge.kernel_workers`: on the
+  other CPUs they still compete with the machine's other programs, and the fair scheduler let
+  them wait up to a tick against one CPU hog). Refused, the rest still holds (reported). A
+  killed run leaves them at -20 until the kernel retires them.
 
 It is all or nothing: pinning alone does not help (the worker still runs on the pinned CPU) and
 costs the frame process its other cores, so when the mask cannot be written (no privilege, one
@@ -35,6 +39,8 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+
+from .kernel_workers import WORKER_NICE, WorkerBoost
 
 __all__ = ["STATE_FILE", "WORKQUEUE_CPUMASK", "CpuIsolation", "IsolationReport", "format_cpumask", "parse_cpumask"]
 
@@ -91,11 +97,15 @@ class IsolationReport:
     workqueue_cpus: tuple[int, ...] = ()
     threads: int = 0
     reason: str = ""
+    workers_boosted: int | None = None  # kworkers reniced at the start (None: not asked, or refused)
+    boost_note: str = ""
 
     def line(self) -> str:
         if self.applied:
+            boost = (f" at nice {WORKER_NICE} ({self.workers_boosted} reniced at the start)"
+                     if self.workers_boosted is not None else f" ({self.boost_note})" if self.boost_note else "")
             return (f"CPU isolation: {self.threads} real-time frame threads on CPU {self.rt_cpu}, kernel "
-                    f"unbound workers on CPU {','.join(map(str, self.workqueue_cpus))}")
+                    f"unbound workers on CPU {','.join(map(str, self.workqueue_cpus))}{boost}")
         return f"CPU isolation: off ({self.reason})"
 
 
@@ -103,16 +113,20 @@ class CpuIsolation:
     """Pins real-time threads to one CPU and the kernel's unbound workers to the others, for one run.
 
     ``cpus``: the CPUs the process may use (default: its affinity); ``workqueue_path``: the
-    kernel's unbound-workqueue mask file (a test passes a file of its own)."""
+    kernel's unbound-workqueue mask file (a test passes a file of its own); ``boost``: also
+    renice those workers for the run (:class:`~firmware_bridge.kernel_workers.WorkerBoost`;
+    a ``WorkerBoost`` given: that one)."""
 
     def __init__(self, *, cpus: set[int] | None = None, workqueue_path: Path | str = WORKQUEUE_CPUMASK,
-                 state_file: Path | str = STATE_FILE) -> None:
+                 state_file: Path | str = STATE_FILE, boost: bool | WorkerBoost = True) -> None:
         self.cpus = set(os.sched_getaffinity(0) if cpus is None else cpus)
         self.workqueue_path = Path(workqueue_path)
         self.state_file = Path(state_file)
         self._saved_affinity: dict[int, set[int]] = {}
         self._saved_mask: str | None = None
         self._written_mask: int | None = None
+        self.boost = boost
+        self._boost: WorkerBoost | None = None
         self.report = IsolationReport(False, reason="not applied yet")
 
     def apply(self, tids: list[int]) -> IsolationReport:
@@ -152,6 +166,13 @@ class CpuIsolation:
             self.restore()
             return self._off(f"cannot pin thread to CPU {rt_cpu} ({exc.strerror or exc})")
         self.report = IsolationReport(True, rt_cpu, _cpus(wanted), len(tids))
+        if self.boost is not False:
+            booster = self.boost if isinstance(self.boost, WorkerBoost) else WorkerBoost(cpus=self.cpus - {rt_cpu})
+            try:
+                self.report.workers_boosted = booster.start()
+                self._boost = booster
+            except PermissionError as exc:  # the mask and the pin still keep the frame threads off them
+                self.report.boost_note = f"not reniced: {exc.strerror or exc}"
         if self._saved_mask is not None:
             log.info("%s (kernel mask %s was %s; restored at the end; by hand: echo %s > %s)",
                      self.report.line(), format_cpumask(wanted), self._saved_mask, self._saved_mask,
@@ -161,7 +182,10 @@ class CpuIsolation:
         return self.report
 
     def restore(self) -> None:
-        """Undo :meth:`apply`: thread affinities back, the mask back unless changed since."""
+        """Undo :meth:`apply`: workers' nice, thread affinities, the mask (unless changed since)."""
+        if self._boost is not None:
+            self._boost.stop()
+            self._boost = None
         for tid, cpus in self._saved_affinity.items():
             try:
                 os.sched_setaffinity(tid, cpus)

@@ -66,7 +66,7 @@ def test_isolation_moves_the_workqueue_off_the_last_cpu_pins_the_threads_and_und
     mask.write_text(format_cpumask(everything) + "\n")
     with _Worker() as worker:
         before = os.sched_getaffinity(worker.tid)
-        iso = CpuIsolation(workqueue_path=mask, state_file=tmp_path / "note.json")
+        iso = CpuIsolation(boost=False, workqueue_path=mask, state_file=tmp_path / "note.json")
         report = iso.apply([worker.tid])
         if len(cpus) < 2:  # nothing to isolate from: nothing changed, and the reason says so
             assert not report.applied and "1 CPU" in report.reason
@@ -85,7 +85,7 @@ def test_isolation_moves_the_workqueue_off_the_last_cpu_pins_the_threads_and_und
 def test_a_mask_already_off_the_cpu_is_not_written_and_not_restored(tmp_path, monkeypatch):
     mask = tmp_path / "cpumask"
     mask.write_text("1\n")  # the kernel's workers already on CPU 0 only (an administrator's setting)
-    iso = CpuIsolation(cpus={0, 1}, workqueue_path=mask, state_file=tmp_path / "note.json")
+    iso = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=mask, state_file=tmp_path / "note.json")
     calls = []  # CPU 1 may not exist on this machine: record instead of pinning
     monkeypatch.setattr(os, "sched_setaffinity", lambda tid, cpus: calls.append((tid, set(cpus))))
     report = iso.apply([os.getpid()])
@@ -101,7 +101,7 @@ def test_a_mask_changed_by_someone_else_during_the_run_is_left_alone(tmp_path, m
     mask = tmp_path / "cpumask"
     mask.write_text("3\n")
     monkeypatch.setattr(os, "sched_setaffinity", lambda tid, cpus: None)
-    iso = CpuIsolation(cpus={0, 1}, workqueue_path=mask, state_file=tmp_path / "note.json")
+    iso = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=mask, state_file=tmp_path / "note.json")
     assert iso.apply([os.getpid()]).applied
     assert mask.read_text() == "1"
     mask.write_text("2")  # another program moved it meanwhile
@@ -112,7 +112,7 @@ def test_a_mask_changed_by_someone_else_during_the_run_is_left_alone(tmp_path, m
 def test_a_refused_mask_changes_nothing_and_says_why(tmp_path, monkeypatch):
     with _Worker() as worker:
         before = os.sched_getaffinity(worker.tid)
-        missing = CpuIsolation(cpus={0, 1}, workqueue_path=tmp_path / "no" / "cpumask",
+        missing = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=tmp_path / "no" / "cpumask",
                                state_file=tmp_path / "note.json")
         report = missing.apply([worker.tid])
         assert not report.applied and "cannot read" in report.reason and "cpumask" in report.reason
@@ -125,12 +125,12 @@ def test_a_refused_mask_changes_nothing_and_says_why(tmp_path, monkeypatch):
 
         monkeypatch.setattr(type(mask), "write_text", refuse)
         note = tmp_path / "note.json"
-        report = CpuIsolation(cpus={0, 1}, workqueue_path=mask, state_file=note).apply([worker.tid])
+        report = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=mask, state_file=note).apply([worker.tid])
         assert not report.applied and "needs root" in report.reason
         assert mask.read_text() == "3\n"
         assert os.sched_getaffinity(worker.tid) == before  # pinning alone would not help: not done
-        assert not CpuIsolation(cpus={0}, workqueue_path=mask, state_file=note).apply([worker.tid]).applied
-        nobody = CpuIsolation(cpus={0, 1}, workqueue_path=mask, state_file=note).apply([])
+        assert not CpuIsolation(boost=False, cpus={0}, workqueue_path=mask, state_file=note).apply([worker.tid]).applied
+        nobody = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=mask, state_file=note).apply([])
         assert "no real-time threads" in nobody.reason
 
 
@@ -142,7 +142,8 @@ def test_a_thread_that_cannot_be_pinned_puts_the_mask_back(tmp_path, monkeypatch
         raise OSError(22, "Invalid argument")
 
     monkeypatch.setattr(os, "sched_setaffinity", refuse)
-    report = CpuIsolation(cpus={0, 1}, workqueue_path=mask, state_file=tmp_path / "note.json").apply([os.getpid()])
+    iso = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=mask, state_file=tmp_path / "note.json")
+    report = iso.apply([os.getpid()])
     assert not report.applied and "cannot pin" in report.reason
     assert parse_cpumask(mask.read_text()) == 3
 
@@ -161,7 +162,7 @@ def test_realtime_pacer_isolates_exactly_the_threads_it_made_real_time(tmp_path,
     monkeypatch.setattr(os, "sched_setaffinity", lambda tid, cpus: affinity.__setitem__(tid, set(cpus)))
     mask = tmp_path / "cpumask"
     mask.write_text("3\n")
-    iso = CpuIsolation(cpus={0, 1}, workqueue_path=mask, state_file=tmp_path / "note.json")
+    iso = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=mask, state_file=tmp_path / "note.json")
     pacer = RealTimePacer(priority=10, isolate=iso)
     pacer.start(0)
     assert affinity == {1: {1}, 2: {1}, 3: {0, 1}}  # the I/O thread stays free to run anywhere
@@ -187,7 +188,7 @@ def test_the_mask_a_killed_run_left_behind_is_restored_by_the_next_run(tmp_path,
     mask.write_text("1\n")  # what the killed run wrote; it had found "3"
     note.write_text(json.dumps({"pid": dead.pid, "path": str(mask), "saved": "3", "written": 1}))
     monkeypatch.setattr(os, "sched_setaffinity", lambda tid, cpus: None)
-    iso = CpuIsolation(cpus={0, 1}, workqueue_path=mask, state_file=note)
+    iso = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=mask, state_file=note)
     assert iso.apply([os.getpid()]).applied
     assert json.loads(note.read_text())["pid"] == os.getpid()  # the note is this run's now
     iso.restore()
@@ -201,7 +202,7 @@ def test_a_note_of_a_live_run_is_not_taken_over(tmp_path, monkeypatch):
     mask.write_text("1\n")  # another emulator, still running, isolated its frame threads
     note.write_text(json.dumps({"pid": os.getppid(), "path": str(mask), "saved": "3", "written": 1}))
     monkeypatch.setattr(os, "sched_setaffinity", lambda tid, cpus: None)
-    iso = CpuIsolation(cpus={0, 1}, workqueue_path=mask, state_file=note)
+    iso = CpuIsolation(boost=False, cpus={0, 1}, workqueue_path=mask, state_file=note)
     assert iso.apply([os.getpid()]).applied  # the mask already keeps CPU 1 free: nothing written
     iso.restore()
     assert mask.read_text() == "1\n" and json.loads(note.read_text())["pid"] == os.getppid()
