@@ -1,11 +1,13 @@
 """The tracker firmware alone on captured frames: CPU per frame, a profile, and an output check.
 
-    PYTHONPATH=$PWD .venv/bin/python bench/frame_firmware.py [--duration 20] [--capture F.pkl]
+    PYTHONPATH=$PWD .venv/bin/python bench/frame_firmware.py [--duration 20] [--scenario slew] [--capture F.pkl]
         [--save-outputs OUT.pkl] [--compare OUT.pkl] [--profile N] [--repeats 3]
 
 Runs ``bench/frame.py``'s scenario (seed 11, the default spacecraft, windowed TRACKING) once as
 a ``Simulation`` and keeps every frame the tracker was given (the image as read out, time,
-blinding, observer velocity, exposure). Then it replays those frames through a fresh
+blinding, observer velocity, exposure); ``--scenario slew`` takes ``bench/frame_parts.py
+--tracking-only``'s frames instead (the slew demo turning at 0.3 deg/s open loop, no periodic
+search). Then it replays those frames through a fresh
 :class:`~emulator.firmware.tracker.Tracker` (same catalogue, camera and settings), frame by
 frame ``plan`` + ``process`` as the loop calls them, and prints the frame thread's CPU per frame
 (medians over frames of the minimum over ``--repeats`` replays), split by readout (windowed
@@ -37,12 +39,17 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-def capture(duration_s: float) -> dict:
+def capture(duration_s: float, scenario: str = "frame") -> dict:
     from emulator.sim.loop import Simulation
-    from emulator.sim.scenario import scenario_from_dict
+    from emulator.sim.scenario import load_scenario, scenario_from_dict
 
-    sim = Simulation(scenario_from_dict({"name": "frame-bench", "seed": 11, "duration_s": duration_s,
-                                         "flight_computer": {"kind": "external"}}))
+    if scenario == "slew":  # bench/frame_parts.py --tracking-only's frames: the slew demo turning open loop
+        sim = Simulation(dataclasses.replace(load_scenario(ROOT / "scenarios" / "slew.toml"), duration_s=duration_s))
+        sim.spacecraft.data.qvel[3:6] = np.radians([0.3, 0.0, 0.0])
+        sim.tracker.settings = dataclasses.replace(sim.tracker.settings, search_interval=0)
+    else:
+        sim = Simulation(scenario_from_dict({"name": "frame-bench", "seed": 11, "duration_s": duration_s,
+                                             "flight_computer": {"kind": "external"}}))
     tracker = sim.tracker
     frames: list = []
     process = tracker.process
@@ -128,6 +135,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--capture", type=Path)
+    ap.add_argument("--scenario", choices=("frame", "slew"), default="frame",
+                    help="frame: bench/frame.py's (default); slew: bench/frame_parts.py --tracking-only's")
     ap.add_argument("--save-outputs", type=Path)
     ap.add_argument("--compare", type=Path)
     ap.add_argument("--tolerance", type=float, default=1e-9, help="largest float difference counted equal")
@@ -139,7 +148,7 @@ def main() -> int:
     if args.capture is not None and args.capture.exists():
         data = pickle.loads(args.capture.read_bytes())
     else:
-        data = capture(args.duration)
+        data = capture(args.duration, args.scenario)
         if args.capture is not None:
             args.capture.write_bytes(pickle.dumps(data))
     frames = data["frames"]

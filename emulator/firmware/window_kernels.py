@@ -1,21 +1,27 @@
-"""The windowed detector (``emulator.firmware.detect_windows``) in two compiled calls.
+"""The windowed detector (``emulator.firmware.detect_windows``) in two compiled calls (three
+when a component is large).
 
 :func:`windows_front` takes the readout windows to the fit candidates: the windows shrunk to
 whole bins and merged (``readout._merge``), each window's median and the pixels' MAD
 (``detect_kernels.window_background``), the binned threshold (``threshold_windows``), the
-labelling (``label_boxes``), then for the components -- the same rules and the same arithmetic
-as ``detect._from_components`` and ``detect._Candidates`` -- the area cut, each one's peak
-(``peaks``), the single-pixel-event rejection, the brightest-3x3-flux order and the frame's PSF
-sigma (``psf_sigma_estimate``). :func:`windows_fit` fits them (``fit_spots``) in the same
+labelling (``label_boxes``), then (:func:`windows_candidates`) for the components -- the same
+rules and the same arithmetic as ``detect._from_components`` and ``detect._Candidates`` -- the
+area cut, each one's peak (``peaks``), the single-pixel-event rejection, the brightest-3x3-flux
+order and the frame's PSF sigma (``psf_sigma_estimate``). :func:`windows_fit` fits them (``fit_spots``) in the same
 batches as ``detect._fit_brightest``, applies the decision (``decide_fits``) and the
 split-detection rule (``unique_positions``) and orders the detections brightest first.
 
 Between the two the caller computes the SNR threshold (``detect.snr_for_false_alarms``, which
-needs scipy's normal quantile). The compiled path covers the windowed frames of tracking: no
-component longer than a streak's minimum (``streak_min_px``), no candidate peak at a full
-scale when the saturation level is automatic. Otherwise :func:`windows_front` says so (status
-2) and the caller runs the general NumPy path (``detect._from_components``) on its labelled
-components, so every frame follows the same rules.
+needs scipy's normal quantile). A component longer than a streak's minimum (``streak_min_px``:
+a bright star's blob, a blend, a trail) needs its intensity-weighted second moments
+(``detect._moment_shape``, OpenCV's moments, as the full frame takes them): :func:`windows_front`
+returns those components (status 3), the caller measures them and continues with
+:func:`windows_candidates` (extended blobs rejected, blends fitted in wider windows). A
+saturated star (automatic level: the largest peak at a full scale, shared by two pixels) is
+found as ``detect._auto_saturation`` finds it. The compiled path covers every windowed frame
+but one holding a streak (a narrow component longer than ``streak_min_px``: its centroid is the
+trail's mean position): for those (status 2) the caller runs the general NumPy path (``detect._from_components``) on the
+labelled components, so every frame follows the same rules.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from emulator.firmware.detect_kernels import (
 )
 from emulator.firmware.readout import _merge
 
-__all__ = ["windows_fit", "windows_front"]
+__all__ = ["windows_candidates", "windows_fit", "windows_front"]
 
 _FULL_SCALES = (255, 1023, 4095, 16383, 65535)
 
@@ -62,7 +68,8 @@ def windows_front(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma:
     boxes = _merge(windows, wb * b, hb * b, b, True)
     medians = np.empty(0, np.float32)
     if boxes.shape[0] == 0:
-        return (0, boxes, medians, 0.3, 0.0, empty_s, empty_c, empty_k, empty_i, empty_b, empty_f, 1.0, np.inf, 0)
+        return (0, boxes, medians, 0.3, 0.0, empty_s, empty_c, empty_k, empty_i, empty_b, empty_f, 1.0, np.inf, 0,
+                empty_f, empty_k)
     medians, mad = window_background(img, boxes)
     noise = max(1.4826 * mad, 0.3)
     thr = threshold_sigma * noise / b
@@ -70,25 +77,62 @@ def windows_front(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma:
     levels = (medians + np.float32(thr)).astype(np.float32)
     if threshold_windows(img, boxes, levels, b, mask) == 0:
         return (0, boxes, medians, noise, bg_med, empty_s, empty_c, empty_k, empty_i, empty_b, empty_f, 1.0,
-                np.inf, 0)
+                np.inf, 0, empty_f, empty_k)
     stats, cents, box_of = label_boxes(mask, boxes // b, labels)
+    k_all = stats.shape[0]
+    big_at = max(streak_min_px, 6.0)
+    big = np.empty(k_all, np.int64)
+    n_big = 0
+    n_kept = 0
+    for i in range(k_all):
+        if stats[i, 4] >= min_pixels:
+            n_kept += 1
+            x0, y0 = stats[i, 0] * b, stats[i, 1] * b
+            x1, y1 = min(x0 + stats[i, 2] * b, w), min(y0 + stats[i, 3] * b, h)
+            if max(x1 - x0, y1 - y0) > big_at:  # a blend, a streak or a blob: its moments are needed
+                big[n_big] = i
+                n_big += 1
+    if n_kept == 0:
+        return (0, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0, np.inf, 0,
+                empty_f, empty_k)
+    if n_big > 0:
+        return (3, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0, np.inf, 0,
+                empty_f, big[:n_big])
+    (status, peak, bnd, bg0, psf_sigma, sat_adu, n_rejected,
+     major) = windows_candidates(img, boxes, medians, stats, cents, box_of, b, min_pixels, np.zeros(k_all),
+                                 np.zeros(k_all, np.bool_), sat_adu, dtype_max, max_peak_fraction, psf_sigma,
+                                 max_stars, noise)
+    return (status, boxes, medians, noise, bg_med, stats, cents, box_of, peak, bnd, bg0, psf_sigma, sat_adu,
+            n_rejected, major, empty_k)
+
+
+@numba.njit(cache=True, nogil=True)
+def windows_candidates(img: np.ndarray, boxes: np.ndarray, medians: np.ndarray, stats: np.ndarray,
+                       cents: np.ndarray, box_of: np.ndarray, b: int, min_pixels: int, major_all: np.ndarray,
+                       extended_all: np.ndarray, sat_adu: float, dtype_max: float, max_peak_fraction: float,
+                       psf_sigma: float, max_stars: int, noise: float):
+    """The labelled components of :func:`windows_front` to ordered fit candidates, given each
+    component's RMS major-axis extent ``major_all`` (0 where not measured: components no longer
+    than a streak's minimum) and whether it is an extended blob (``extended_all``: rejected);
+    none may be a streak (those take the general path). Returns (status, peak, bounds, bg0,
+    psf_sigma, sat_adu, n_rejected, major): status as :func:`windows_front`'s (0 or 1),
+    ``major`` the ordered candidates' extents (their fit windows)."""
+    empty_i = np.empty((0, 2), np.int64)
+    empty_b = np.empty((0, 4), np.int64)
+    empty_f = np.empty(0)
     k_all = stats.shape[0]
     keep = np.empty(k_all, np.int64)
     k = 0
-    big_at = max(streak_min_px, 6.0)
-    general = False
+    n_ext = 0
     for i in range(k_all):
         if stats[i, 4] >= min_pixels:
-            keep[k] = i
-            k += 1
-            x0, y0 = stats[i, 0] * b, stats[i, 1] * b
-            x1, y1 = min(x0 + stats[i, 2] * b, w), min(y0 + stats[i, 3] * b, h)
-            if max(x1 - x0, y1 - y0) > big_at:  # a streak or a blob: the general path
-                general = True
+            if extended_all[i]:  # glow, not a star (detect._Candidates)
+                n_ext += 1
+            else:
+                keep[k] = i
+                k += 1
     if k == 0:
-        return (0, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0, np.inf, 0)
-    if general:
-        return (2, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0, np.inf, 0)
+        return 0, empty_i, empty_b, empty_f, 1.0, np.inf, n_ext, empty_f
     keep = keep[:k]
     bounds = np.empty((k, 4), np.int64)
     cbg = np.empty(k)
@@ -100,16 +144,8 @@ def windows_front(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma:
         cbg[j] = float(medians[box_of[i]])
         kc[j, 0], kc[j, 1] = cents[i, 0], cents[i, 1]
     pk, pv = peaks(img, kc, b, bounds)
-    if np.isnan(sat_adu):  # automatic: the image maximum if it is a full scale (then: the general path)
-        sat_adu = np.inf
-        if dtype_max > 0:
-            vmax = int(pv.max())
-            full = vmax >= 0.99 * dtype_max
-            for fs in _FULL_SCALES:
-                full = full or vmax == fs
-            if full:
-                return (2, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0,
-                        np.inf, 0)
+    if np.isnan(sat_adu):
+        sat_adu = _auto_saturation(img, pv, stats, keep, b, dtype_max, boxes)
     # single-pixel events: the peak holds most of the 3x3 flux (detect._Candidates.reject_sharp)
     flux3 = np.empty(k)
     good = np.empty(k, np.int64)
@@ -126,34 +162,79 @@ def windows_front(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma:
         if not (pv[j] - cbg[j] > max_peak_fraction * max(s3, 1e-9)):
             good[n_good] = j
             n_good += 1
-    n_rejected = k - n_good
+    n_rejected = n_ext + k - n_good
     if n_good == 0:
-        return (0, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0, sat_adu,
-                n_rejected)
+        return 0, empty_i, empty_b, empty_f, 1.0, sat_adu, n_rejected, empty_f
     good = good[:n_good]
     order = good[np.argsort(-flux3[good], kind="mergesort")]
     peak = np.empty((n_good, 2), np.int64)
     bnd = np.empty((n_good, 4), np.int64)
     bg0 = np.empty(n_good)
+    major = np.empty(n_good)
     for q in range(n_good):
         j = order[q]
         peak[q, 0], peak[q, 1] = pk[j, 0], pk[j, 1]
         for a in range(4):
             bnd[q, a] = bounds[j, a]
         bg0[q] = cbg[j]
+        major[q] = major_all[keep[j]]
     if np.isnan(psf_sigma):
         m = min(n_good, max_stars + 20)
         psf_sigma = psf_sigma_estimate(img, peak[:m], bnd[:m], bg0[:m], sat_adu, noise)
-    return (1, boxes, medians, noise, bg_med, stats, cents, box_of, peak, bnd, bg0, psf_sigma, sat_adu, n_rejected)
+    return 1, peak, bnd, bg0, psf_sigma, sat_adu, n_rejected, major
 
 
 @numba.njit(cache=True, nogil=True)
-def windows_fit(img: np.ndarray, peak: np.ndarray, bounds: np.ndarray, bg0: np.ndarray, psf_sigma: float,
-                fit_sigma: bool, sat_adu: float, noise: float, gain: float, iterations: int, abs_tol: np.ndarray,
-                rel_tol: np.ndarray, lower: np.ndarray, upper: np.ndarray, min_sigma: float, max_sigma: float,
-                min_snr: float, max_stars: int, merge_radius_sigma: float):
+def _auto_saturation(img: np.ndarray, pv: np.ndarray, stats: np.ndarray, keep: np.ndarray, b: int,
+                     dtype_max: float, boxes: np.ndarray) -> float:
+    """``detect._auto_saturation`` on what a windowed frame reads: the largest candidate peak
+    (``pv``) if it is an integer image's full scale (or within 1 % of its type's maximum
+    ``dtype_max``; 0 for a float image) shared by >= 2 pixels, looked for in the boxes of the
+    components (``stats[keep]``) peaking there first, then in all the readout windows
+    (``boxes``; the full frame's rule searches the whole image there, which a windowed readout
+    does not have); inf otherwise."""
+    if dtype_max <= 0:
+        return np.inf
+    h, w = img.shape
+    vmax = int(pv.max())
+    full = vmax >= 0.99 * dtype_max
+    for fs in _FULL_SCALES:
+        full = full or vmax == fs
+    if not full:
+        return np.inf
+    for j in range(pv.shape[0]):
+        if pv[j] == vmax:
+            i = keep[j]
+            x0, y0 = stats[i, 0] * b, stats[i, 1] * b
+            x1, y1 = min(x0 + stats[i, 2] * b, w), min(y0 + stats[i, 3] * b, h)
+            n = 0
+            for y in range(y0, y1):
+                for x in range(x0, x1):
+                    if img[y, x] == vmax:
+                        n += 1
+            if n >= 2:
+                return float(vmax)
+    n = 0
+    for q in range(boxes.shape[0]):  # the readout windows (merged: disjoint), not the pixels outside them
+        for y in range(boxes[q, 1], boxes[q, 3]):
+            for x in range(boxes[q, 0], boxes[q, 2]):
+                if img[y, x] == vmax:
+                    n += 1
+                    if n >= 2:
+                        return float(vmax)
+    return np.inf
+
+
+@numba.njit(cache=True, nogil=True)
+def windows_fit(img: np.ndarray, peak: np.ndarray, bounds: np.ndarray, bg0: np.ndarray, major: np.ndarray,
+                psf_sigma: float, fit_sigma: bool, sat_adu: float, noise: float, gain: float, iterations: int,
+                abs_tol: np.ndarray, rel_tol: np.ndarray, lower: np.ndarray, upper: np.ndarray, min_sigma: float,
+                max_sigma: float, min_snr: float, max_stars: int, merge_radius_sigma: float):
     """Fit the ordered candidates of :func:`windows_front` in batches of ``max_stars`` plus a
-    margin until ``max_stars`` are accepted, decide, drop split detections, order by flux.
+    margin until ``max_stars`` are accepted, decide, drop split detections, order by flux. A
+    candidate whose RMS major-axis extent (``major``) is over 1.5 PSF sigmas (a blend, a short
+    or broad trail) is fitted in a window of +-3.5 times that extent (at most 10 px), as
+    ``detect._fit_brightest`` does.
 
     Returns (xy (N, 2), flux, snr, sigma, saturated, rejected fits)."""
     h, w = img.shape
@@ -165,8 +246,11 @@ def windows_fit(img: np.ndarray, peak: np.ndarray, bounds: np.ndarray, bg0: np.n
     for i in range(n_all):
         r_max = (min(bounds[i, 2] - bounds[i, 0], bounds[i, 3] - bounds[i, 1]) - 1) // 2
         if r_max >= 2:  # a window under 5 px across holds no fit: dropped by rule
+            r_own = r0
+            if major[i] > 1.5 * psf_sigma:
+                r_own = int(min(max(np.ceil(3.5 * major[i] + 0.5), r0), 10))
             sel[n] = i
-            radius[n] = min(r0, r_max)
+            radius[n] = min(r_own, r_max)
             n += 1
     xy_all = np.empty((n, 2))
     flux_all = np.empty(n)
