@@ -7,7 +7,7 @@ Runs ``bench/frame.py``'s scenario (seed 11, the default spacecraft, windowed TR
 a ``Simulation`` and keeps every frame the tracker was given (the image as read out, time,
 blinding, observer velocity, exposure); ``--scenario slew`` takes ``bench/frame_parts.py
 --tracking-only``'s frames instead (the slew demo turning at 0.3 deg/s open loop, no periodic
-search). Then it replays those frames through a fresh
+search), ``--scenario FILE.toml`` a shipped scenario as it is. Then it replays those frames through a fresh
 :class:`~emulator.firmware.tracker.Tracker` (same catalogue, camera and settings), frame by
 frame ``plan`` + ``process`` as the loop calls them, and prints the frame thread's CPU per frame
 (medians over frames of the minimum over ``--repeats`` replays), split by readout (windowed
@@ -47,6 +47,8 @@ def capture(duration_s: float, scenario: str = "frame") -> dict:
         sim = Simulation(dataclasses.replace(load_scenario(ROOT / "scenarios" / "slew.toml"), duration_s=duration_s))
         sim.spacecraft.data.qvel[3:6] = np.radians([0.3, 0.0, 0.0])
         sim.tracker.settings = dataclasses.replace(sim.tracker.settings, search_interval=0)
+    elif scenario.endswith(".toml"):  # a shipped scenario as it is (flight computer and all)
+        sim = Simulation(dataclasses.replace(load_scenario(Path(scenario)), duration_s=duration_s))
     else:
         sim = Simulation(scenario_from_dict({"name": "frame-bench", "seed": 11, "duration_s": duration_s,
                                              "flight_computer": {"kind": "external"}}))
@@ -135,8 +137,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--capture", type=Path)
-    ap.add_argument("--scenario", choices=("frame", "slew"), default="frame",
-                    help="frame: bench/frame.py's (default); slew: bench/frame_parts.py --tracking-only's")
+    ap.add_argument("--scenario", default="frame",
+                    help="frame: bench/frame.py's (default); slew: bench/frame_parts.py --tracking-only's; "
+                         "or a scenario file (scenarios/detumble.toml...) run as it is")
     ap.add_argument("--save-outputs", type=Path)
     ap.add_argument("--compare", type=Path)
     ap.add_argument("--tolerance", type=float, default=1e-9, help="largest float difference counted equal")

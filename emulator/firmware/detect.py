@@ -341,26 +341,6 @@ def _check_decision(false_alarms_per_frame, min_sigma_fraction, merge_radius_sig
         raise ValueError(f"merge_radius_sigma must be in [0, 10], got {merge_radius_sigma}")
 
 
-def _moment_shape(pixels: np.ndarray, bg, streak_min_px: float, max_sigma_px: float) -> tuple | None:
-    """A large component's shape from the intensity-weighted second moments of its ``pixels``
-    (the box padded by 3 px, clipped to the readable area) above ``bg`` (negatives as 0):
-    (RMS extent along the major axis, a streak?, an extended blob?), or None if no pixel is
-    above ``bg``. A streak: intensity-weighted length sqrt(12 (lam1 - lam0)) over
-    ``streak_min_px`` and narrow (width sqrt(lam0) <= 1.75 px); extended: width over
-    ``max_sigma_px`` (glow, not a trail)."""
-    mom = cv2.moments(np.maximum(pixels - bg, 0.0))
-    tot = mom["m00"]
-    if tot <= 0:
-        return None
-    # eigenvalues of the covariance [[cxx, cxy], [cxy, cyy]]; the smaller as det / larger
-    cxx, cyy, cxy = mom["mu20"] / tot, mom["mu02"] / tot, mom["mu11"] / tot
-    lam1 = 0.5 * (cxx + cyy) + math.hypot(0.5 * (cxx - cyy), cxy)
-    lam0 = (cxx * cyy - cxy * cxy) / lam1 if lam1 > 0 else 0.0
-    width = math.sqrt(max(lam0, 0.0))
-    return (math.sqrt(max(lam1, 0.0)), math.sqrt(12.0 * max(lam1 - lam0, 0.0)) > streak_min_px and width <= 1.75,
-            width > max_sigma_px)
-
-
 class _Candidates:
     """Connected components mapped back to full resolution."""
 
@@ -390,10 +370,19 @@ class _Candidates:
         for i in big:  # streak length from the intensity-weighted second moments of the component
             ya, yb = max(y0[i] - 3, ay0[i]), min(y1[i] + 3, ay1[i])
             xa, xb = max(x0[i] - 3, ax0[i]), min(x1[i] + 3, ax1[i])
-            shape = _moment_shape(img[ya:yb, xa:xb], self.bg_window(i, xa, ya, xb, yb), streak_min_px,
-                                  max_sigma_px)
-            if shape is not None:
-                self.major[i], self.is_streak[i], extended[i] = shape
+            sub = np.maximum(img[ya:yb, xa:xb] - self.bg_window(i, xa, ya, xb, yb), 0.0)
+            mom = cv2.moments(sub)
+            tot = mom["m00"]
+            if tot <= 0:
+                continue
+            # eigenvalues of the covariance [[cxx, cxy], [cxy, cyy]]; the smaller as det / larger
+            cxx, cyy, cxy = mom["mu20"] / tot, mom["mu02"] / tot, mom["mu11"] / tot
+            lam1 = 0.5 * (cxx + cyy) + math.hypot(0.5 * (cxx - cyy), cxy)
+            lam0 = (cxx * cyy - cxy * cxy) / lam1 if lam1 > 0 else 0.0
+            width = math.sqrt(max(lam0, 0.0))
+            self.major[i] = math.sqrt(max(lam1, 0.0))
+            self.is_streak[i] = math.sqrt(12.0 * max(lam1 - lam0, 0.0)) > streak_min_px and width <= 1.75
+            extended[i] = width > max_sigma_px  # glow, not a trail
         # full-resolution peak: the brightest pixel within b + 1 px of the component's centroid
         self.peak, self.peak_val = peaks(img, np.ascontiguousarray(cents, dtype=np.float64), int(b),
                                          self.readable(len(stats)))

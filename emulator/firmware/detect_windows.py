@@ -24,10 +24,8 @@ the full render in those windows:
 The window statistics, the threshold and the labelling are compiled passes over the window
 pixels (``emulator.firmware.detect_kernels``), and so is the rest of a tracking frame's
 detection, in two calls (``emulator.firmware.window_kernels``: the same rules and arithmetic as
-the full frame's ``_from_components``); a frame with a large component (a bright star's blob, a
-blend) takes its second moments with OpenCV in between, as the full frame does, and a third
-compiled call. ``_from_components`` itself still takes frames holding a streak and saturated
-frames.
+the full frame's ``_from_components``, which still takes frames holding a streak, and float
+images with a large component).
 """
 
 from __future__ import annotations
@@ -42,14 +40,13 @@ from emulator.firmware.detect import (
     Detections,
     _check_image,
     _from_components,
-    _moment_shape,
     _no_detections,
     _options,
     _scratch,
     snr_for_false_alarms,
 )
 from emulator.firmware.psf_fit import _ABS_TOL, _LOWER, _REL_TOL, _UPPER
-from emulator.firmware.window_kernels import windows_candidates, windows_fit, windows_front
+from emulator.firmware.window_kernels import windows_fit, windows_front
 
 __all__ = ["detect_windows", "windows_detector"]
 
@@ -126,20 +123,13 @@ def _detect(img: np.ndarray, arr: np.ndarray, opts: dict) -> Detections:
     sat_in = math.nan if saturation_adu is None else float(saturation_adu)
     psf_in = math.nan if psf_sigma_px is None else float(psf_sigma_px)
     (status, box_arr, medians, noise, bg_med, stats, cents, box_of, peak, bounds, bg0, s_est, sat_adu,
-     n_rejected, major, big) = windows_front(img, arr, b, float(opts["threshold_sigma"]), mask, labels,
-                                             int(opts["min_pixels"]), float(opts["streak_min_px"]), sat_in, dtype_max,
-                                             float(opts["max_peak_fraction"]), psf_in, int(max_stars))
-    if status == 3:  # large components: their moments (as detect._Candidates takes them), then the candidates
-        shapes = _large_shapes(img, stats, box_arr, box_of, medians, big, b, opts)
-        if shapes is not None:
-            status, peak, bounds, bg0, s_est, sat_adu, n_rejected, major = windows_candidates(
-                img, box_arr, medians, stats, cents, box_of, b, int(opts["min_pixels"]), shapes[0], shapes[1],
-                sat_in, dtype_max, float(opts["max_peak_fraction"]), psf_in, int(max_stars), float(noise))
-        else:
-            status = 2
+     n_rejected, major) = windows_front(img, arr, b, float(opts["threshold_sigma"]), mask, labels,
+                                        int(opts["min_pixels"]), float(opts["streak_min_px"]),
+                                        float(opts["max_sigma_px"]), sat_in, dtype_max,
+                                        float(opts["max_peak_fraction"]), psf_in, int(max_stars))
     if status == 0:
         return _no_detections(bg_med, noise, n_rejected)
-    if status == 2:  # a streak or a saturated frame: the general path on the same components
+    if status == 2:  # a streak (or a float image's large component): the general path on the same components
         return _from_components(img, stats, cents, labels, opts, None, bg_med, noise,
                                 bounds=box_arr[box_of], cand_bg=medians[box_of].astype(np.float64))
     fit_sigma = psf_sigma_px is None
@@ -151,32 +141,6 @@ def _detect(img: np.ndarray, arr: np.ndarray, opts: dict) -> Detections:
         int(opts["iterations"]), _ABS_TOL, _REL_TOL, _LOWER, _UPPER, float(min_sig), float(opts["max_sigma_px"]),
         min_snr, int(max_stars), float(opts["merge_radius_sigma"]))
     return Detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected + n_bad)
-
-
-def _large_shapes(img: np.ndarray, stats: np.ndarray, boxes: np.ndarray, box_of: np.ndarray, medians: np.ndarray,
-                  big: np.ndarray, b: int, opts: dict) -> tuple[np.ndarray, np.ndarray] | None:
-    """Each component's RMS major-axis extent and whether it is an extended blob, measured on the
-    ``big`` ones (as ``detect._Candidates`` does: the box padded by 3 px within its readout window,
-    above the window's median); None if one is a streak (the general path centroids it)."""
-    h, w = img.shape
-    k = stats.shape[0]
-    major = np.zeros(k)
-    extended = np.zeros(k, bool)
-    streak_min_px, max_sigma_px = opts["streak_min_px"], opts["max_sigma_px"]
-    for i in big.tolist():
-        sx, sy, sw, sh = stats[i, :4].tolist()
-        x0, y0 = sx * b, sy * b
-        x1, y1 = min(x0 + sw * b, w), min(y0 + sh * b, h)
-        j = int(box_of[i])
-        ax0, ay0, ax1, ay1 = boxes[j].tolist()
-        ya, yb = max(y0 - 3, ay0), min(y1 + 3, ay1)
-        xa, xb = max(x0 - 3, ax0), min(x1 + 3, ax1)
-        shape = _moment_shape(img[ya:yb, xa:xb], float(medians[j]), streak_min_px, max_sigma_px)
-        if shape is not None:
-            if shape[1]:
-                return None
-            major[i], extended[i] = shape[0], shape[2]
-    return major, extended
 
 
 _DTYPE_MAX: dict = {}

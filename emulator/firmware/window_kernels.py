@@ -1,30 +1,34 @@
-"""The windowed detector (``emulator.firmware.detect_windows``) in two compiled calls (three
-when a component is large).
+"""The windowed detector (``emulator.firmware.detect_windows``) in two compiled calls.
 
 :func:`windows_front` takes the readout windows to the fit candidates: the windows shrunk to
 whole bins and merged (``readout._merge``), each window's median and the pixels' MAD
 (``detect_kernels.window_background``), the binned threshold (``threshold_windows``), the
-labelling (``label_boxes``), then (:func:`windows_candidates`) for the components -- the same
-rules and the same arithmetic as ``detect._from_components`` and ``detect._Candidates`` -- the
-area cut, each one's peak (``peaks``), the single-pixel-event rejection, the brightest-3x3-flux
-order and the frame's PSF sigma (``psf_sigma_estimate``). :func:`windows_fit` fits them (``fit_spots``) in the same
-batches as ``detect._fit_brightest``, applies the decision (``decide_fits``) and the
-split-detection rule (``unique_positions``) and orders the detections brightest first.
+labelling (``label_boxes``), the area cut, the shape of each component longer than a streak's
+minimum (``streak_min_px``: a bright star's blob, a blend, a trail) from its intensity-weighted
+second moments (:func:`moment_shape`, OpenCV's moments bit for bit), then
+(:func:`windows_candidates`) -- the same rules and the same arithmetic as
+``detect._from_components`` and ``detect._Candidates`` -- the extended blobs' rejection, each
+component's peak (``peaks``), the automatic saturation level (a full-scale peak shared by two
+pixels), the single-pixel-event rejection, the brightest-3x3-flux order and the frame's PSF
+sigma (``psf_sigma_estimate``). :func:`windows_fit` fits them (``fit_spots``; blends in windows
+sized to their extent) in the same batches as ``detect._fit_brightest``, applies the decision
+(``decide_fits``) and the split-detection rule (``unique_positions``) and orders the detections
+brightest first.
 
 Between the two the caller computes the SNR threshold (``detect.snr_for_false_alarms``, which
-needs scipy's normal quantile). A component longer than a streak's minimum (``streak_min_px``:
-a bright star's blob, a blend, a trail) needs its intensity-weighted second moments
-(``detect._moment_shape``, OpenCV's moments, as the full frame takes them): :func:`windows_front`
-returns those components (status 3), the caller measures them and continues with
-:func:`windows_candidates` (extended blobs rejected, blends fitted in wider windows). A
-saturated star (automatic level: the largest peak at a full scale, shared by two pixels) is
-found as ``detect._auto_saturation`` finds it. The compiled path covers every windowed frame
-but one holding a streak (a narrow component longer than ``streak_min_px``: its centroid is the
-trail's mean position): for those (status 2) the caller runs the general NumPy path (``detect._from_components``) on the
-labelled components, so every frame follows the same rules.
+needs scipy's normal quantile). The compiled path covers every windowed frame of an integer
+image but one holding a streak (a narrow component longer than ``streak_min_px``: its centroid
+is the trail's mean position), and of a float image one with a large component: for those
+:func:`windows_front` says so (status 2) and the caller runs the general NumPy path
+(``detect._from_components``) on its labelled components, so every frame follows the same rules.
+One difference of reading windows: when no component's box holds two full-scale pixels, the
+automatic saturation level looks for them in the readout windows, where the full frame's rule
+looks in the whole image (pixels a windowed readout does not have).
 """
 
 from __future__ import annotations
+
+import math
 
 import numba
 import numpy as np
@@ -41,22 +45,86 @@ from emulator.firmware.detect_kernels import (
 )
 from emulator.firmware.readout import _merge
 
-__all__ = ["windows_candidates", "windows_fit", "windows_front"]
+__all__ = ["moment_shape", "windows_candidates", "windows_fit", "windows_front"]
 
 _FULL_SCALES = (255, 1023, 4095, 16383, 65535)
 
 
 @numba.njit(cache=True, nogil=True)
+def _tile_moments(img: np.ndarray, bg: float, x0: int, y0: int, tw: int, th: int, mom: np.ndarray) -> None:
+    """Raw moments m00, m10, m01, m20, m11, m02 (``mom[0:6]``) of max(img - bg, 0) over the tile
+    [y0:y0 + th, x0:x0 + tw], in tile coordinates: OpenCV's ``momentsInTile`` for a float64
+    image, term by term in its order (row sums first, then the rows' weighted sums)."""
+    for q in range(6):
+        mom[q] = 0.0
+    for y in range(th):
+        s0 = s1 = s2 = 0.0
+        for x in range(tw):
+            p = max(float(img[y0 + y, x0 + x]) - bg, 0.0)
+            xp = x * p
+            s0 += p
+            s1 += xp
+            s2 += xp * x
+        py = y * s0
+        sy = float(y * y)
+        mom[5] += s0 * sy
+        mom[4] += s1 * y
+        mom[3] += s2
+        mom[2] += py
+        mom[1] += s1
+        mom[0] += s0
+
+
+@numba.njit(cache=True, nogil=True)
+def moment_shape(img: np.ndarray, bg: float, xa: int, ya: int, xb: int, yb: int, streak_min_px: float,
+                 max_sigma_px: float) -> tuple[bool, float, bool, bool]:
+    """``detect._Candidates``'s shape of a large component from the second moments of
+    ``np.maximum(img[ya:yb, xa:xb] - bg, 0.0)`` (an integer image; ``bg`` its background) as
+    ``cv2.moments`` takes them (32 x 32 tiles accumulated as OpenCV does, the central moments by
+    its ``completeMomentState``; the same sums bit for bit, tests/emulator/firmware checks it).
+    Returns (any flux, RMS extent along the major axis, a streak, an extended blob)."""
+    m00 = m10 = m01 = m20 = m11 = m02 = 0.0
+    mom = np.empty(6)
+    for y in range(0, yb - ya, 32):
+        th = min(32, yb - ya - y)
+        for x in range(0, xb - xa, 32):
+            tw = min(32, xb - xa - x)
+            _tile_moments(img, bg, xa + x, ya + y, tw, th, mom)
+            xm, ym = x * mom[0], y * mom[0]
+            m00 += mom[0]
+            m10 += mom[1] + xm
+            m01 += mom[2] + ym
+            m20 += mom[3] + x * (mom[1] * 2 + xm)
+            m11 += mom[4] + x * (mom[2] + ym) + y * mom[1]
+            m02 += mom[5] + y * (mom[2] * 2 + ym)
+    if m00 <= 0:
+        return False, 0.0, False, False
+    cx = cy = 0.0
+    if abs(m00) > 2.220446049250313e-16:  # DBL_EPSILON
+        inv = 1.0 / m00
+        cx, cy = m10 * inv, m01 * inv
+    mu20, mu11, mu02 = m20 - m10 * cx, m11 - m10 * cy, m02 - m01 * cy
+    # eigenvalues of the covariance [[cxx, cxy], [cxy, cyy]]; the smaller as det / larger
+    cxx, cyy, cxy = mu20 / m00, mu02 / m00, mu11 / m00
+    lam1 = 0.5 * (cxx + cyy) + math.hypot(0.5 * (cxx - cyy), cxy)
+    lam0 = (cxx * cyy - cxy * cxy) / lam1 if lam1 > 0 else 0.0
+    width = math.sqrt(max(lam0, 0.0))
+    streak = math.sqrt(12.0 * max(lam1 - lam0, 0.0)) > streak_min_px and width <= 1.75
+    return True, math.sqrt(max(lam1, 0.0)), streak, width > max_sigma_px
+
+
+@numba.njit(cache=True, nogil=True)
 def windows_front(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma: float, mask: np.ndarray,
-                  labels: np.ndarray, min_pixels: int, streak_min_px: float, sat_adu: float, dtype_max: float,
-                  max_peak_fraction: float, psf_sigma: float, max_stars: int):
+                  labels: np.ndarray, min_pixels: int, streak_min_px: float, max_sigma_px: float, sat_adu: float,
+                  dtype_max: float, max_peak_fraction: float, psf_sigma: float, max_stars: int):
     """Windows to ordered fit candidates. ``sat_adu`` NaN: automatic (``dtype_max`` the integer
     image type's maximum, 0 for a float image); ``psf_sigma`` NaN: estimated.
 
     Returns (status, boxes, medians, noise, bg_med, stats, cents, box_of, peak, bounds, bg0,
-    psf_sigma, sat_adu, n_rejected): status 0 nothing to fit (no window, nothing above the
-    threshold, no component, every one rejected), 1 the ordered candidates (peak, bounds, bg0),
-    2 the general path is needed (the labelled components are in stats, cents, box_of)."""
+    psf_sigma, sat_adu, n_rejected, major): status 0 nothing to fit (no window, nothing above the
+    threshold, no component, every one rejected), 1 the ordered candidates (peak, bounds, bg0,
+    major: their RMS major-axis extents, 0 for the small ones), 2 the general path is needed
+    (the labelled components are in stats, cents, box_of)."""
     h, w = img.shape
     hb, wb = h // b, w // b
     empty_i = np.empty((0, 2), np.int64)
@@ -69,7 +137,7 @@ def windows_front(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma:
     medians = np.empty(0, np.float32)
     if boxes.shape[0] == 0:
         return (0, boxes, medians, 0.3, 0.0, empty_s, empty_c, empty_k, empty_i, empty_b, empty_f, 1.0, np.inf, 0,
-                empty_f, empty_k)
+                empty_f)
     medians, mad = window_background(img, boxes)
     noise = max(1.4826 * mad, 0.3)
     thr = threshold_sigma * noise / b
@@ -77,7 +145,7 @@ def windows_front(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma:
     levels = (medians + np.float32(thr)).astype(np.float32)
     if threshold_windows(img, boxes, levels, b, mask) == 0:
         return (0, boxes, medians, noise, bg_med, empty_s, empty_c, empty_k, empty_i, empty_b, empty_f, 1.0,
-                np.inf, 0, empty_f, empty_k)
+                np.inf, 0, empty_f)
     stats, cents, box_of = label_boxes(mask, boxes // b, labels)
     k_all = stats.shape[0]
     big_at = max(streak_min_px, 6.0)
@@ -94,16 +162,32 @@ def windows_front(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma:
                 n_big += 1
     if n_kept == 0:
         return (0, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0, np.inf, 0,
-                empty_f, empty_k)
+                empty_f)
+    major_all = np.zeros(k_all)
+    extended_all = np.zeros(k_all, np.bool_)
     if n_big > 0:
-        return (3, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0, np.inf, 0,
-                empty_f, big[:n_big])
+        if dtype_max <= 0:  # a float image: the general path (its moments in the image's own precision)
+            return (2, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0, np.inf,
+                    0, empty_f)
+        for q in range(n_big):  # as detect._Candidates: the box padded by 3 px within its readout window
+            i = big[q]
+            x0, y0 = stats[i, 0] * b, stats[i, 1] * b
+            x1, y1 = min(x0 + stats[i, 2] * b, w), min(y0 + stats[i, 3] * b, h)
+            j = box_of[i]
+            ya, yb = max(y0 - 3, boxes[j, 1]), min(y1 + 3, boxes[j, 3])
+            xa, xb = max(x0 - 3, boxes[j, 0]), min(x1 + 3, boxes[j, 2])
+            ok, major, streak, extended = moment_shape(img, float(medians[j]), xa, ya, xb, yb, streak_min_px,
+                                                       max_sigma_px)
+            if ok:
+                if streak:  # a trail: the general path centroids it
+                    return (2, boxes, medians, noise, bg_med, stats, cents, box_of, empty_i, empty_b, empty_f, 1.0,
+                            np.inf, 0, empty_f)
+                major_all[i], extended_all[i] = major, extended
     (status, peak, bnd, bg0, psf_sigma, sat_adu, n_rejected,
-     major) = windows_candidates(img, boxes, medians, stats, cents, box_of, b, min_pixels, np.zeros(k_all),
-                                 np.zeros(k_all, np.bool_), sat_adu, dtype_max, max_peak_fraction, psf_sigma,
-                                 max_stars, noise)
+     major) = windows_candidates(img, boxes, medians, stats, cents, box_of, b, min_pixels, major_all, extended_all,
+                                 sat_adu, dtype_max, max_peak_fraction, psf_sigma, max_stars, noise)
     return (status, boxes, medians, noise, bg_med, stats, cents, box_of, peak, bnd, bg0, psf_sigma, sat_adu,
-            n_rejected, major, empty_k)
+            n_rejected, major)
 
 
 @numba.njit(cache=True, nogil=True)
