@@ -98,9 +98,10 @@ def window_background(img: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, f
                     med = v
                     break
             medians[i] = med
-            for v in range(lo, hi + 1):
-                if hist[v]:
-                    dev_hist[abs(v - med)] += hist[v]
+            for y in range(boxes[i, 1], boxes[i, 3]):  # by pixel, not by value: a bright star's
+                for x in range(boxes[i, 0], boxes[i, 2]):  # window spans thousands of values
+                    v = int(img[y, x])
+                    dev_hist[abs(v - med)] += 1
                     hist[v] = 0
         c = 0
         for d in range(vmax + 1):
