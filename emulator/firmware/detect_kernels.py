@@ -24,7 +24,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from emulator.firmware.psf_fit import _fit_stars
+from emulator.firmware.psf_fit import _fit_scratch, _fit_stars_with
 
 __all__ = ["decide_fits", "fit_spots", "label_boxes", "peaks", "psf_sigma_estimate", "threshold_windows",
            "unique_positions", "window_background"]
@@ -284,14 +284,21 @@ def fit_spots(img: np.ndarray, peak: np.ndarray, bounds: np.ndarray, bg0: np.nda
     ox = np.empty(m, np.int64)
     oy = np.empty(m, np.int64)
     sat = np.zeros(m, np.bool_)
+    n_max = 1
+    for s in range(m):
+        n_max = max(n_max, 2 * radius[s] + 1)
+    work = _fit_scratch(n_max)  # one set of work arrays (zeroed per star, as a fresh fit's are)
+    win_buf = np.empty(n_max * n_max)
+    unsat_buf = np.empty(n_max * n_max, np.bool_)
+    p = np.empty((1, 5))
     for s in range(m):
         r = radius[s]
         n = 2 * r + 1
         x0 = min(max(min(max(peak[s, 0] - r, bounds[s, 0]), bounds[s, 2] - n), 0), w - n)
         y0 = min(max(min(max(peak[s, 1] - r, bounds[s, 1]), bounds[s, 3] - n), 0), h - n)
         ox[s], oy[s] = x0, y0
-        win = np.empty((1, n, n))
-        unsat = np.empty((1, n, n), np.bool_)
+        win = win_buf[:n * n].reshape((1, n, n))
+        unsat = unsat_buf[:n * n].reshape((1, n, n))
         tot = 0.0
         b = bg0[s]
         for i in range(n):
@@ -314,9 +321,9 @@ def fit_spots(img: np.ndarray, peak: np.ndarray, bounds: np.ndarray, bg0: np.nda
                 mx += v * xx
                 my += v * yy
         t3 += 1e-9
-        p = np.empty((1, 5))
         p[0, 0], p[0, 1], p[0, 2], p[0, 3], p[0, 4] = mx / t3, my / t3, max(tot, 1.0), b, sigma0
-        _fit_stars(win, unsat, p, noise, gain, fit_sigma, iterations, abs_tol, rel_tol, lower, upper)
+        work[:] = 0.0
+        _fit_stars_with(win, unsat, p, noise, gain, fit_sigma, iterations, abs_tol, rel_tol, lower, upper, work)
         params[s] = p[0]
     return params, ox, oy, sat
 

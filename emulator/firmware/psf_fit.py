@@ -161,10 +161,10 @@ def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, g
 
 
 @numba.njit(cache=True, nogil=True)
-def _spd_inverse(a: np.ndarray, npar: int, inv: np.ndarray) -> bool:
+def _spd_inverse(a: np.ndarray, npar: int, inv: np.ndarray, low: np.ndarray, li: np.ndarray) -> bool:
     """Inverse of the symmetric positive-definite ``a`` (npar, npar) by Cholesky; False if it
-    is not positive definite (singular)."""
-    low = np.zeros((npar, npar))
+    is not positive definite (singular). ``low`` and ``li`` (npar, npar) are work arrays (their
+    contents are not read before they are written)."""
     for i in range(npar):
         for j in range(i + 1):
             s = a[i, j]
@@ -177,7 +177,6 @@ def _spd_inverse(a: np.ndarray, npar: int, inv: np.ndarray) -> bool:
             else:
                 low[i, j] = s / low[j, j]
     # inverse of the triangular factor, then inv = L^-T L^-1
-    li = np.zeros((npar, npar))
     for i in range(npar):
         li[i, i] = 1.0 / low[i, i]
         for j in range(i):
@@ -200,17 +199,39 @@ def _fit_stars(wins: np.ndarray, unsat: np.ndarray, params: np.ndarray, noise: f
                fit_sigma: bool, iterations: int, abs_tol: np.ndarray, rel_tol: np.ndarray,
                lower: np.ndarray, upper: np.ndarray) -> None:
     """Fit each star of ``wins`` (M, n, n) in place of its start ``params`` (M, 5)."""
+    _fit_stars_with(wins, unsat, params, noise, gain, fit_sigma, iterations, abs_tol, rel_tol, lower, upper,
+                    _fit_scratch(wins.shape[1]))
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_scratch(n: int) -> np.ndarray:
+    """The work arrays of :func:`_fit_stars_with` for windows up to ``n`` px across, in one
+    allocation (rows: 6 axis profiles of n, then 5x5 matrices and 5-vectors)."""
+    return np.zeros(6 * n + 6 * 25 + 6 * 5)
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_stars_with(wins: np.ndarray, unsat: np.ndarray, params: np.ndarray, noise: float, gain: float,
+                    fit_sigma: bool, iterations: int, abs_tol: np.ndarray, rel_tol: np.ndarray,
+                    lower: np.ndarray, upper: np.ndarray, work: np.ndarray) -> None:
+    """:func:`_fit_stars` with its work arrays carved from ``work`` (:func:`_fit_scratch` of at
+    least the window size): one allocation for any number of calls, the same arithmetic."""
     m, n = wins.shape[0], wins.shape[1]
     npar = 5 if fit_sigma else 4
-    ex, dxc, dxs = np.empty(n), np.empty(n), np.empty(n)
-    ey, dyc, dys = np.empty(n), np.empty(n), np.empty(n)
-    hess_t, grad_t = np.zeros((5, 5)), np.zeros(5)      # at the trial point
-    hess, grad = np.zeros((5, 5)), np.zeros(5)          # at the last kept point
-    damped, cov = np.zeros((npar, npar)), np.zeros((npar, npar))
-    step, ast = np.zeros(npar), np.zeros(npar)
+    ex, dxc, dxs = work[0:n], work[n:2 * n], work[2 * n:3 * n]
+    ey, dyc, dys = work[3 * n:4 * n], work[4 * n:5 * n], work[5 * n:6 * n]
+    o = 6 * n
+    mats = work[o:o + 6 * 25].reshape((6, 5, 5))
+    vecs = work[o + 6 * 25:o + 6 * 25 + 6 * 5].reshape((6, 5))
+    hess_t, grad_t = mats[0], vecs[0]                  # at the trial point
+    hess, grad = mats[1], vecs[1]                      # at the last kept point
+    damped, cov = mats[2, :npar, :npar], mats[3, :npar, :npar]
+    low, li = mats[4, :npar, :npar], mats[5, :npar, :npar]
+    step, ast = vecs[2, :npar], vecs[3, :npar]
+    kept, trial = vecs[4], vecs[5]
     for s in range(m):
-        kept = params[s].copy()
-        trial = params[s].copy()
+        kept[:] = params[s]
+        trial[:] = params[s]
         best = np.inf
         lam = 1e-4
         done = False
@@ -234,7 +255,7 @@ def _fit_stars(wins: np.ndarray, unsat: np.ndarray, params: np.ndarray, noise: f
                 for b in range(npar):
                     damped[a, b] = hess[a, b]
                 damped[a, a] += lam * hess[a, a]
-            if not _spd_inverse(damped, npar, cov):
+            if not _spd_inverse(damped, npar, cov, low, li):
                 break  # singular: stop at the last kept point
             converged = True
             for a in range(npar):
