@@ -1,14 +1,14 @@
 """The tracker firmware alone on captured frames: CPU per frame, a profile, and an output check.
 
-    PYTHONPATH=$PWD .venv/bin/python bench/frame_firmware.py [--duration 20] [--scenario slew] [--capture F.pkl]
-        [--save-outputs OUT.pkl] [--compare OUT.pkl] [--profile N] [--repeats 3]
+    PYTHONPATH=$PWD .venv/bin/python bench/frame_firmware.py [--duration 20] [--scenario slew|FILE.toml]
+        [--capture F.pkl]        [--save-outputs OUT.pkl] [--compare OUT.pkl] [--profile N] [--repeats 3]
 
 Runs ``bench/frame.py``'s scenario (seed 11, the default spacecraft, windowed TRACKING) once as
 a ``Simulation`` and keeps every frame the tracker was given (the image as read out, time,
 blinding, observer velocity, exposure); ``--scenario slew`` takes ``bench/frame_parts.py
 --tracking-only``'s frames instead (the slew demo turning at 0.3 deg/s open loop, no periodic
-search), ``--scenario FILE.toml`` a shipped scenario as it is. Then it replays those frames through a fresh
-:class:`~emulator.firmware.tracker.Tracker` (same catalogue, camera and settings), frame by
+search), ``--scenario FILE.toml`` a shipped scenario as it is. Then it replays those frames
+through a fresh :class:`~emulator.firmware.tracker.Tracker` (same catalogue, camera and settings), frame by
 frame ``plan`` + ``process`` as the loop calls them, and prints the frame thread's CPU per frame
 (medians over frames of the minimum over ``--repeats`` replays), split by readout (windowed
 TRACKING, full-frame search, lost-in-space...).
@@ -49,6 +49,8 @@ def capture(duration_s: float, scenario: str = "frame") -> dict:
         sim.tracker.settings = dataclasses.replace(sim.tracker.settings, search_interval=0)
     elif scenario.endswith(".toml"):  # a shipped scenario as it is (flight computer and all)
         sim = Simulation(dataclasses.replace(load_scenario(Path(scenario)), duration_s=duration_s))
+    elif scenario != "frame":
+        raise SystemExit(f"--scenario must be frame, slew or a scenario file (.toml), got {scenario!r}")
     else:
         sim = Simulation(scenario_from_dict({"name": "frame-bench", "seed": 11, "duration_s": duration_s,
                                              "flight_computer": {"kind": "external"}}))
