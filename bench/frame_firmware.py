@@ -1,15 +1,15 @@
 """The tracker firmware alone on captured frames: CPU per frame, a profile, and an output check.
 
     PYTHONPATH=$PWD .venv/bin/python bench/frame_firmware.py [--duration 20] [--scenario slew|FILE.toml]
-        [--capture F.pkl]        [--save-outputs OUT.pkl] [--compare OUT.pkl] [--profile N] [--repeats 3]
+        [--capture F.pkl] [--save-outputs OUT.pkl] [--compare OUT.pkl] [--profile N] [--repeats 3]
 
 Runs ``bench/frame.py``'s scenario (seed 11, the default spacecraft, windowed TRACKING) once as
 a ``Simulation`` and keeps every frame the tracker was given (the image as read out, time,
 blinding, observer velocity, exposure); ``--scenario slew`` takes ``bench/frame_parts.py
 --tracking-only``'s frames instead (the slew demo turning at 0.3 deg/s open loop, no periodic
 search), ``--scenario FILE.toml`` a shipped scenario as it is. Then it replays those frames
-through a fresh :class:`~emulator.firmware.tracker.Tracker` (same catalogue, camera and settings), frame by
-frame ``plan`` + ``process`` as the loop calls them, and prints the frame thread's CPU per frame
+through a fresh :class:`~emulator.firmware.tracker.Tracker` (same catalogue, camera and
+settings), frame by frame ``plan`` + ``process`` as the loop calls them, and prints the frame thread's CPU per frame
 (medians over frames of the minimum over ``--repeats`` replays), split by readout (windowed
 TRACKING, full-frame search, lost-in-space...).
 
