@@ -204,18 +204,19 @@ class BackgroundField:
 
     # -- windowed frames -------------------------------------------------------------------
 
-    def _cached_lit_maps(self, bodies: BodyStatus, exposure_s: float) -> NoiseMaps | None:
+    def _cached_lit_maps(self, bodies: BodyStatus, exposure_s: float,
+                         key_dirs: tuple | None = None) -> NoiseMaps | None:
         """Full-frame stray-light maps (in use or built ahead) that hold for ``bodies`` under the
-        reuse rule, or None."""
-        key, dirs = _lit_key(bodies, exposure_s), _body_dirs(bodies)
+        reuse rule, or None (``key_dirs``: their :func:`_lit_key` and :func:`_body_dirs`, if known)."""
+        key, dirs = (_lit_key(bodies, exposure_s), _body_dirs(bodies)) if key_dirs is None else key_dirs
         for cached in (self.lit_cache, self.lit_ahead):
             if cached is not None and cached[0] == key and np.max(np.abs(cached[1] - dirs)) < LIT_CACHE_RAD:
                 return cached[3]
         return None
 
-    def _window_glare(self, bodies: BodyStatus, exposure_s: float) -> np.ndarray:
+    def _window_glare(self, bodies: BodyStatus, exposure_s: float, key_dirs: tuple | None = None) -> np.ndarray:
         """The glare grid of ``bodies``, reused under the same rule as the full-frame maps."""
-        key, dirs = _lit_key(bodies, exposure_s), _body_dirs(bodies)
+        key, dirs = (_lit_key(bodies, exposure_s), _body_dirs(bodies)) if key_dirs is None else key_dirs
         cached = self._glare
         if cached is None or cached[0] != key or np.max(np.abs(cached[1] - dirs)) >= LIT_CACHE_RAD:
             cached = self._glare = (key, dirs, self.stray_light.glare_grid(bodies))
@@ -228,17 +229,19 @@ class BackgroundField:
         det, s = self.detector, self.detector.sensor
         if self._work is None:
             self._work = np.zeros(self.shape, np.float32) + 0.0  # pages mapped once, reused
-        n = int(((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])).sum())
+        n = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in boxes.tolist())
         if self._raw is None or self._raw.size < n + _SKIP:
             self._raw = np.empty(max(n + _SKIP, 1 << 16), np.float32)
         raw = draw_normals(self._raw[:n + _SKIP], seed)[_SKIP:]
-        maps = det.noise_maps(exposure_s) if bodies is None else self._cached_lit_maps(bodies, exposure_s)
+        key_dirs = None if bodies is None else (_lit_key(bodies, exposure_s), _body_dirs(bodies))
+        maps = det.noise_maps(exposure_s) if bodies is None else self._cached_lit_maps(bodies, exposure_s, key_dirs)
         if maps is not None:  # the full frame's maps hold here: read them at the window pixels
             sat = maps[2]
             compose_boxes(self._work, boxes, raw, maps[0], maps[1], float(sat))
         else:  # the stray light of the windows only
             sat = det.sat_adu
-            light = self.stray_light.field_in(bodies, exposure_s, boxes, self._window_glare(bodies, exposure_s))
+            light = self.stray_light.field_in(bodies, exposure_s, boxes,
+                                              self._window_glare(bodies, exposure_s, key_dirs))
             lit_compose_boxes(self._work, boxes, raw, light, det.prnu_map, det.dark_frame(exposure_s), det.offset_adu,
                               float(exposure_s), float(s.gain_e_per_adu), float(s.read_noise_e), float(s.full_well_e),
                               float(sat))

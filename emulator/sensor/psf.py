@@ -10,13 +10,15 @@ stamp size, one compiled pass: :func:`emulator.sensor.render_kernels.add_stars`)
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.special import erf
 
 from emulator.sensor.camera import Camera
 from emulator.sensor.model import SensorModel
-from emulator.sensor.render_kernels import add_stars, near_windows, pinhole_tracks, stamp_boxes
+from emulator.sensor.render_kernels import add_stars, near_windows, pinhole_tracks, stamp_boxes, window_stamps
 from emulator.sensor.sky import StarsInView
 
 __all__ = ["StarImager", "pixel_psf"]
@@ -78,7 +80,7 @@ class StarImager:
 
     def _track_times(self, smear_px: float, exposure_s: float) -> np.ndarray:
         """The midpoint times (s from mid-exposure) of the track: steps of <= 0.2 sigma."""
-        k = int(np.clip(np.ceil(smear_px / (0.2 * self.sensor.psf_sigma_px)), 1, 2000))
+        k = min(max(math.ceil(smear_px / (0.2 * self.sensor.psf_sigma_px)), 1), 2000)  # (floats: np.clip costs us)
         return (np.arange(k) + 0.5) / k * exposure_s - exposure_s / 2.0
 
     def _track_xy(self, v: np.ndarray, rate: np.ndarray, exposure_s: float, xy_mid: np.ndarray,
@@ -123,6 +125,17 @@ class StarImager:
         pad_x = int(np.ceil(4.5 * sx + s.psf_defocus_px)) + 1
         pad_y = int(np.ceil(4.5 * sy + s.psf_defocus_px)) + 1
         smear = self.smear_px(rate, exposure_s)
+        h, w = frame.shape
+        if boxes is not None and not cam.has_distortion and s.psf_defocus_px <= 0:
+            # a windowed frame, the common case: selection, tracks and stamps in one compiled pass
+            x0, y0, x_lo, y_lo, wx, wy, e_stamp = window_stamps(
+                truth_xy, v_mid, electrons, boxes, 2.0 * smear + max(pad_x, pad_y) + 4.0, rate,
+                self._track_times(smear, exposure_s), float(cam.focal_length_px), float(cam.cx), float(cam.cy),
+                pad_x, pad_y, w, h)
+            if len(x_lo):
+                add_stars(frame, prnu, x0, y0, float(sx), float(sy), x_lo, y_lo, wx, wy, e_stamp,
+                          float(s.gain_e_per_adu), float(sat_adu), int(rng.integers(0, 2**32)))
+            return truth_xy, electrons
         if boxes is None:
             xy_mid, e_near, boxes = truth_xy, electrons, _NO_BOXES
         else:  # a windowed frame: first the stars that may reach a window (a generous margin)
@@ -135,7 +148,6 @@ class StarImager:
             n = xs.shape[1]
             xs = (xs[:, None, :] + offsets[None, :, 0, None]).reshape(-1, n)
             ys = (ys[:, None, :] + offsets[None, :, 1, None]).reshape(-1, n)
-        h, w = frame.shape
         index, x_lo, y_lo, wx, wy = stamp_boxes(xs, ys, pad_x, pad_y, w, h, boxes)
         if len(index) == 0:
             return truth_xy, electrons

@@ -20,6 +20,7 @@ windows. The same scenario, seed and sequence of calls give the same bits.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -38,6 +39,8 @@ from emulator.sensor.windows import Window, window_boxes
 
 __all__ = ["LIT_CACHE_RAD", "SENSOR_PRESETS", "ZERO_POINT_HP", "RenderResult", "Renderer", "SensorModel",
            "StarTruth", "pixel_psf"]
+
+_NO_BOXES = np.zeros((0, 4), np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,7 +161,8 @@ class Renderer:
         if boxes is None:
             image = digitise(frame, self.sensor.adc_max)
         else:
-            image = digitise_boxes(frame, boxes, self.sensor.adc_max, self._window_buffer(frame.shape, boxes))
+            image, clear = self._window_buffer(frame.shape, boxes)
+            image = digitise_boxes(frame, boxes, self.sensor.adc_max, image, clear)
             if len(cr_xy):
                 cr_xy = cr_xy[_inside(cr_xy, boxes)]
         self.background.prefetch(rng)  # the next frame's field, if it asks alike
@@ -174,32 +178,33 @@ class Renderer:
         bits are the same either way, and a wrong guess only costs the worker's time."""
         self.background.prefetch_full(rng)
 
-    def _window_buffer(self, shape: tuple[int, int], boxes: np.ndarray) -> np.ndarray:
-        """A zero image for a windowed frame (see :attr:`reuse_window_image`)."""
+    def _window_buffer(self, shape: tuple[int, int], boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A zero image for a windowed frame (see :attr:`reuse_window_image`), as ``(image, boxes
+        to clear)``: a reused image's last windows are zeroed by the ADC pass itself."""
         if not self.reuse_window_image:
             self._window_image = None
-            return np.zeros(shape, np.uint16)
+            return np.zeros(shape, np.uint16), _NO_BOXES
         if self._window_image is None or self._window_image[0].shape != shape:
             self._window_image = (np.zeros(shape, np.uint16), boxes)
-        else:
-            image, last = self._window_image
-            for x0, y0, x1, y1 in last.tolist():
-                image[y0:y1, x0:x1] = 0
-            self._window_image = (image, boxes)
-        return self._window_image[0]
+            return self._window_image[0], _NO_BOXES
+        image, last = self._window_image
+        self._window_image = (image, boxes)
+        return image, last
 
     def _check(self, stars: StarsInView, rng: object, rate_sensor_rad_s: object,
                exposure_s: object) -> tuple[float, np.ndarray]:
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng)!r}")
         t_exp = self.sensor.exposure_s if exposure_s is None else exposure_s
-        if not (isinstance(t_exp, (int, float, np.floating)) and np.isfinite(t_exp) and 0 < t_exp <= 100):
+        if not (isinstance(t_exp, (int, float, np.floating)) and math.isfinite(t_exp) and 0 < t_exp <= 100):
             raise ValueError(f"exposure_s must be in (0, 100] s, got {t_exp}")
         rate = np.zeros(3) if rate_sensor_rad_s is None else np.asarray(rate_sensor_rad_s, float)
-        if rate.shape != (3,) or not np.all(np.isfinite(rate)) or np.linalg.norm(rate) > 10.0:
+        # (plain floats: NumPy calls on a 3-vector cost microseconds each; a check, not bits)
+        r = rate.tolist() if rate.shape == (3,) else None
+        if r is None or not all(map(math.isfinite, r)) or math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) > 10.0:
             raise ValueError(f"rate_sensor_rad_s must be 3 finite numbers with norm <= 10 rad/s, got {rate}")
-        v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
-        if not np.all(np.isfinite(v)):
+        v = np.asarray(stars.v_sensor, float)
+        if not np.isfinite(v).all():
             raise ValueError("stars.v_sensor must be finite unit vectors")
         return float(t_exp), rate
 

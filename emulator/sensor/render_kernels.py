@@ -16,7 +16,8 @@ import numba
 import numpy as np
 
 __all__ = ["add_stars", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes", "first_empty",
-           "glare_in_boxes", "lit_compose_boxes", "lit_noise_maps", "near_windows", "pinhole_tracks", "stamp_boxes"]
+           "glare_in_boxes", "glare_levels", "lit_compose_boxes", "lit_noise_maps", "near_windows", "pinhole_tracks",
+           "stamp_boxes", "window_stamps"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -104,9 +105,15 @@ def add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarra
 
 
 @numba.njit(cache=True, nogil=True)
-def digitise_boxes(frame: np.ndarray, boxes: np.ndarray, adc_max: int, out: np.ndarray) -> np.ndarray:
+def digitise_boxes(frame: np.ndarray, boxes: np.ndarray, adc_max: int, out: np.ndarray,
+                   clear: np.ndarray) -> np.ndarray:
     """:func:`digitise` of the pixels of each box ``(x0, y0, x1, y1)`` (rows of an int64 array)
-    of ``frame`` into the same pixels of ``out`` (uint16, the frame's shape); others untouched."""
+    of ``frame`` into the same pixels of ``out`` (uint16, the frame's shape); others untouched,
+    except those of the boxes ``clear`` (a reused image's last windows), set to 0 first."""
+    for b in range(clear.shape[0]):
+        for i in range(clear[b, 1], clear[b, 3]):
+            for j in range(clear[b, 0], clear[b, 2]):
+                out[i, j] = 0
     top = np.float32(adc_max)
     for b in range(boxes.shape[0]):
         for i in range(boxes[b, 1], boxes[b, 3]):
@@ -160,15 +167,18 @@ def glare_in_boxes(coarse: np.ndarray, boxes: np.ndarray, height: int, width: in
     ``height`` x ``width`` image (``u = (p + 0.5) * n / size - 0.5``, clamped to the grid)."""
     ny, nx = coarse.shape
     n = 0
+    cols, weights = np.empty(width, np.int64), np.empty(width)  # per column of a box (computed once per box)
     for b in range(boxes.shape[0]):
+        for j in range(boxes[b, 0], boxes[b, 2]):
+            u = min(max((j + 0.5) * nx / width - 0.5, 0.0), nx - 1.0)
+            cols[j] = min(int(u), nx - 2)
+            weights[j] = u - cols[j]
         for i in range(boxes[b, 1], boxes[b, 3]):
             v = min(max((i + 0.5) * ny / height - 0.5, 0.0), ny - 1.0)
             i0 = min(int(v), ny - 2)
             tv = v - i0
             for j in range(boxes[b, 0], boxes[b, 2]):
-                u = min(max((j + 0.5) * nx / width - 0.5, 0.0), nx - 1.0)
-                j0 = min(int(u), nx - 2)
-                tu = u - j0
+                j0, tu = cols[j], weights[j]
                 top = coarse[i0, j0] * (1.0 - tu) + coarse[i0, j0 + 1] * tu
                 bottom = coarse[i0 + 1, j0] * (1.0 - tu) + coarse[i0 + 1, j0 + 1] * tu
                 out[n] = np.float32(top * (1.0 - tv) + bottom * tv)
@@ -323,3 +333,58 @@ def pinhole_tracks(v: np.ndarray, rate: np.ndarray, t: np.ndarray, focal_px: flo
                 xs[q, s] = np.nan
                 ys[q, s] = np.nan
     return xs, ys
+
+
+@numba.njit(cache=True, nogil=True)
+def window_stamps(xy: np.ndarray, v: np.ndarray, electrons: np.ndarray, windows: np.ndarray, margin: float,
+                  rate: np.ndarray, t: np.ndarray, focal_px: float, cx: float, cy: float, pad_x: int, pad_y: int,
+                  width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int,
+                                                    np.ndarray]:
+    """The stamps of a windowed frame's stars seen by a pinhole camera without distortion or
+    defocus, in one pass: the stars within ``margin`` px of a window (:func:`near_windows` of
+    their mid-exposure pixels ``xy``), their tracks at the times ``t`` (:func:`pinhole_tracks`
+    of their directions ``v`` when ``t`` has several times and the sensor turns, else ``xy``),
+    their stamps (:func:`stamp_boxes`). Returns :func:`add_stars`' ``(x0, y0, x_lo, y_lo, wx,
+    wy, electrons)`` of the stars kept (each (M, K) track row-major per star): the same values,
+    gathered by index, the NumPy glue did."""
+    near = np.flatnonzero(near_windows(xy, windows, margin))
+    n = near.size
+    moving = rate[0] != 0.0 or rate[1] != 0.0 or rate[2] != 0.0
+    if t.size > 1 and moving:
+        vn = np.empty((n, 3))
+        for a in range(n):
+            vn[a, 0], vn[a, 1], vn[a, 2] = v[near[a], 0], v[near[a], 1], v[near[a], 2]
+        xs, ys = pinhole_tracks(vn, rate, t, focal_px, cx, cy)
+    else:
+        xs, ys = np.empty((1, n)), np.empty((1, n))
+        for a in range(n):
+            xs[0, a], ys[0, a] = xy[near[a], 0], xy[near[a], 1]
+    index, x_lo, y_lo, wx, wy = stamp_boxes(xs, ys, pad_x, pad_y, width, height, windows)
+    m, k = index.size, xs.shape[0]
+    x0, y0, e = np.empty((m, k)), np.empty((m, k)), np.empty(m)
+    for a in range(m):
+        for q in range(k):
+            x0[a, q], y0[a, q] = xs[q, index[a]], ys[q, index[a]]
+        e[a] = electrons[near[index[a]]]
+    return x0, y0, x_lo, y_lo, wx, wy, e
+
+
+@numba.njit(cache=True, nogil=True)
+def glare_levels(cos_sun: np.ndarray, cos_earth: np.ndarray, cos_moon: np.ndarray, radius_earth: float,
+                 radius_moon: float, levels: np.ndarray, reference_rad: float, floor_rad: float) -> np.ndarray:
+    """The glare (float32) at grid points whose directions make cosines ``cos_*`` with the Sun,
+    Earth and Moon: per body ``levels[b] * (reference / max(angle, floor))^3``, the angle from the
+    Sun's centre and from the Earth's and Moon's limbs (``arccos`` of the cosine clipped to
+    [-1, 1], minus the radius), summed Sun, Earth, Moon. NumPy's arithmetic in NumPy's order
+    (``pow`` and ``acos`` from the same C library), one pass instead of two dozen NumPy calls."""
+    n = cos_sun.size
+    out = np.empty(n, np.float32)
+    for i in range(n):
+        a = math.acos(min(max(cos_sun[i], -1.0), 1.0))
+        c = 0.0 + levels[0] * (reference_rad / max(a, floor_rad)) ** 3.0
+        a = math.acos(min(max(cos_earth[i], -1.0), 1.0)) - radius_earth
+        c += levels[1] * (reference_rad / max(a, floor_rad)) ** 3.0
+        a = math.acos(min(max(cos_moon[i], -1.0), 1.0)) - radius_moon
+        c += levels[2] * (reference_rad / max(a, floor_rad)) ** 3.0
+        out[i] = np.float32(c)
+    return out

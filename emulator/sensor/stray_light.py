@@ -24,7 +24,7 @@ import numpy as np
 
 from emulator.sensor.camera import Camera
 from emulator.sensor.model import SensorModel
-from emulator.sensor.render_kernels import glare_in_boxes
+from emulator.sensor.render_kernels import glare_in_boxes, glare_levels
 from emulator.sensor.sky import BodyStatus, BodyView
 
 __all__ = ["DISC_CELL_PX", "GRID", "LightParts", "StrayLight"]
@@ -34,6 +34,9 @@ DISC_CELL_PX = 16
 
 GRID = 17
 """Glare grid points per side."""
+
+_GLARE_FLOOR_RAD = float(np.deg2rad(10.0))
+"""The angle (from a body's centre or limb) below which glare grows no more."""
 
 Box = tuple[int, int, int, int]
 """``(y0, y1, x0, x1)``: rows ``y0:y1`` and columns ``x0:x1`` of the detector."""
@@ -126,16 +129,12 @@ class StrayLight:
         """The glare of the three bodies on the 17 x 17 grid (e-/s/px), float32."""
         s = self.sensor
         grid_dirs = self.grid_dirs()
-        coarse = np.zeros(len(grid_dirs))
-        for view, level, limb in ((bodies.sun, s.sun_glare_e_s_px, False),
-                                  (bodies.earth, s.earth_glare_e_s_px, True),
-                                  (bodies.moon, s.moon_glare_e_s_px, True)):
-            ang = np.arccos(np.clip(grid_dirs @ view.v_sensor, -1.0, 1.0))
-            if limb:
-                ang = ang - view.radius_rad
-            scale = bodies.sunlit_fraction if view is bodies.sun else 1.0
-            coarse += scale * level * (s.glare_reference_rad / np.maximum(ang, np.deg2rad(10.0))) ** 3
-        return coarse.reshape(GRID, GRID).astype(np.float32)
+        levels = np.array([bodies.sunlit_fraction * s.sun_glare_e_s_px, 1.0 * s.earth_glare_e_s_px,
+                           1.0 * s.moon_glare_e_s_px])
+        return glare_levels(grid_dirs @ bodies.sun.v_sensor, grid_dirs @ bodies.earth.v_sensor,
+                            grid_dirs @ bodies.moon.v_sensor, float(bodies.earth.radius_rad),
+                            float(bodies.moon.radius_rad), levels, float(s.glare_reference_rad),
+                            _GLARE_FLOOR_RAD).reshape(GRID, GRID)
 
     def _discs(self, bodies: BodyStatus) -> list[tuple[Box, np.ndarray]]:
         s, cam = self.sensor, self.camera
@@ -179,16 +178,17 @@ class StrayLight:
         glare grid interpolated bilinearly as :meth:`field` does, the discs over the boxes they
         touch, the washout (``glare``: the bodies' :meth:`glare_grid`, if already known)."""
         cam, s = self.camera, self.sensor
-        sizes = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-        light = np.empty(int(sizes.sum()), np.float32)
+        rows = boxes.tolist()
+        sizes = [(x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rows]
+        light = np.empty(sum(sizes), np.float32)
         glare_in_boxes(self.glare_grid(bodies) if glare is None else glare, boxes, cam.height, cam.width, light)
-        starts = np.concatenate([[0], np.cumsum(sizes)])
         for view, mag in ((bodies.earth, s.earth_disc_mag_arcsec2), (bodies.moon, s.moon_disc_mag_arcsec2)):
             disc_box = self.disc_box(view) if view.in_fov else None
             if disc_box is None:
                 continue
+            starts = np.concatenate([[0], np.cumsum(sizes)])
             level = np.float32(s.surface_e_s_px(mag, cam))
-            for k, (x0, y0, x1, y1) in enumerate(boxes.tolist()):
+            for k, (x0, y0, x1, y1) in enumerate(rows):
                 patch = self.disc_patch(view, (y0, y1, x0, x1), disc_box)
                 if patch is not None:
                     (py0, py1, px0, px1), disc = patch
