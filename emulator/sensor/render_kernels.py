@@ -80,6 +80,7 @@ def add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarra
     m, k = x0.shape
     kx, ky = 1.0 / (np.sqrt(2.0) * sigma_x), 1.0 / (np.sqrt(2.0) * sigma_y)
     ex, ey = np.empty((k, wx)), np.empty((k, wy))
+    psf = np.empty(wx)
     inv_g = 1.0 / gain_e_per_adu
     scale = 0.25 / k
     for s in range(m):
@@ -89,11 +90,15 @@ def add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarra
         e = electrons[s] * scale
         for i in range(wy):
             y = y_lo[s] + i
+            # each pixel's sum over the sub-positions in order q = 0, 1, ..., a row at a time
+            # (the same additions as pixel by pixel, but independent across the row: vectorised)
+            psf[:] = 0.0
+            for q in range(k):
+                a = ey[q, i]
+                for j in range(wx):
+                    psf[j] += a * ex[q, j]
             for j in range(wx):
-                psf = 0.0
-                for q in range(k):
-                    psf += ey[q, i] * ex[q, j]
-                lam = e * psf * prnu[y, x_lo[s] + j]
+                lam = e * psf[j] * prnu[y, x_lo[s] + j]
                 if lam > 0.0:
                     frame[y, x_lo[s] + j] += np.float32(np.random.poisson(lam) * inv_g)
     top = np.float32(sat_adu)
