@@ -117,8 +117,11 @@ class StarImager:
         seed taken from ``rng`` (only when some stamp is on the detector)."""
         s, cam = self.sensor, self.camera
         v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
-        t_star = self.star_times(v, rate)
-        v_mid = Rotation.from_rotvec(-t_star[:, None] * rate[None, :]).apply(v) if np.any(t_star) else v
+        if s.rolling_shutter_line_s:
+            t_star = self.star_times(v, rate)
+            v_mid = Rotation.from_rotvec(-t_star[:, None] * rate[None, :]).apply(v) if np.any(t_star) else v
+        else:  # a global shutter: every star at mid-exposure
+            v_mid = v
         truth_xy = cam.project(v_mid)
         electrons = s.electrons_per_s(stars.mag) * exposure_s
         sx, sy = s.psf_sigma_px, s.psf_sigma_px * s.psf_aspect

@@ -168,7 +168,7 @@ class Renderer:
         self.background.prefetch(rng)  # the next frame's field, if it asks alike
         truth = StarTruth(np.asarray(stars.ids), truth_xy, electrons, np.asarray(stars.mag, float))
         washed = bool(bodies is not None and bodies.sun.excluded)
-        merged = None if boxes is None else tuple(tuple(b) for b in boxes.tolist())
+        merged = None if boxes is None else tuple(map(tuple, boxes.tolist()))
         return RenderResult(image, truth, t_exp, cr_xy, washed, merged)
 
     def prefetch_full(self, rng: np.random.Generator) -> None:

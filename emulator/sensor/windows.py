@@ -26,6 +26,13 @@ def merge_windows(windows: Sequence[Sequence[int]], width: int, height: int) -> 
 
 def window_boxes(windows: Sequence[Sequence[int]], width: int, height: int) -> np.ndarray:
     """:func:`merge_windows` as an int64 array of ``(x0, y0, x1, y1)`` rows (for the compiled passes)."""
+    arr = _python_int_rows(windows)
+    if arr is not None:  # the firmware's boxes: validated as they are built
+        k = first_empty(arr)
+        if k >= 0:
+            raise ValueError(f"windows[{k}] = {tuple(arr[k].tolist())} is empty: a window needs x1 > x0 and y1 > y0 "
+                             "(half-open box)")
+        return clip_and_merge(arr, int(width), int(height))
     if isinstance(windows, (str, bytes)) or not isinstance(windows, (Sequence, np.ndarray)):
         raise ValueError(f"windows must be a sequence of (x0, y0, x1, y1) boxes or None, got {type(windows).__name__}")
     try:
@@ -42,3 +49,22 @@ def window_boxes(windows: Sequence[Sequence[int]], width: int, height: int) -> n
         raise ValueError(f"windows[{k}] = {tuple(arr[k].tolist())} is empty: a window needs x1 > x0 and y1 > y0 "
                          "(half-open box)")
     return clip_and_merge(arr, int(width), int(height))
+
+
+def _python_int_rows(windows: object) -> np.ndarray | None:
+    """``windows`` as int64 rows when it is a list or tuple of 4-tuples (or lists) of plain ``int``
+    that fit in int64 (what the firmware builds), else None (the general path checks it): ~4x
+    cheaper than ``np.asarray`` on nested tuples."""
+    if type(windows) not in (list, tuple):
+        return None
+    flat: list = []
+    for w in windows:
+        if type(w) not in (tuple, list) or len(w) != 4:
+            return None
+        flat.extend(w)
+    if not all(type(x) is int for x in flat):  # (bool, float, NumPy scalars: the general path)
+        return None
+    try:
+        return np.array(flat, np.int64).reshape(-1, 4)
+    except OverflowError:
+        return None

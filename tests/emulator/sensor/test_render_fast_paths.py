@@ -1,0 +1,56 @@
+"""The windowed frame's fast paths give what the general code and the physics say."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from emulator.sensor.camera import Camera
+from emulator.sensor.model import SensorModel
+from emulator.sensor.sky import BodyStatus, BodyView
+from emulator.sensor.stray_light import GRID, StrayLight
+from emulator.sensor.windows import window_boxes
+
+
+def _view(angle_deg: float, radius_rad: float) -> BodyView:
+    a = np.deg2rad(angle_deg)
+    return BodyView(np.array([np.sin(a), 0.0, np.cos(a)]), radius_rad, a, a - radius_rad, False, False)
+
+
+def test_glare_grid_follows_the_inverse_cube_law_from_centre_and_limbs():
+    cam, s = Camera.preset("paper"), SensorModel.preset("paper")
+    bodies = BodyStatus(_view(40.0, 4.65e-3), _view(90.0, 0.3), _view(120.0, 0.01), sunlit_fraction=0.5)
+    grid = StrayLight(cam, s).glare_grid(bodies)
+    assert grid.shape == (GRID, GRID) and grid.dtype == np.float32
+    # grid point (8, 8) is the detector's centre, the boresight: the angles are the ones set above
+    ref = s.glare_reference_rad
+    want = (0.5 * s.sun_glare_e_s_px * (ref / np.deg2rad(40.0)) ** 3
+            + s.earth_glare_e_s_px * (ref / (np.deg2rad(90.0) - 0.3)) ** 3
+            + s.moon_glare_e_s_px * (ref / (np.deg2rad(120.0) - 0.01)) ** 3)
+    assert grid[GRID // 2, GRID // 2] == pytest.approx(want, rel=1e-6)
+    # a Sun 5 deg off the boresight: the angle is floored at 10 deg
+    near = BodyStatus(_view(5.0, 4.65e-3), _view(180.0, 0.3), _view(180.0, 0.01), sunlit_fraction=1.0)
+    centre = StrayLight(cam, s).glare_grid(near)[GRID // 2, GRID // 2]
+    floor = s.sun_glare_e_s_px * (ref / np.deg2rad(10.0)) ** 3
+    assert centre == pytest.approx(floor + (s.earth_glare_e_s_px + s.moon_glare_e_s_px) * (ref / (np.pi - 0.31)) ** 3,
+                                   rel=1e-6)
+
+
+def test_firmware_style_windows_take_the_fast_path_with_the_general_paths_result():
+    boxes = [(14, 0, 20, 3), (30, 30, 40, 40), (0, 0, 10, 10), (5, 5, 15, 15), (-5, -5, 2, 2), (1000, 1000, 1100, 1030)]
+    want = [[0, 0, 20, 15], [30, 30, 40, 40], [1000, 1000, 1024, 1024]]
+    for given in (boxes, tuple(boxes), [list(b) for b in boxes], np.array(boxes),
+                  [tuple(np.int64(v) for v in b) for b in boxes]):  # NumPy scalars: the general path
+        got = window_boxes(given, 1024, 1024)
+        assert got.dtype == np.int64 and got.tolist() == want
+    assert window_boxes([], 10, 10).shape == (0, 4)
+
+
+@pytest.mark.parametrize("windows, message", [
+    ([(0, 0, 4, 4), (0, 0, 2**70, 4)], r"windows\[1\] must be 4 integers"),  # beyond int64
+    ([[0, 0, 4, 4], [5, 5, 5, 9]], r"windows\[1\] = \(5, 5, 5, 9\) is empty"),
+    ([(0, 0, 4, 4.0)], r"windows\[0\] must be 4 integers"),
+])
+def test_bad_windows_are_still_refused(windows, message):
+    with pytest.raises(ValueError, match=message):
+        window_boxes(windows, 1024, 1024)
