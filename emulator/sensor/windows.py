@@ -62,7 +62,7 @@ def _python_int_rows(windows: object) -> np.ndarray | None:
         if type(w) not in (tuple, list) or len(w) != 4:
             return None
         flat.extend(w)
-    if not all(type(x) is int for x in flat):  # (bool, float, NumPy scalars: the general path)
+    if set(map(type, flat)) - {int}:  # (bool, float, NumPy scalars: the general path)
         return None
     try:
         return np.array(flat, np.int64).reshape(-1, 4)
