@@ -18,12 +18,24 @@ from scipy.special import erf
 
 from emulator.sensor.camera import Camera
 from emulator.sensor.model import SensorModel
-from emulator.sensor.render_kernels import add_stars, near_windows, pinhole_tracks, stamp_boxes, window_stamps
+from emulator.sensor.render_kernels import (
+    add_stars,
+    add_stars_pooled,
+    near_windows,
+    pinhole_tracks,
+    stamp_boxes,
+    window_stamps,
+)
 from emulator.sensor.sky import StarsInView
 
-__all__ = ["StarImager", "pixel_psf"]
+__all__ = ["POOLED_BELOW_E", "StarImager", "pixel_psf"]
 
 _NO_BOXES = np.zeros((0, 4), np.int64)
+
+POOLED_BELOW_E = 1.0
+"""A windowed frame's stamp pixels of mean below this (e-) get their Poisson counts pooled per star
+(:func:`~emulator.sensor.render_kernels.add_stars_pooled`: the same distribution, fewer draws);
+full frames draw every pixel (their bits are pinned)."""
 
 
 def pixel_psf(x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
@@ -136,8 +148,8 @@ class StarImager:
                 self._track_times(smear, exposure_s), float(cam.focal_length_px), float(cam.cx), float(cam.cy),
                 pad_x, pad_y, w, h)
             if len(x_lo):
-                add_stars(frame, prnu, x0, y0, float(sx), float(sy), x_lo, y_lo, wx, wy, e_stamp,
-                          float(s.gain_e_per_adu), float(sat_adu), int(rng.integers(0, 2**32)))
+                add_stars_pooled(frame, prnu, x0, y0, float(sx), float(sy), x_lo, y_lo, wx, wy, e_stamp,
+                                 float(s.gain_e_per_adu), float(sat_adu), int(rng.integers(0, 2**32)), POOLED_BELOW_E)
             return truth_xy, electrons
         if boxes is None:
             xy_mid, e_near, boxes = truth_xy, electrons, _NO_BOXES

@@ -15,9 +15,9 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["add_stars", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes", "first_empty",
-           "glare_in_boxes", "glare_levels", "lit_compose_boxes", "lit_noise_maps", "near_windows", "pinhole_tracks",
-           "stamp_boxes", "window_stamps"]
+__all__ = ["add_stars", "add_stars_pooled", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes",
+           "first_empty", "glare_in_boxes", "glare_levels", "lit_compose_boxes", "lit_noise_maps", "near_windows",
+           "pinhole_tracks", "stamp_boxes", "window_stamps"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -63,6 +63,70 @@ def _edge_erf_differences(lo: int, centre: float, k: float, out: np.ndarray) -> 
 
 
 @numba.njit(cache=True, nogil=True)
+def _add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
+               x_lo: np.ndarray, y_lo: np.ndarray, wx: int, wy: int, electrons: np.ndarray, gain_e_per_adu: float,
+               sat_adu: float, seed: int, pooled_below: float) -> None:
+    """:func:`add_stars`, and :func:`add_stars_pooled` when ``pooled_below`` > 0."""
+    np.random.seed(seed)
+    m, k = x0.shape
+    kx, ky = 1.0 / (np.sqrt(2.0) * sigma_x), 1.0 / (np.sqrt(2.0) * sigma_y)
+    ex, ey = np.empty((k, wx)), np.empty((k, wy))
+    psf = np.empty(wx)
+    inv_g = 1.0 / gain_e_per_adu
+    scale = 0.25 / k
+    n_px = wx * wy
+    cum, pool_y, pool_x = np.empty(n_px), np.empty(n_px, np.int64), np.empty(n_px, np.int64)
+    counts = np.zeros(n_px, np.int64)
+    for s in range(m):
+        for q in range(k):
+            _edge_erf_differences(x_lo[s], x0[s, q], kx, ex[q])
+            _edge_erf_differences(y_lo[s], y0[s, q], ky, ey[q])
+        e = electrons[s] * scale
+        n_pool, pool = 0, 0.0
+        for i in range(wy):
+            y = y_lo[s] + i
+            # each pixel's sum over the sub-positions in order q = 0, 1, ..., a row at a time
+            # (the same additions as pixel by pixel, but independent across the row: vectorised)
+            psf[:] = 0.0
+            for q in range(k):
+                a = ey[q, i]
+                for j in range(wx):
+                    psf[j] += a * ex[q, j]
+            for j in range(wx):
+                lam = e * psf[j] * prnu[y, x_lo[s] + j]
+                if lam > 0.0:
+                    if lam < pooled_below:  # into the star's pool (drawn below)
+                        pool += lam
+                        cum[n_pool], pool_y[n_pool], pool_x[n_pool] = pool, y, x_lo[s] + j
+                        n_pool += 1
+                    else:
+                        frame[y, x_lo[s] + j] += np.float32(np.random.poisson(lam) * inv_g)
+        if n_pool > 0:
+            # independent Poisson counts of means lam_i are, in distribution, a Poisson total of
+            # mean sum(lam_i) spread over the pixels multinomially with probabilities lam_i / sum
+            for _ in range(np.random.poisson(pool)):
+                u = np.random.random() * pool
+                lo, hi = 0, n_pool - 1  # the first pixel whose cumulative mean exceeds u
+                while lo < hi:
+                    mid = (lo + hi) // 2
+                    if cum[mid] > u:
+                        hi = mid
+                    else:
+                        lo = mid + 1
+                counts[lo] += 1
+            for c in range(n_pool):
+                if counts[c]:
+                    frame[pool_y[c], pool_x[c]] += np.float32(counts[c] * inv_g)
+                    counts[c] = 0
+    top = np.float32(sat_adu)
+    for s in range(m):
+        for i in range(wy):
+            for j in range(wx):
+                y, x = y_lo[s] + i, x_lo[s] + j
+                frame[y, x] = min(frame[y, x], top)
+
+
+@numba.njit(cache=True, nogil=True)
 def add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
               x_lo: np.ndarray, y_lo: np.ndarray, wx: int, wy: int, electrons: np.ndarray, gain_e_per_adu: float,
               sat_adu: float, seed: int) -> None:
@@ -76,37 +140,23 @@ def add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarra
     Windows may overlap (the draws add); every window pixel is clipped at the full well
     ``sat_adu`` once all stars are in (counts are >= 0, so clipping once is exact).
     """
-    np.random.seed(seed)
-    m, k = x0.shape
-    kx, ky = 1.0 / (np.sqrt(2.0) * sigma_x), 1.0 / (np.sqrt(2.0) * sigma_y)
-    ex, ey = np.empty((k, wx)), np.empty((k, wy))
-    psf = np.empty(wx)
-    inv_g = 1.0 / gain_e_per_adu
-    scale = 0.25 / k
-    for s in range(m):
-        for q in range(k):
-            _edge_erf_differences(x_lo[s], x0[s, q], kx, ex[q])
-            _edge_erf_differences(y_lo[s], y0[s, q], ky, ey[q])
-        e = electrons[s] * scale
-        for i in range(wy):
-            y = y_lo[s] + i
-            # each pixel's sum over the sub-positions in order q = 0, 1, ..., a row at a time
-            # (the same additions as pixel by pixel, but independent across the row: vectorised)
-            psf[:] = 0.0
-            for q in range(k):
-                a = ey[q, i]
-                for j in range(wx):
-                    psf[j] += a * ex[q, j]
-            for j in range(wx):
-                lam = e * psf[j] * prnu[y, x_lo[s] + j]
-                if lam > 0.0:
-                    frame[y, x_lo[s] + j] += np.float32(np.random.poisson(lam) * inv_g)
-    top = np.float32(sat_adu)
-    for s in range(m):
-        for i in range(wy):
-            for j in range(wx):
-                y, x = y_lo[s] + i, x_lo[s] + j
-                frame[y, x] = min(frame[y, x], top)
+    _add_stars(frame, prnu, x0, y0, sigma_x, sigma_y, x_lo, y_lo, wx, wy, electrons, gain_e_per_adu, sat_adu, seed,
+               0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def add_stars_pooled(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarray, sigma_x: float,
+                     sigma_y: float, x_lo: np.ndarray, y_lo: np.ndarray, wx: int, wy: int, electrons: np.ndarray,
+                     gain_e_per_adu: float, sat_adu: float, seed: int, pooled_below: float) -> None:
+    """:func:`add_stars` with the same distribution and fewer draws: a star's pixels whose mean is
+    below ``pooled_below`` electrons (most of a stamp: its Gaussian tails) are not drawn one by
+    one; their counts are one Poisson draw of their summed mean, each count then placed in one of
+    them with probability proportional to its mean (a binary search of the cumulative means).
+    Independent Poisson counts given their sum are multinomial, so every pixel's count has the
+    same joint distribution as per-pixel draws: the statistics are identical, the bits are not.
+    (~4300 draws of 40-100 ns for a windowed frame's ~20 stars become ~900 + ~150 placements.)"""
+    _add_stars(frame, prnu, x0, y0, sigma_x, sigma_y, x_lo, y_lo, wx, wy, electrons, gain_e_per_adu, sat_adu, seed,
+               pooled_below)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -54,3 +54,40 @@ def test_firmware_style_windows_take_the_fast_path_with_the_general_paths_result
 def test_bad_windows_are_still_refused(windows, message):
     with pytest.raises(ValueError, match=message):
         window_boxes(windows, 1024, 1024)
+
+
+def test_pooled_star_counts_are_independent_poisson_of_the_pixel_integrated_psf():
+    from scipy.special import erf
+
+    from emulator.sensor.render_kernels import add_stars_pooled
+
+    e, cx, cy, x_lo, y_lo, w = 60.0, 15.3, 14.7, 9, 8, 13
+    # the mean electrons of each pixel: the Gaussian (sigma 1 px) integrated over it (independent of the kernel)
+    edges_x, edges_y = np.arange(x_lo, x_lo + w + 1) - 0.5, np.arange(y_lo, y_lo + w + 1) - 0.5
+    px = np.diff(0.5 * erf((edges_x - cx) / np.sqrt(2.0)))
+    py = np.diff(0.5 * erf((edges_y - cy) / np.sqrt(2.0)))
+    lam = e * np.outer(py, px)
+    pooled = lam < 1.0
+    assert 40 < pooled.sum() < lam.size  # both kinds of pixel are in the stamp
+    n = 6000
+    counts = np.empty((n, w, w))
+    prnu = np.ones((32, 32), np.float32)
+    for k in range(n):
+        frame = np.zeros((32, 32), np.float32)
+        add_stars_pooled(frame, prnu, np.array([[cx]]), np.array([[cy]]), 1.0, 1.0, np.array([x_lo]), np.array([y_lo]),
+                         w, w, np.array([e]), 1.0, 1e9, k, 1.0)
+        counts[k] = frame[y_lo:y_lo + w, x_lo:x_lo + w]
+        assert frame.sum() == counts[k].sum()  # nothing lands outside the stamp
+    mean = counts.mean(axis=0)
+    assert np.all(np.abs(mean - lam) <= 5.0 * np.sqrt(lam / n) + 1e-3)
+    var = counts.var(axis=0)
+    assert np.all(np.abs(var - lam)[lam > 0.05] <= 6.0 * np.sqrt((lam + 2 * lam ** 2) / n)[lam > 0.05])
+    # the pooled pixels' total is Poisson (variance = mean), not a fixed number spread about
+    total = counts[:, pooled].sum(axis=1)
+    big = lam[pooled].sum()
+    assert abs(total.mean() - big) < 5.0 * np.sqrt(big / n)
+    assert abs(total.var() - big) < 6.0 * np.sqrt((big + 2 * big ** 2) / n)
+    # and two pooled neighbours are uncorrelated (a multinomial alone would anti-correlate them)
+    ring = np.argwhere(pooled & (lam > 0.3))
+    a, b = counts[:, ring[0][0], ring[0][1]], counts[:, ring[1][0], ring[1][1]]
+    assert abs(np.corrcoef(a, b)[0, 1]) < 5.0 / np.sqrt(n)
