@@ -4,7 +4,9 @@ The PSF is a pixel-integrated Gaussian (``psf_sigma_px``, optional aspect ratio 
 disc), averaged over sub-exposures along the star's track on the detector (body rate smear,
 integrated with the midpoint rule at <= 0.2 sigma steps), optionally at the star's own row time
 (rolling shutter). Each pixel of a star's stamp gets an exact Poisson draw of its mean
-electrons times the pixel's response (PRNU). The stamps of a frame are one batch (a common
+electrons times the pixel's response (PRNU); in a windowed frame the pixels of mean < 1 e- (the
+PSF's tails) share one pooled draw per star with the same joint distribution
+(:func:`emulator.sensor.render_kernels.add_stars_pooled`). The stamps of a frame are one batch (a common
 stamp size, one compiled pass: :func:`emulator.sensor.render_kernels.add_stars`).
 """
 
