@@ -4,11 +4,15 @@ The PSF is a pixel-integrated Gaussian (``psf_sigma_px``, optional aspect ratio 
 disc), averaged over sub-exposures along the star's track on the detector (body rate smear,
 integrated with the midpoint rule at <= 0.2 sigma steps), optionally at the star's own row time
 (rolling shutter). Each pixel of a star's stamp gets an exact Poisson draw of its mean
-electrons times the pixel's response (PRNU). The stamps of a frame are one batch (a common
+electrons times the pixel's response (PRNU); in a windowed frame the pixels of mean < 1 e- (the
+PSF's tails) share one pooled draw per star with the same joint distribution
+(:func:`emulator.sensor.render_kernels.add_stars_pooled`). The stamps of a frame are one batch (a common
 stamp size, one compiled pass: :func:`emulator.sensor.render_kernels.add_stars`).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -16,12 +20,24 @@ from scipy.special import erf
 
 from emulator.sensor.camera import Camera
 from emulator.sensor.model import SensorModel
-from emulator.sensor.render_kernels import add_stars, near_windows, pinhole_tracks, stamp_boxes
+from emulator.sensor.render_kernels import (
+    add_stars,
+    add_stars_pooled,
+    near_windows,
+    pinhole_tracks,
+    stamp_boxes,
+    window_stamps,
+)
 from emulator.sensor.sky import StarsInView
 
-__all__ = ["StarImager", "pixel_psf"]
+__all__ = ["POOLED_BELOW_E", "StarImager", "pixel_psf"]
 
 _NO_BOXES = np.zeros((0, 4), np.int64)
+
+POOLED_BELOW_E = 1.0
+"""A windowed frame's stamp pixels of mean below this (e-) get their Poisson counts pooled per star
+(:func:`~emulator.sensor.render_kernels.add_stars_pooled`: the same distribution, fewer draws);
+full frames draw every pixel (their bits are pinned)."""
 
 
 def pixel_psf(x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
@@ -78,7 +94,7 @@ class StarImager:
 
     def _track_times(self, smear_px: float, exposure_s: float) -> np.ndarray:
         """The midpoint times (s from mid-exposure) of the track: steps of <= 0.2 sigma."""
-        k = int(np.clip(np.ceil(smear_px / (0.2 * self.sensor.psf_sigma_px)), 1, 2000))
+        k = min(max(math.ceil(smear_px / (0.2 * self.sensor.psf_sigma_px)), 1), 2000)  # (floats: np.clip costs us)
         return (np.arange(k) + 0.5) / k * exposure_s - exposure_s / 2.0
 
     def _track_xy(self, v: np.ndarray, rate: np.ndarray, exposure_s: float, xy_mid: np.ndarray,
@@ -115,14 +131,28 @@ class StarImager:
         seed taken from ``rng`` (only when some stamp is on the detector)."""
         s, cam = self.sensor, self.camera
         v = np.asarray(stars.v_sensor, float).reshape(-1, 3)
-        t_star = self.star_times(v, rate)
-        v_mid = Rotation.from_rotvec(-t_star[:, None] * rate[None, :]).apply(v) if np.any(t_star) else v
+        if s.rolling_shutter_line_s:
+            t_star = self.star_times(v, rate)
+            v_mid = Rotation.from_rotvec(-t_star[:, None] * rate[None, :]).apply(v) if np.any(t_star) else v
+        else:  # a global shutter: every star at mid-exposure
+            v_mid = v
         truth_xy = cam.project(v_mid)
         electrons = s.electrons_per_s(stars.mag) * exposure_s
         sx, sy = s.psf_sigma_px, s.psf_sigma_px * s.psf_aspect
         pad_x = int(np.ceil(4.5 * sx + s.psf_defocus_px)) + 1
         pad_y = int(np.ceil(4.5 * sy + s.psf_defocus_px)) + 1
         smear = self.smear_px(rate, exposure_s)
+        h, w = frame.shape
+        if boxes is not None and not cam.has_distortion and s.psf_defocus_px <= 0:
+            # a windowed frame, the common case: selection, tracks and stamps in one compiled pass
+            x0, y0, x_lo, y_lo, wx, wy, e_stamp = window_stamps(
+                truth_xy, v_mid, electrons, boxes, 2.0 * smear + max(pad_x, pad_y) + 4.0, rate,
+                self._track_times(smear, exposure_s), float(cam.focal_length_px), float(cam.cx), float(cam.cy),
+                pad_x, pad_y, w, h)
+            if len(x_lo):
+                add_stars_pooled(frame, prnu, x0, y0, float(sx), float(sy), x_lo, y_lo, wx, wy, e_stamp,
+                                 float(s.gain_e_per_adu), float(sat_adu), int(rng.integers(0, 2**32)), POOLED_BELOW_E)
+            return truth_xy, electrons
         if boxes is None:
             xy_mid, e_near, boxes = truth_xy, electrons, _NO_BOXES
         else:  # a windowed frame: first the stars that may reach a window (a generous margin)
@@ -135,7 +165,6 @@ class StarImager:
             n = xs.shape[1]
             xs = (xs[:, None, :] + offsets[None, :, 0, None]).reshape(-1, n)
             ys = (ys[:, None, :] + offsets[None, :, 1, None]).reshape(-1, n)
-        h, w = frame.shape
         index, x_lo, y_lo, wx, wy = stamp_boxes(xs, ys, pad_x, pad_y, w, h, boxes)
         if len(index) == 0:
             return truth_xy, electrons
