@@ -23,11 +23,11 @@ from emulator.world import disturbances as dist
 from emulator.world.config import OrbitConfig, SpacecraftConfig, parse_utc
 from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment, environment_at, sunlit_fraction
 from emulator.world.ephemeris import sun_position_icrf_m
-from emulator.world.gravity_kernel import gravity_gradient_into
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
-from emulator.world.orbit import make_propagator
+from emulator.world.orbit import KeplerPropagator, make_propagator
+from emulator.world.substep_kernel import MODE_CODES, substep_inputs
 from emulator.world.timescale import check_in_range
-from emulator.world.wheels import WheelBank, WheelControllerState, WheelMode, coulomb_friction_nm, limit_motor_torque
+from emulator.world.wheels import WheelBank, WheelControllerState, WheelMode, limit_motor_torque
 
 __all__ = ["Spacecraft", "SpacecraftState"]
 
@@ -93,18 +93,22 @@ class Spacecraft:
         self._gg_fast = (config.gravity_gradient and not (config.srp or config.aero)
                          and config.magnetic_dipole_am2 is None and hasattr(self._propagator, "position_xyz"))
         self._state_size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION)
-        # the arrays every substep writes, looked up once (each attribute access builds a view),
-        # and the wheels' indices as slices when contiguous (a slice assignment is cheaper)
+        # the arrays every substep writes, looked up once (each attribute access builds a view);
+        # the compiled torque writes the bus's row of xfrc_applied in place
         d = self.data
-        self._views = (d.qvel, d.ctrl, d.qfrc_applied, d.xfrc_applied)
-        # the fast path's compiled torque writes the bus's row of xfrc_applied in place
         self._gg_args = (d.xfrc_applied[self._bus, 3:6], d.qpos, self._qpos_bus + 3,
                          np.ascontiguousarray(self._inertia_body, dtype=float))
-        if self._gg_fast:  # load the compiled kernel now (into a scratch vector), not in the first frame
-            gravity_gradient_into(np.zeros(3), d.qpos, self._qpos_bus + 3, 7.0e6, 0.0, 0.0, self._gg_args[3],
-                                  dist.EARTH_MU_M3_S2)
-        self._wheel_dof_ix = _as_slice(self._wheel_dof)
-        self._wheel_act_ix = _as_slice(self._wheel_act)
+        # the compiled substep (substep_kernel.py): the Kepler orbit's constants when the
+        # gravity gradient alone is on (else empty: the Python disturbances follow the kernel)
+        kep = np.zeros(0)
+        if self._gg_fast and isinstance(self._propagator, KeplerPropagator):
+            p = self._propagator
+            kep = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
+        self._gg_fast = self._gg_fast and kep.size > 0
+        self._substep_args = (d.qvel, d.ctrl, d.qfrc_applied, self._wheel_dof.astype(np.int64),
+                              self._wheel_act.astype(np.int64))
+        self._gg_kernel_args = (self._gg_args[0], d.qpos, int(self._qpos_bus + 3), self._gg_args[3], kep)
+        self._apply_inputs(self.config.timestep_s, dry=True)  # load the compiled kernel now, not in the first frame
 
     # ----------------------------------------------------------------- setup
     def _bind_names(self) -> None:
@@ -176,42 +180,77 @@ class Spacecraft:
         t_ns = int(t_ns)
         if t_ns < self.t_ns:
             raise ValueError(f"t_ns must be >= the current time {self.t_ns} ns (no stepping back), got {t_ns}")
+        if t_ns == self.t_ns:
+            return
         m, d = self.model, self.data
         opt = m.opt
         nominal = opt.timestep
-        step, apply, dt_nominal = mujoco.mj_step, self._apply_inputs, self._dt_ns
+        step, dt_nominal = mujoco.mj_step, self._dt_ns
+        # the substep's inputs in one compiled call (substep_kernel.py); the controllers' state
+        # is packed for it here and their integrators written back when the steps end
+        par, state = self._pack_wheels()
+        qvel, ctrl, qfrc, dof, act = self._substep_args
+        gg_out, qpos, q0, inertia, kep = self._gg_kernel_args
+        motor, friction, mu, epoch = self._motor, self._friction, dist.EARTH_MU_M3_S2, self._epoch_unix_s
+        python_torque = not self._gg_fast
         try:
             while self.t_ns < t_ns:
                 dt_ns = min(dt_nominal, t_ns - self.t_ns)
                 if dt_ns == dt_nominal:
-                    apply(nominal)
+                    dt_s = nominal
                 else:  # the shortened last step
-                    opt.timestep = dt_ns * 1e-9
-                    apply(dt_ns * 1e-9)
+                    dt_s = opt.timestep = dt_ns * 1e-9
+                substep_inputs(qvel, ctrl, qfrc, dof, act, par, state, motor, friction, dt_s,
+                               gg_out, qpos, q0, inertia, kep, epoch + self.t_ns * 1e-9, mu)
+                if python_torque:
+                    self._apply_torque()
                 step(m, d)
                 self.t_ns += dt_ns
         finally:
             opt.timestep = nominal
+            self._unpack_wheels(state)
 
     def step(self, n: int = 1) -> None:
         self.step_to(self.t_ns + n * self._dt_ns)
 
-    def _apply_inputs(self, dt_s: float) -> None:
-        d = self.data
-        qvel, ctrl, qfrc, xfrc = self._views
-        speeds = qvel[self._wheel_dof_ix].tolist()
-        requested = self.wheel_bank.motor_torques(speeds, dt_s)
-        friction = [coulomb_friction_nm(s, tau - w.viscous_nm_s * s, w, dt_s)
-                    for w, s, tau in zip(self.config.wheels, speeds, requested, strict=True)]
-        self._motor[:] = requested
-        self._friction[:] = friction
-        ctrl[self._wheel_act_ix] = requested
-        qfrc[self._wheel_dof_ix] = friction
-        if self._gg_fast:  # gravity gradient alone: compiled, in plain float64 (gravity_kernel.py)
-            out, qpos, q0, inertia = self._gg_args
-            x, y, z = self._propagator.position_xyz(self._epoch_unix_s + self.t_ns * 1e-9)
-            gravity_gradient_into(out, qpos, q0, x, y, z, inertia, dist.EARTH_MU_M3_S2)
+    def _pack_wheels(self) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled substep's per-wheel parameters (``substep_kernel.PAR_COLUMNS``) and the
+        controllers' state (mode code, set-point, integrator), one row per wheel."""
+        rows, state = [], []
+        for c, w in zip(self.wheel_bank.controllers, self.config.wheels, strict=True):
+            cw = c.wheel
+            rows.append((c.kp, c.ki, cw.max_torque_nm, cw.max_speed_rad_s, cw.inertia_kg_m2,
+                         w.viscous_nm_s, w.coulomb_nm, w.inertia_kg_m2))
+            state.append((MODE_CODES[c.mode.value], c.setpoint, c.integrator))
+        n = len(rows)
+        return np.array(rows, dtype=float).reshape(n, 8), np.array(state, dtype=float).reshape(n, 3)
+
+    def _unpack_wheels(self, state: np.ndarray) -> None:
+        for c, integrator in zip(self.wheel_bank.controllers, state[:, 2].tolist(), strict=True):
+            c.integrator = integrator
+
+    def _apply_inputs(self, dt_s: float, *, dry: bool = False) -> None:
+        """The inputs of one substep of ``dt_s`` at the current state, as :meth:`step_to` applies
+        them (``dry``: computed into scratch arrays, nothing of the spacecraft changed)."""
+        par, state = self._pack_wheels()
+        qvel, ctrl, qfrc, dof, act = self._substep_args
+        gg_out, qpos, q0, inertia, kep = self._gg_kernel_args
+        motor, friction = self._motor, self._friction
+        if dry:
+            ctrl, qfrc, gg_out = ctrl.copy(), qfrc.copy(), np.zeros(3)
+            motor, friction = motor.copy(), friction.copy()
+        substep_inputs(qvel, ctrl, qfrc, dof, act, par, state, motor, friction, dt_s,
+                       gg_out, qpos, q0, inertia, kep, self._epoch_unix_s + self.t_ns * 1e-9, dist.EARTH_MU_M3_S2)
+        if dry:
             return
+        self._unpack_wheels(state)
+        if not self._gg_fast:
+            self._apply_torque()
+
+    def _apply_torque(self) -> None:
+        """The disturbance torques of the Python path (any other than the gravity gradient alone on a
+        Kepler orbit), held over the substep."""
+        d = self.data
         torque = self._disturbance_torque_body()
         if torque is not None:
             rot = _mat_from_wxyz(d.qpos[self._qpos_bus + 3 : self._qpos_bus + 7])
@@ -437,13 +476,6 @@ class Spacecraft:
         self._motor[:] = state.motor_torques_nm
         self._friction[:] = state.friction_torques_nm
         self._clipped[:] = state.clipped_nm
-
-
-def _as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """``index`` (ascending integers) as the slice it spans when it has no gaps, else itself."""
-    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
-        return slice(int(index[0]), int(index[0]) + len(index))
-    return index
 
 
 _OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
