@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from emulator.world.ephemeris_kernel import moon_xyz, sun_velocity_xyz, sun_xyz
 from emulator.world.timescale import julian_centuries_tt
 
 __all__ = [
@@ -114,61 +115,27 @@ _MOON_DIST = (
 )
 
 
-def _equatorial(r: float, lon: float, lat: float) -> np.ndarray:
-    cb = math.cos(lat)
-    x = r * cb * math.cos(lon)
-    y = r * cb * math.sin(lon)
-    z = r * math.sin(lat)
-    return np.array([x, _COS_EPS * y - _SIN_EPS * z, _SIN_EPS * y + _COS_EPS * z])
-
-
 def sun_position_icrf_m(unix_time_s: float) -> np.ndarray:
     """Geocentric position of the Sun (m), ICRF axes."""
-    t = julian_centuries_tt(unix_time_s)
-    m = math.radians(357.52911 + 35999.05029 * t - 0.0001537 * t * t)
-    centre = (
-        (1.914602 - 0.004817 * t - 0.000014 * t * t) * math.sin(m)
-        + (0.019993 - 0.000101 * t) * math.sin(2.0 * m)
-        + 0.000289 * math.sin(3.0 * m)
-    )
-    # geometric mean longitude of date, minus the general precession in longitude -> J2000 equinox
-    mean_lon = 280.46646 + 36000.76983 * t + 0.0003032 * t * t - (1.396971 * t + 0.0003086 * t * t)
-    lon = math.radians(mean_lon + centre)
-    e = 0.016708634 - 0.000042037 * t - 0.0000001267 * t * t
-    nu = m + math.radians(centre)
-    r = 1.000001018 * (1.0 - e * e) / (1.0 + e * math.cos(nu)) * AU_M
-    return _equatorial(r, lon, 0.0)
+    return np.array(sun_xyz(julian_centuries_tt(unix_time_s)))
 
 
-def _series(terms: tuple, args: tuple[float, float, float, float], fn, e_powers: tuple[float, float, float]) -> float:
-    """``sum(a e^|M_sun| fn(D d + M_sun ms + M_moon mm + F f))`` over ``terms`` (rows of
-    :func:`_with_powers`), the products and the sum in the order they always had."""
-    d, ms, mm, f = args
-    return sum([a * e_powers[p] * fn(kd * d + ks * ms + km * mm + kf * f) for kd, ks, km, kf, a, p in terms])
-
-
-def _with_powers(terms: tuple) -> tuple:
-    """The rows of a term table with the power of the eccentricity factor each takes (``|M_sun|``)."""
-    return tuple((kd, ks, km, kf, a, abs(ks)) for kd, ks, km, kf, a in terms)
+def _with_powers(terms: tuple) -> np.ndarray:
+    """A term table as the compiled series reads it: (D, M_sun, M_moon, F, amplitude, |M_sun|)
+    rows, the last the power of the eccentricity factor each term takes."""
+    return np.array([(kd, ks, km, kf, a, abs(ks)) for kd, ks, km, kf, a in terms], dtype=float)
 
 
 def moon_position_icrf_m(unix_time_s: float) -> np.ndarray:
     """Geocentric position of the Moon (m), ICRF axes."""
-    t = julian_centuries_tt(unix_time_s)
-    deg = math.radians
-    # mean longitude referred to the J2000 equinox (general precession 5029.0966"/cy removed)
-    lp = deg(218.3164477 + 481267.88123421 * t - 1.3969713 * t)
-    d = deg(297.8501921 + 445267.1114034 * t)
-    ms = deg(357.5291092 + 35999.0502909 * t)
-    mm = deg(134.9633964 + 477198.8675055 * t)
-    f = deg(93.2720950 + 483202.0175233 * t)
+    return np.array(_moon_xyz(julian_centuries_tt(unix_time_s)))
+
+
+def _moon_xyz(t: float) -> tuple[float, float, float]:
+    """The Moon at ``t`` Julian centuries of TT (compiled series, ephemeris_kernel.py); each
+    term's amplitude is ``a * e ** |M_sun|``, the powers taken here as they always were."""
     e = 1.0 - 0.002516 * t
-    args = (d, ms, mm, f)
-    powers = (e ** 0, e ** 1, e ** 2)  # each term's amplitude is a * e ** |M_sun|, as it was per term
-    lon = lp + _series(_LON_TERMS, args, math.sin, powers) * _ARCSEC
-    lat = _series(_LAT_TERMS, args, math.sin, powers) * _ARCSEC
-    r = (385000.56 + _series(_DIST_TERMS, args, math.cos, powers)) * 1e3
-    return _equatorial(r, lon, lat)
+    return moon_xyz(t, (e ** 0, e ** 1, e ** 2), _LON_TERMS, _LAT_TERMS, _DIST_TERMS)
 
 
 _LON_TERMS, _LAT_TERMS, _DIST_TERMS = (_with_powers(t) for t in (_MOON_LON, _MOON_LAT, _MOON_DIST))
@@ -181,6 +148,5 @@ def earth_velocity_icrf_m_s(unix_time_s: float, half_step_s: float = 300.0) -> n
     system barycentre and the Earth's about the Earth-Moon barycentre are not modelled), i.e.
     within ~0.02 arcsec of the annual aberration computed from the barycentric velocity.
     """
-    ahead = sun_position_icrf_m(unix_time_s + half_step_s)
-    behind = sun_position_icrf_m(unix_time_s - half_step_s)
-    return -(ahead - behind) / (2.0 * half_step_s)
+    return np.array(sun_velocity_xyz(julian_centuries_tt(unix_time_s + half_step_s),
+                                      julian_centuries_tt(unix_time_s - half_step_s), half_step_s))

@@ -55,14 +55,17 @@ _LEAP_UNIX = [datetime(*d, tzinfo=UTC).timestamp() for d, _ in _LEAP]
 _DELTA_T = [(1950, 29.07), (1955, 31.07), (1960, 33.15), (1965, 35.73), (1970, 40.18), (1972, 42.23)]
 
 
+_RANGE_UNIX = (datetime(EPHEMERIS_RANGE_YEARS[0], 1, 1, tzinfo=UTC).timestamp(),
+               datetime(EPHEMERIS_RANGE_YEARS[1] + 1, 1, 1, tzinfo=UTC).timestamp())
+
+
 def unix_s(dt: datetime) -> float:
     return dt.timestamp()
 
 
 def check_in_range(unix_time_s: float, name: str = "epoch_utc") -> None:
     """Raise ValueError if the time is outside the ephemeris range 1950-01-01 .. 2050-12-31."""
-    lo = datetime(EPHEMERIS_RANGE_YEARS[0], 1, 1, tzinfo=UTC).timestamp()
-    hi = datetime(EPHEMERIS_RANGE_YEARS[1] + 1, 1, 1, tzinfo=UTC).timestamp()
+    lo, hi = _RANGE_UNIX
     if not lo <= unix_time_s < hi:
         when = datetime.fromtimestamp(unix_time_s, tz=UTC).isoformat() if abs(unix_time_s) < 1e11 else unix_time_s
         raise ValueError(
