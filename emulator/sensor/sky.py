@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from catalog import StarCatalog
 from emulator.sensor.camera import Camera
 from emulator.sensor.camera_kernels import aberrate_rows, in_bounds, rotation_matrix_ok
+from emulator.sensor.sky_kernels import rows_within, select_in_view
 
 __all__ = [
     "BodyEnvironment",
@@ -74,12 +75,20 @@ def _matrix(sensor_from_icrf: Rotation | np.ndarray, name: str = "sensor_from_ic
 
 
 def _check_velocity(v: np.ndarray | None, name: str) -> np.ndarray | None:
+    return _checked_velocity(v, name)[0]
+
+
+def _checked_velocity(v: np.ndarray | None, name: str) -> tuple[np.ndarray | None, float]:
+    """:func:`_check_velocity`'s velocity and its norm (``np.linalg.norm``, 0 for ``None``)."""
     if v is None:
-        return None
+        return None, 0.0
     v = np.asarray(v, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) > _MAX_SPEED_M_S:
+    if v.shape != (3,) or not all(map(math.isfinite, v.tolist())):
         raise ValueError(f"{name} must be 3 finite numbers with |v| < {_MAX_SPEED_M_S:.3g} m/s, got {v}")
-    return v
+    speed = float(np.linalg.norm(v))
+    if speed > _MAX_SPEED_M_S:
+        raise ValueError(f"{name} must be 3 finite numbers with |v| < {_MAX_SPEED_M_S:.3g} m/s, got {v}")
+    return v, speed
 
 
 def aberrate(u_icrf: np.ndarray, observer_velocity_icrf_m_s: np.ndarray) -> np.ndarray:
@@ -93,8 +102,8 @@ def _aberrate(u: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     the per-star rest in one compiled pass (the same arithmetic, the same bits)."""
     beta = velocity / SPEED_OF_LIGHT_M_S
     b2 = float(beta @ beta)
-    gamma = 1.0 / np.sqrt(1.0 - b2)
-    return aberrate_rows(np.ascontiguousarray(u), beta, float(gamma), u @ beta)
+    gamma = 1.0 / math.sqrt(1.0 - b2)  # np.sqrt's IEEE square root
+    return aberrate_rows(np.ascontiguousarray(u), beta, gamma, u @ beta)
 
 
 def earth_velocity_icrf_m_s(t_tt_jd: float) -> np.ndarray:
@@ -150,6 +159,7 @@ class Sky:
         self.stars = stars
         self._tree = cKDTree(np.asarray(stars.unit_icrf, dtype=float))
         self._unit = np.asarray(stars.unit_icrf, dtype=float)
+        self._ids, self._mag = np.ascontiguousarray(stars.ids), np.ascontiguousarray(stars.mag)
         # (boresight, chord radius, mag limit, candidate rows), newest first: one per camera head
         # that shares this sky (each head's boresight points elsewhere)
         self._cache: list[tuple] = []
@@ -171,14 +181,13 @@ class Sky:
         switches on stellar aberration. ``mag_limit`` drops fainter stars.
         """
         m = _matrix(sensor_from_icrf)
-        vel = _check_velocity(observer_velocity_icrf_m_s, "observer_velocity_icrf_m_s")
-        if not (np.isfinite(margin_px) and -1e4 < margin_px < 1e4):
+        vel, speed = _checked_velocity(observer_velocity_icrf_m_s, "observer_velocity_icrf_m_s")
+        if not (math.isfinite(margin_px) and -1e4 < margin_px < 1e4):
             raise ValueError(f"margin_px must be finite in (-1e4, 1e4), got {margin_px}")
         boresight_icrf = m[2].copy()  # the sensor's +Z in ICRF: the matrix's third row
-        speed = 0.0 if vel is None else float(np.linalg.norm(vel))
         angle = camera.half_diagonal_rad + max(margin_px, 0.0) / camera.focal_length_px \
             + 2.0 * speed / SPEED_OF_LIGHT_M_S + 1e-6
-        angle = min(angle, np.pi)
+        angle = min(angle, math.pi)
         rows = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
         u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
@@ -188,10 +197,8 @@ class Sky:
         # camera.in_image(xy, -margin_px) and a finite x, in one pass
         grow = -margin_px
         keep = in_bounds(xy, -0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
-        mag = self.stars.mag[rows][keep]
-        order = np.argsort(mag, kind="stable")
-        sel = np.flatnonzero(keep)[order]
-        return StarsInView(self.stars.ids[rows][sel], v[sel], mag[order], xy[sel])
+        # the kept rows brightest first (a stable sort), gathered in one compiled pass
+        return StarsInView(*select_in_view(rows, keep, self._ids, self._mag, v, xy))
 
 
     def _candidates(self, boresight_icrf: np.ndarray, chord: float, angle: float,
@@ -211,9 +218,8 @@ class Sky:
             rows.sort()  # catalogue order is brightest first
             c = (boresight_icrf, chord, mag_limit, rows)
             self._cache = [c, *self._cache[:CANDIDATE_CACHE_SIZE - 1]]
-        rows = c[3]
-        d = self._unit[rows] - boresight_icrf
-        return rows[np.einsum("ij,ij->i", d, d) <= chord * chord]
+        b0, b1, b2 = boresight_icrf.tolist()
+        return rows_within(self._unit, c[3], b0, b1, b2, chord * chord)
 
 
 CANDIDATE_CACHE_SIZE = 8
