@@ -78,6 +78,8 @@ class Spacecraft:
             self.model.opt.timestep = config.timestep_s
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)
+        self._ray_data: mujoco.MjData | None = None  # the ray casts' own (``_cast``)
+        self._rays_rigid = False
         self._bind_names()
         self._dt_ns = config.timestep_ns
         self.t_ns = 0
@@ -436,16 +438,23 @@ class Spacecraft:
         return self._cast(self.model.site_pos[sid].copy(), dirs @ body_from_sensor.T)
 
     def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray) -> np.ndarray:
-        """Ray casts in the bus frame (the scratch data places the bus at the identity pose)."""
-        m, s = self.model, self._scratch
-        if dirs_body.ndim != 2 or dirs_body.shape[1] != 3 or not np.all(np.isfinite(dirs_body)):
+        """Ray casts in the bus frame (the ray data places the bus at the identity pose)."""
+        m = self.model
+        if dirs_body.ndim != 2 or dirs_body.shape[1] != 3 or not np.isfinite(dirs_body).all():
             raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs_body.shape}")
         n = len(dirs_body)
         if n == 0 or m.ngeom == 0:
             return np.zeros(n, dtype=bool)
-        s.qpos[:] = self.data.qpos
-        s.qpos[self._qpos_bus : self._qpos_bus + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-        mujoco.mj_kinematics(m, s)
+        s = self._ray_data
+        if s is None or not self._rays_rigid:
+            # the kinematics of the bus at the identity pose; when every occluder is fixed to the
+            # bus (or the world), their poses never change: computed once, on data of the rays' own
+            if s is None:
+                s = self._ray_data = mujoco.MjData(m)
+                self._rays_rigid = _occluders_rigid(m, self._bus)
+            s.qpos[:] = self.data.qpos
+            s.qpos[self._qpos_bus : self._qpos_bus + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+            mujoco.mj_kinematics(m, s)
         group = _OCCLUDER_MASK
         geomid = np.zeros(n, dtype=np.int32)
         dist_out = np.zeros(n)
@@ -481,6 +490,20 @@ class Spacecraft:
 _OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
 _OCCLUDER_MASK[OCCLUDER_GROUP] = 1
 _OCCLUDER_MASK.setflags(write=False)
+
+
+def _occluders_rigid(m: mujoco.MjModel, bus: int) -> bool:
+    """Whether every occluder geom (group ``OCCLUDER_GROUP``) hangs on the bus or the world by
+    bodies without joints or mocap: with the bus at the identity pose their poses are fixed."""
+    for g in range(m.ngeom):
+        if m.geom_group[g] != OCCLUDER_GROUP:
+            continue
+        b = int(m.geom_bodyid[g])
+        while b not in (bus, 0):
+            if m.body_jntnum[b] != 0 or m.body_mocapid[b] >= 0:
+                return False
+            b = int(m.body_parentid[b])
+    return True
 
 
 def _is_descendant(m: mujoco.MjModel, body: int, ancestor: int) -> bool:

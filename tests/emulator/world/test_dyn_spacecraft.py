@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -209,3 +211,27 @@ def test_bad_wheels_and_epoch():
         Spacecraft(SpacecraftConfig(), epoch_utc="yesterday")
     with pytest.raises(ValueError, match="torque_nm must be 4"):
         Spacecraft(SpacecraftConfig()).set_wheel_commands(np.zeros(3))
+
+
+def test_occluder_on_a_turning_wheel_moves_with_it(tmp_path):
+    # a small occluder on wheel 0's rotor, 0.5 m off its axis: the rays see it where the rotor's
+    # angle puts it (the ray casts' kinematics are redone when an occluder can move)
+    cfg = SpacecraftConfig(wheels=(WheelConfig(axis_body=(0.0, 0.0, 1.0), position_body=(0.0, 0.0, 0.0)),),
+                           panels=(), gravity_gradient=False)
+    xml = build_mjcf(cfg).replace(
+        '<joint name="wheel_0"',
+        '<geom name="flag" type="sphere" size="0.1" pos="0.5 0 0" group="1" contype="0" conaffinity="0"/>\n'
+        '        <joint name="wheel_0"')
+    path = tmp_path / "flag.xml"
+    path.write_text(xml)
+    sc = Spacecraft(cfg, mjcf_path=str(path))
+    assert sc.ray_blocked((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    assert not sc.ray_blocked((0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    sc.data.qpos[sc._wheel_dof[0] + 1] = np.pi / 2  # the rotor turned a quarter about +z: the flag at +y
+    assert not sc.ray_blocked((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    assert sc.ray_blocked((0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    rigid = Spacecraft(dataclasses.replace(cfg, panels=(PanelBox("wing", (0.0, 0.7, 0.0), (0.2, 0.2, 0.02)),)))
+    # an occluder fixed to the bus alone: the casts use kinematics computed once
+    assert rigid.ray_blocked((0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    assert not rigid.ray_blocked((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    assert rigid._rays_rigid and not sc._rays_rigid
