@@ -258,9 +258,9 @@ class BodyEnvironment:
             object.__setattr__(self, name, v / n)
         for name in ("sun_radius_rad", "moon_radius_rad", "earth_radius_rad"):
             r = getattr(self, name)
-            if not (np.isfinite(r) and 0.0 <= r < np.pi / 2):
+            if not (math.isfinite(r) and 0.0 <= r < math.pi / 2):
                 raise ValueError(f"{name} must be in [0, pi/2) rad, got {r}")
-        if not (np.isfinite(self.sunlit_fraction) and 0.0 <= self.sunlit_fraction <= 1.0):
+        if not (math.isfinite(self.sunlit_fraction) and 0.0 <= self.sunlit_fraction <= 1.0):
             raise ValueError(f"sunlit_fraction must be in [0, 1], got {self.sunlit_fraction}")
 
 

@@ -7,7 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emulator.world.ephemeris import earth_velocity_icrf_m_s, moon_position_icrf_m, sun_position_icrf_m
+from emulator.world.ephemeris import _moon_xyz, earth_velocity_icrf_m_s
+from emulator.world.ephemeris_kernel import sun_xyz
+from emulator.world.timescale import julian_centuries_tt
 
 __all__ = ["EARTH_RADIUS_M", "MOON_RADIUS_M", "SUN_RADIUS_M", "Environment", "environment_at", "sunlit_fraction"]
 
@@ -69,15 +71,23 @@ def environment_at(
 ) -> Environment:
     """The Environment for a spacecraft at ``position_icrf_m`` (geocentric) at a UTC instant."""
     r = np.asarray(position_icrf_m, dtype=float)
-    sun_u, sun_d = _unit(sun_position_icrf_m(unix_time_s) - r)
-    moon_u, moon_d = _unit(moon_position_icrf_m(unix_time_s) - r)
-    earth_u, earth_d = _unit(-r)
+    if r.shape != (3,):
+        raise ValueError(f"position_icrf_m must be a 3-vector (m), got shape {r.shape}")
+    # the bodies from the compiled series (ephemeris_kernel.py) as floats, the differences
+    # elementwise as NumPy takes them; the norms' dot products stay NumPy's
+    rx, ry, rz = r.tolist()
+    t = julian_centuries_tt(unix_time_s)
+    sx, sy, sz = sun_xyz(t)
+    mx, my, mz = _moon_xyz(t)
+    sun_u, sun_d = _unit(np.array([sx - rx, sy - ry, sz - rz]))
+    moon_u, moon_d = _unit(np.array([mx - rx, my - ry, mz - rz]))
+    earth_u, earth_d = _unit(np.array([-rx, -ry, -rz]))
     sun_ar = math.asin(min(1.0, SUN_RADIUS_M / sun_d))
     earth_ar = math.asin(min(1.0, EARTH_RADIUS_M / earth_d))
     moon_ar = math.asin(min(1.0, MOON_RADIUS_M / moon_d))
     (a0, a1, a2), (b0, b1, b2) = sun_u.tolist(), earth_u.tolist()
     cross = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])  # np.cross's arithmetic
-    sep = math.atan2(float(np.linalg.norm(cross)), float(sun_u @ earth_u))
+    sep = math.atan2(math.sqrt(float(cross.dot(cross))), float(sun_u @ earth_u))  # np.linalg.norm's arithmetic
     for arr in (sun_u, moon_u, earth_u):
         arr.setflags(write=False)
     pos = r.copy()

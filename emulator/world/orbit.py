@@ -86,8 +86,12 @@ class KeplerPropagator:
         ce, se = math.cos(ea), math.sin(ea)
         b = a * math.sqrt(1.0 - e * e)
         edot = self._n / (1.0 - e * ce)
-        pos = self._p * (a * (ce - e)) + self._q * (b * se)
-        vel = self._p * (-a * se * edot) + self._q * (b * ce * edot)
+        # NumPy's elementwise products and sums, in plain floats
+        (p0, p1, p2), (q0, q1, q2) = self._p_xyz, self._q_xyz
+        u, v = a * (ce - e), b * se
+        du, dv = -a * se * edot, b * ce * edot
+        pos = np.array([p0 * u + q0 * v, p1 * u + q1 * v, p2 * u + q2 * v])
+        vel = np.array([p0 * du + q0 * dv, p1 * du + q1 * dv, p2 * du + q2 * dv])
         return pos, vel
 
 
