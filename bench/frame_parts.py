@@ -94,5 +94,10 @@ while not sim.done():
 firmware = acc["firmware: plan"] + acc["firmware: process"]
 for label, ns in sorted(acc.items(), key=lambda kv: -kv[1]):
     print(f"  {label:20s} {ns / 1e6 / n:7.3f} ms/frame")
-print(f"  {'outside the firmware':20s} {(acc['whole step_frame'] - firmware) / 1e6 / n:7.3f} ms/frame ({n} frames)")
+outside = acc["whole step_frame"] - firmware
+print(f"  {'outside the firmware':20s} {outside / 1e6 / n:7.3f} ms/frame ({n} frames)")
+simulation = outside - acc["render"]
+print(f"  {'simulation':20s} {simulation / 1e6 / n:7.3f} ms/frame (outside the firmware, not the render)")
+named = sum(acc[k] for k in ("dynamics (step_to)", "environment", "bright-body check", "sky query", "occlusion rays"))
+print(f"  {'of which loop glue':20s} {(simulation - named) / 1e6 / n:7.3f} ms/frame (the rest of step_frame)")
 print(calibration_line())

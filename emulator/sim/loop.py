@@ -462,6 +462,7 @@ def _canonical(q: tuple) -> tuple[float, float, float, float]:
 
 
 def _tuple(v) -> tuple:
-    return tuple(float(x) for x in np.asarray(v).ravel())
+    """The values of ``v`` as a flat tuple of Python floats (one ``tolist``, not a float per value)."""
+    return tuple(np.asarray(v, dtype=float).ravel().tolist())
 
 
