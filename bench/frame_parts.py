@@ -61,6 +61,8 @@ wrap(spc.Spacecraft, "step_to", "dynamics (step_to)")
 wrap(spc.Spacecraft, "environment", "environment")
 wrap(sky, "bright_body_check", "bright-body check")
 wrap(sky.Sky, "stars_in_view", "sky query")
+if hasattr(loop, "bright_body_check"):  # (imported at the loop module's level: the wrapped one there too)
+    loop.bright_body_check = sky.bright_body_check
 wrap(render.Renderer, "render", "render")
 wrap(trk.Tracker, "plan", "firmware: plan")
 wrap(trk.Tracker, "process", "firmware: process")

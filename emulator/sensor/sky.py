@@ -160,7 +160,7 @@ class Sky:
         self._tree = cKDTree(np.asarray(stars.unit_icrf, dtype=float))
         self._unit = np.asarray(stars.unit_icrf, dtype=float)
         self._ids, self._mag = np.ascontiguousarray(stars.ids), np.ascontiguousarray(stars.mag)
-        # (boresight, chord radius, mag limit, candidate rows), newest first: one per camera head
+        # (boresight, wide cone's half-angle, mag limit, candidate rows), newest first: one per camera head
         # that shares this sky (each head's boresight points elsewhere)
         self._cache: list[tuple] = []
 
@@ -205,18 +205,24 @@ class Sky:
                     mag_limit: float | None) -> np.ndarray:
         """Catalogue rows (sorted) within ``chord`` (Euclidean, unit vectors) of the boresight: what
         the tree query of that radius returns, taken from the rows of a cone ``CANDIDATE_MARGIN_RAD``
-        wider, queried once and reused while the boresight stays within that margin of the cone's
-        axis (a cone of half-angle ``angle`` about the new boresight then lies inside the wide one)."""
-        cos_margin = math.cos(CANDIDATE_MARGIN_RAD)
-        c = next((e for e in self._cache if e[1] == chord and e[2] == mag_limit
-                  and float(boresight_icrf @ e[0]) >= cos_margin), None)
+        wider, queried once and reused while the cone of half-angle ``angle`` about the new
+        boresight lies inside that wide one (its angle from the wide cone's axis at most the wide
+        half-angle less ``angle``: the cone's own angle may change from query to query, e.g. with
+        the aberration's speed term, without a new tree query)."""
+        c = None
+        for e in self._cache:
+            room = e[1] - angle - 1e-9  # how far the boresight may be from the wide cone's axis
+            if e[2] == mag_limit and room >= 0.0 and float(boresight_icrf @ e[0]) >= math.cos(room):
+                c = e
+                break
         if c is None:
-            wide = 2.0 * math.sin(min(angle + CANDIDATE_MARGIN_RAD, np.pi) / 2.0)
+            wide_angle = min(angle + CANDIDATE_MARGIN_RAD, np.pi)
+            wide = 2.0 * math.sin(wide_angle / 2.0)
             rows = np.asarray(self._tree.query_ball_point(boresight_icrf, wide), dtype=np.int64)
             if mag_limit is not None and rows.size:
                 rows = rows[self.stars.mag[rows] <= mag_limit]
             rows.sort()  # catalogue order is brightest first
-            c = (boresight_icrf, chord, mag_limit, rows)
+            c = (boresight_icrf, wide_angle, mag_limit, rows)
             self._cache = [c, *self._cache[:CANDIDATE_CACHE_SIZE - 1]]
         b0, b1, b2 = boresight_icrf.tolist()
         return rows_within(self._unit, c[3], b0, b1, b2, chord * chord)

@@ -28,6 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from emulator.firmware.tracker import TrackerOutput
 from emulator.frames import ARCSEC_PER_RAD, compose_xyzw, matrix_from_xyzw, nanoseconds
+from emulator.sensor.sky import StarsInView, bright_body_check
 from emulator.sim.heads import HeadFrame, build_head
 from emulator.sim.scenario import Scenario
 
@@ -152,7 +153,6 @@ class Simulation:
         stray-light maps of the start, the detector's work arrays and the noise buffers exist."""
         from emulator.firmware.detect import detect
         from emulator.firmware.detect_windows import detect_windows
-        from emulator.sensor.sky import bright_body_check
 
         sc = self.spacecraft
         for head in self.heads:
@@ -219,8 +219,6 @@ class Simulation:
         :meth:`finish_frame` (render, firmware) then needs nothing of the spacecraft, so a real-time
         loop holds the spacecraft's lock only for this part (``firmware_bridge.closed_loop``).
         """
-        from emulator.sensor.sky import bright_body_check
-
         t_ns = self.next_frame_time_ns()
         self.frame_index += 1
         self.frames_stepped += 1
@@ -254,8 +252,6 @@ class Simulation:
 
     def finish_frame(self, exp: _Exposure) -> FrameResult:
         """Render the exposure :meth:`begin_frame` prepared and run the tracker on it."""
-        from emulator.sensor.sky import StarsInView
-
         t_ns, effects, sensor_from_icrf, env, velocity = (exp.t_ns, exp.effects, exp.sensor_from_icrf,
                                                            exp.env, exp.velocity)
         bodies = exp.bodies
@@ -371,8 +367,6 @@ class Simulation:
     def _occlude(self, head, stars):
         """The stars in ``head``'s view that the spacecraft's own geometry (its panels, MuJoCo ray
         casts from the head's site) does not hide, when the head's ``occlusion`` is on."""
-        from emulator.sensor.sky import StarsInView
-
         if not head.config.occlusion or not self.spacecraft.config.panels or len(stars.ids) == 0:
             return stars
         seen = ~self.spacecraft.occluded(np.asarray(stars.v_sensor, float).reshape(-1, 3), head.sensor)

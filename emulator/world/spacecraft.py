@@ -140,6 +140,7 @@ class Spacecraft:
         self._sites = {}
         self._mounts: dict[int, tuple] = {}
         self._inv_mounts: dict[int, tuple] = {}
+        self._ray_mounts: dict[int, tuple] = {}  # site -> (sensor_from_body_xyzw it was made of, body_from_sensor.T)
         for s in self.config.sensors:
             sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, sensor_site(s.name))
             if sid < 0 or m.site_bodyid[sid] != self._bus:
@@ -433,9 +434,12 @@ class Spacecraft:
         dirs = np.atleast_2d(np.asarray(directions_sensor, float))
         if dirs.ndim != 2 or dirs.shape[1] != 3:
             raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs.shape}")
-        x, y, z, w = self.sensor_from_body_xyzw(sensor)
-        body_from_sensor = matrix_from_xyzw((-x, -y, -z, w))  # a matrix product: Rotation.apply costs ~60 us
-        return self._cast(self.model.site_pos[sid].copy(), dirs @ body_from_sensor.T)
+        x, y, z, w = q = self.sensor_from_body_xyzw(sensor)
+        cached = self._ray_mounts.get(sid)
+        if cached is None or cached[0] is not q:  # the fixed mount's matrix, built once per mount
+            # (a matrix product: Rotation.apply costs ~60 us)
+            cached = self._ray_mounts[sid] = (q, matrix_from_xyzw((-x, -y, -z, w)).T)
+        return self._cast(self.model.site_pos[sid].copy(), dirs @ cached[1])
 
     def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray) -> np.ndarray:
         """Ray casts in the bus frame (the ray data places the bus at the identity pose)."""

@@ -61,6 +61,32 @@ def test_stars_in_view_along_a_slew_equals_brute_force(sky):
         np.testing.assert_array_equal(got.ids, sky.stars.ids[keep][order])
         np.testing.assert_allclose(got.xy, xy[keep][order], atol=1e-9)
 
+def test_candidates_reused_while_the_speed_changes_along_a_slew(sky):
+    # with aberration the query's cone widens with the speed, which changes every frame: the wide
+    # cone's rows are still reused while the new cone lies inside it (a tree query every ~20
+    # frames here, not every frame), and every frame's stars are the brute-force selection over
+    # the whole aberrated catalogue, brightest first
+    cam = Camera.preset("paper")
+    start = Rotation.from_rotvec([-0.9, 0.4, 2.0])
+    axis = np.array([0.0, 0.6, 0.8])
+    fresh = Sky(sky.stars)
+    queries = []
+    tree = fresh._tree
+    fresh._tree = type("Counting", (), {"query_ball_point": lambda self, *a, **k: (
+        queries.append(1), tree.query_ball_point(*a, **k))[1]})()
+    u = np.array(fresh.stars.unit_icrf)
+    for k in range(80):
+        att = start * Rotation.from_rotvec(axis * np.radians(0.05 * k))
+        vel = np.array([2.9e4 + 30.0 * np.sin(k), 7.6e3 * np.cos(0.1 * k), 1.0e3])
+        got = fresh.stars_in_view(att, cam, observer_velocity_icrf_m_s=vel)
+        xy = cam.project(att.apply(aberrate(u, vel)))
+        keep = np.isfinite(xy[:, 0]) & cam.in_image(xy, -3.0)
+        order = np.argsort(fresh.stars.mag[keep], kind="stable")
+        np.testing.assert_array_equal(got.ids, fresh.stars.ids[keep][order])
+        np.testing.assert_allclose(got.xy, xy[keep][order], atol=1e-9)
+    assert 2 <= len(queries) <= 8  # 4 deg of slew against a 1 deg margin
+
+
 def test_aberration_moves_stars_by_v_over_c_toward_apex():
     v = np.array([30_000.0, 0, 0])
     u = np.array([[0, 1.0, 0], [0, 0, 1.0], [np.cos(1.0), np.sin(1.0), 0]])
