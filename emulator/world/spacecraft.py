@@ -78,6 +78,7 @@ class Spacecraft:
             self.model.opt.timestep = config.timestep_s
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)
+        self._wheel_par: tuple | None = None  # (wheel bank, its parameter rows): _pack_wheels
         self._ray_data: mujoco.MjData | None = None  # the ray casts' own (``_cast``)
         self._rays_rigid = False
         self._bind_names()
@@ -217,16 +218,20 @@ class Spacecraft:
         self.step_to(self.t_ns + n * self._dt_ns)
 
     def _pack_wheels(self) -> tuple[np.ndarray, np.ndarray]:
-        """The compiled substep's per-wheel parameters (``substep_kernel.PAR_COLUMNS``) and the
-        controllers' state (mode code, set-point, integrator), one row per wheel."""
-        rows, state = [], []
-        for c, w in zip(self.wheel_bank.controllers, self.config.wheels, strict=True):
-            cw = c.wheel
-            rows.append((c.kp, c.ki, cw.max_torque_nm, cw.max_speed_rad_s, cw.inertia_kg_m2,
-                         w.viscous_nm_s, w.coulomb_nm, w.inertia_kg_m2))
-            state.append((MODE_CODES[c.mode.value], c.setpoint, c.integrator))
-        n = len(rows)
-        return np.array(rows, dtype=float).reshape(n, 8), np.array(state, dtype=float).reshape(n, 3)
+        """The compiled substep's per-wheel parameters (``substep_kernel.PAR_COLUMNS``; built once
+        per wheel bank) and the controllers' state (mode code, set-point, integrator), one row per
+        wheel."""
+        controllers = self.wheel_bank.controllers
+        cached = self._wheel_par
+        if cached is None or cached[0] is not self.wheel_bank:
+            rows = []
+            for c, w in zip(controllers, self.config.wheels, strict=True):
+                cw = c.wheel
+                rows.append((c.kp, c.ki, cw.max_torque_nm, cw.max_speed_rad_s, cw.inertia_kg_m2,
+                             w.viscous_nm_s, w.coulomb_nm, w.inertia_kg_m2))
+            cached = self._wheel_par = (self.wheel_bank, np.array(rows, dtype=float).reshape(len(rows), 8))
+        state = [(_MODE_CODE[c.mode], c.setpoint, c.integrator) for c in controllers]
+        return cached[1], np.array(state, dtype=float).reshape(len(state), 3)
 
     def _unpack_wheels(self, state: np.ndarray) -> None:
         for c, integrator in zip(self.wheel_bank.controllers, state[:, 2].tolist(), strict=True):
@@ -490,6 +495,8 @@ class Spacecraft:
         self._friction[:] = state.friction_torques_nm
         self._clipped[:] = state.clipped_nm
 
+
+_MODE_CODE = {mode: MODE_CODES[mode.value] for mode in WheelMode}
 
 _OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
 _OCCLUDER_MASK[OCCLUDER_GROUP] = 1
