@@ -239,7 +239,7 @@ class Simulation:
             velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
         rate_body = sc.rate_body_tuple()
-        rate_sensor = matrix_from_xyzw(sensor_from_body) @ rate_body
+        rate_sensor = self._mount_matrix(sensor_from_body) @ rate_body
         others = []
         for head in self.heads[1:]:
             mount = sc.sensor_from_body_xyzw(head.sensor)
@@ -249,6 +249,15 @@ class Simulation:
                            matrix_from_xyzw(mount) @ rate_body, head_xyzw))
         return _Exposure(t_ns, effects, sensor_from_icrf, sensor_from_icrf_xyzw, body_from_icrf, env, velocity,
                          bodies, rate_sensor, rate_body, _tuple(sc.wheel_speeds()), self.exposure_s, tuple(others))
+
+    _mount: tuple = ((), None)
+
+    def _mount_matrix(self, sensor_from_body: tuple) -> np.ndarray:
+        """``matrix_from_xyzw`` of head 0's fixed mount, rebuilt only when the spacecraft hands a
+        new mount quaternion (its cache gives the same tuple while the mount is unchanged)."""
+        if self._mount[0] is not sensor_from_body:
+            self._mount = (sensor_from_body, matrix_from_xyzw(sensor_from_body))
+        return self._mount[1]
 
     def finish_frame(self, exp: _Exposure) -> FrameResult:
         """Render the exposure :meth:`begin_frame` prepared and run the tracker on it."""
