@@ -7,8 +7,9 @@ sensor's datasheet and photometry), ``psf`` (the stars' photo-electrons: PSF, sm
 shutter), ``stray_light`` (glare, Earth/Moon discs, washout), ``detector`` (fixed pattern, noise
 maps, cosmic rays), ``background_field`` (each frame's background behind one interface: the map
 caches and ``noise``, the field drawn ahead on a worker thread), ``windows`` (a windowed
-readout's boxes), ``render_kernels`` (the compiled per-pixel passes) and ``camera_kernels`` (the
-compiled per-star geometry: projection, detector test, aberration). Also the spacecraft's
+readout's boxes), ``render_kernels`` (the compiled per-pixel passes), ``camera_kernels`` (the
+compiled per-star geometry: projection, detector test, aberration) and ``sky_kernels`` (the sky
+query's compiled cone filter and in-view selection). Also the spacecraft's
 rate gyro: ``gyro`` (the STIM210 error model: true body rate -> measured rate) and ``allan``
 (Allan deviation and its noise-term fit) and ``whittle`` (the periodogram's Whittle likelihood:
 the Cramer-Rao bound of the noise terms from one record, and their maximum-likelihood fit). It may import

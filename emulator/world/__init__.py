@@ -1,11 +1,12 @@
 """The world: the spacecraft and what it flies through.
 
 Owns the MuJoCo bus with its reaction wheels (``spacecraft``, ``mjcf``, ``wheels``, ``config``),
-the orbit (``orbit``), Sun/Moon/Earth (``ephemeris``, ``environment``), disturbance torques
-(``disturbances``; the substep's gravity gradient compiled in ``gravity_kernel``) and time scales
-(``timescale``). It may import ``emulator.frames`` (the conventions), numpy, scipy, sgp4, MuJoCo and
-Numba; nothing else of the project. The sensor, the firmware
-and the simulation read the world; the world knows none of them.
+the orbit (``orbit``), Sun/Moon/Earth (``ephemeris``, its series compiled in ``ephemeris_kernel``;
+``environment``), disturbance torques (``disturbances``; the substep's gravity gradient compiled in
+``gravity_kernel``, all of a substep's inputs in ``substep_kernel``) and time scales (``timescale``).
+It may import ``emulator.frames`` (the conventions), numpy, scipy, sgp4, MuJoCo and Numba; nothing
+else of the project. The sensor, the firmware and the simulation read the world; the world knows
+none of them.
 
 MuJoCo's scalar-first quaternions stay inside this package; everything public uses scipy
 ``Rotation`` objects or scalar-last ``(x, y, z, w)`` quaternions (see ``emulator.frames``).
