@@ -28,6 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from emulator.firmware.tracker import TrackerOutput
 from emulator.frames import ARCSEC_PER_RAD, compose_xyzw, matrix_from_xyzw, nanoseconds
+from emulator.sensor.sky import StarsInView, bright_body_check
 from emulator.sim.heads import HeadFrame, build_head
 from emulator.sim.scenario import Scenario
 
@@ -152,7 +153,6 @@ class Simulation:
         stray-light maps of the start, the detector's work arrays and the noise buffers exist."""
         from emulator.firmware.detect import detect
         from emulator.firmware.detect_windows import detect_windows
-        from emulator.sensor.sky import bright_body_check
 
         sc = self.spacecraft
         for head in self.heads:
@@ -219,8 +219,6 @@ class Simulation:
         :meth:`finish_frame` (render, firmware) then needs nothing of the spacecraft, so a real-time
         loop holds the spacecraft's lock only for this part (``firmware_bridge.closed_loop``).
         """
-        from emulator.sensor.sky import bright_body_check
-
         t_ns = self.next_frame_time_ns()
         self.frame_index += 1
         self.frames_stepped += 1
@@ -241,7 +239,7 @@ class Simulation:
             velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
         rate_body = sc.rate_body_tuple()
-        rate_sensor = matrix_from_xyzw(sensor_from_body) @ rate_body
+        rate_sensor = self._mount_matrix(sensor_from_body) @ rate_body
         others = []
         for head in self.heads[1:]:
             mount = sc.sensor_from_body_xyzw(head.sensor)
@@ -252,10 +250,17 @@ class Simulation:
         return _Exposure(t_ns, effects, sensor_from_icrf, sensor_from_icrf_xyzw, body_from_icrf, env, velocity,
                          bodies, rate_sensor, rate_body, _tuple(sc.wheel_speeds()), self.exposure_s, tuple(others))
 
+    _mount: tuple = ((), None)
+
+    def _mount_matrix(self, sensor_from_body: tuple) -> np.ndarray:
+        """``matrix_from_xyzw`` of head 0's fixed mount, rebuilt only when the spacecraft hands a
+        new mount quaternion (its cache gives the same tuple while the mount is unchanged)."""
+        if self._mount[0] is not sensor_from_body:
+            self._mount = (sensor_from_body, matrix_from_xyzw(sensor_from_body))
+        return self._mount[1]
+
     def finish_frame(self, exp: _Exposure) -> FrameResult:
         """Render the exposure :meth:`begin_frame` prepared and run the tracker on it."""
-        from emulator.sensor.sky import StarsInView
-
         t_ns, effects, sensor_from_icrf, env, velocity = (exp.t_ns, exp.effects, exp.sensor_from_icrf,
                                                            exp.env, exp.velocity)
         bodies = exp.bodies
@@ -371,8 +376,6 @@ class Simulation:
     def _occlude(self, head, stars):
         """The stars in ``head``'s view that the spacecraft's own geometry (its panels, MuJoCo ray
         casts from the head's site) does not hide, when the head's ``occlusion`` is on."""
-        from emulator.sensor.sky import StarsInView
-
         if not head.config.occlusion or not self.spacecraft.config.panels or len(stars.ids) == 0:
             return stars
         seen = ~self.spacecraft.occluded(np.asarray(stars.v_sensor, float).reshape(-1, 3), head.sensor)
@@ -462,6 +465,7 @@ def _canonical(q: tuple) -> tuple[float, float, float, float]:
 
 
 def _tuple(v) -> tuple:
-    return tuple(float(x) for x in np.asarray(v).ravel())
+    """The values of ``v`` as a flat tuple of Python floats (one ``tolist``, not a float per value)."""
+    return tuple(np.asarray(v, dtype=float).ravel().tolist())
 
 

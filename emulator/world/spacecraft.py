@@ -23,11 +23,11 @@ from emulator.world import disturbances as dist
 from emulator.world.config import OrbitConfig, SpacecraftConfig, parse_utc
 from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment, environment_at, sunlit_fraction
 from emulator.world.ephemeris import sun_position_icrf_m
-from emulator.world.gravity_kernel import gravity_gradient_into
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
-from emulator.world.orbit import make_propagator
+from emulator.world.orbit import KeplerPropagator, make_propagator
+from emulator.world.substep_kernel import MODE_CODES, substep_inputs
 from emulator.world.timescale import check_in_range
-from emulator.world.wheels import WheelBank, WheelControllerState, WheelMode, coulomb_friction_nm, limit_motor_torque
+from emulator.world.wheels import WheelBank, WheelControllerState, WheelMode, limit_motor_torque
 
 __all__ = ["Spacecraft", "SpacecraftState"]
 
@@ -78,6 +78,9 @@ class Spacecraft:
             self.model.opt.timestep = config.timestep_s
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)
+        self._wheel_par: tuple | None = None  # (wheel bank, its parameter rows): _pack_wheels
+        self._ray_data: mujoco.MjData | None = None  # the ray casts' own (``_cast``)
+        self._rays_rigid = False
         self._bind_names()
         self._dt_ns = config.timestep_ns
         self.t_ns = 0
@@ -93,18 +96,22 @@ class Spacecraft:
         self._gg_fast = (config.gravity_gradient and not (config.srp or config.aero)
                          and config.magnetic_dipole_am2 is None and hasattr(self._propagator, "position_xyz"))
         self._state_size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION)
-        # the arrays every substep writes, looked up once (each attribute access builds a view),
-        # and the wheels' indices as slices when contiguous (a slice assignment is cheaper)
+        # the arrays every substep writes, looked up once (each attribute access builds a view);
+        # the compiled torque writes the bus's row of xfrc_applied in place
         d = self.data
-        self._views = (d.qvel, d.ctrl, d.qfrc_applied, d.xfrc_applied)
-        # the fast path's compiled torque writes the bus's row of xfrc_applied in place
         self._gg_args = (d.xfrc_applied[self._bus, 3:6], d.qpos, self._qpos_bus + 3,
                          np.ascontiguousarray(self._inertia_body, dtype=float))
-        if self._gg_fast:  # load the compiled kernel now (into a scratch vector), not in the first frame
-            gravity_gradient_into(np.zeros(3), d.qpos, self._qpos_bus + 3, 7.0e6, 0.0, 0.0, self._gg_args[3],
-                                  dist.EARTH_MU_M3_S2)
-        self._wheel_dof_ix = _as_slice(self._wheel_dof)
-        self._wheel_act_ix = _as_slice(self._wheel_act)
+        # the compiled substep (substep_kernel.py): the Kepler orbit's constants when the
+        # gravity gradient alone is on (else empty: the Python disturbances follow the kernel)
+        kep = np.zeros(0)
+        if self._gg_fast and isinstance(self._propagator, KeplerPropagator):
+            p = self._propagator
+            kep = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
+        self._gg_fast = self._gg_fast and kep.size > 0
+        self._substep_args = (d.qvel, d.ctrl, d.qfrc_applied, self._wheel_dof.astype(np.int64),
+                              self._wheel_act.astype(np.int64))
+        self._gg_kernel_args = (self._gg_args[0], d.qpos, int(self._qpos_bus + 3), self._gg_args[3], kep)
+        self._apply_inputs(self.config.timestep_s, dry=True)  # load the compiled kernel now, not in the first frame
 
     # ----------------------------------------------------------------- setup
     def _bind_names(self) -> None:
@@ -134,6 +141,7 @@ class Spacecraft:
         self._sites = {}
         self._mounts: dict[int, tuple] = {}
         self._inv_mounts: dict[int, tuple] = {}
+        self._ray_mounts: dict[int, tuple] = {}  # site -> (sensor_from_body_xyzw it was made of, body_from_sensor.T)
         for s in self.config.sensors:
             sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, sensor_site(s.name))
             if sid < 0 or m.site_bodyid[sid] != self._bus:
@@ -176,42 +184,81 @@ class Spacecraft:
         t_ns = int(t_ns)
         if t_ns < self.t_ns:
             raise ValueError(f"t_ns must be >= the current time {self.t_ns} ns (no stepping back), got {t_ns}")
+        if t_ns == self.t_ns:
+            return
         m, d = self.model, self.data
         opt = m.opt
         nominal = opt.timestep
-        step, apply, dt_nominal = mujoco.mj_step, self._apply_inputs, self._dt_ns
+        step, dt_nominal = mujoco.mj_step, self._dt_ns
+        # the substep's inputs in one compiled call (substep_kernel.py); the controllers' state
+        # is packed for it here and their integrators written back when the steps end
+        par, state = self._pack_wheels()
+        qvel, ctrl, qfrc, dof, act = self._substep_args
+        gg_out, qpos, q0, inertia, kep = self._gg_kernel_args
+        motor, friction, mu, epoch = self._motor, self._friction, dist.EARTH_MU_M3_S2, self._epoch_unix_s
+        python_torque = not self._gg_fast
         try:
             while self.t_ns < t_ns:
                 dt_ns = min(dt_nominal, t_ns - self.t_ns)
                 if dt_ns == dt_nominal:
-                    apply(nominal)
+                    dt_s = nominal
                 else:  # the shortened last step
-                    opt.timestep = dt_ns * 1e-9
-                    apply(dt_ns * 1e-9)
+                    dt_s = opt.timestep = dt_ns * 1e-9
+                substep_inputs(qvel, ctrl, qfrc, dof, act, par, state, motor, friction, dt_s,
+                               gg_out, qpos, q0, inertia, kep, epoch + self.t_ns * 1e-9, mu)
+                if python_torque:
+                    self._apply_torque()
                 step(m, d)
                 self.t_ns += dt_ns
         finally:
             opt.timestep = nominal
+            self._unpack_wheels(state)
 
     def step(self, n: int = 1) -> None:
         self.step_to(self.t_ns + n * self._dt_ns)
 
-    def _apply_inputs(self, dt_s: float) -> None:
-        d = self.data
-        qvel, ctrl, qfrc, xfrc = self._views
-        speeds = qvel[self._wheel_dof_ix].tolist()
-        requested = self.wheel_bank.motor_torques(speeds, dt_s)
-        friction = [coulomb_friction_nm(s, tau - w.viscous_nm_s * s, w, dt_s)
-                    for w, s, tau in zip(self.config.wheels, speeds, requested, strict=True)]
-        self._motor[:] = requested
-        self._friction[:] = friction
-        ctrl[self._wheel_act_ix] = requested
-        qfrc[self._wheel_dof_ix] = friction
-        if self._gg_fast:  # gravity gradient alone: compiled, in plain float64 (gravity_kernel.py)
-            out, qpos, q0, inertia = self._gg_args
-            x, y, z = self._propagator.position_xyz(self._epoch_unix_s + self.t_ns * 1e-9)
-            gravity_gradient_into(out, qpos, q0, x, y, z, inertia, dist.EARTH_MU_M3_S2)
+    def _pack_wheels(self) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled substep's per-wheel parameters (``substep_kernel.PAR_COLUMNS``; built once
+        per wheel bank) and the controllers' state (mode code, set-point, integrator), one row per
+        wheel."""
+        controllers = self.wheel_bank.controllers
+        cached = self._wheel_par
+        if cached is None or cached[0] is not self.wheel_bank:
+            rows = []
+            for c, w in zip(controllers, self.config.wheels, strict=True):
+                cw = c.wheel
+                rows.append((c.kp, c.ki, cw.max_torque_nm, cw.max_speed_rad_s, cw.inertia_kg_m2,
+                             w.viscous_nm_s, w.coulomb_nm, w.inertia_kg_m2))
+            cached = self._wheel_par = (self.wheel_bank, np.array(rows, dtype=float).reshape(len(rows), 8))
+        state = [(_MODE_CODE[c.mode], c.setpoint, c.integrator) for c in controllers]
+        return cached[1], np.array(state, dtype=float).reshape(len(state), 3)
+
+    def _unpack_wheels(self, state: np.ndarray) -> None:
+        for c, integrator in zip(self.wheel_bank.controllers, state[:, 2].tolist(), strict=True):
+            c.integrator = integrator
+
+    def _apply_inputs(self, dt_s: float, *, dry: bool = False) -> None:
+        """The inputs of one substep of ``dt_s`` at the current state, as :meth:`step_to` applies
+        them (``dry``: computed into scratch arrays, nothing of the spacecraft changed)."""
+        par, state = self._pack_wheels()
+        qvel, ctrl, qfrc, dof, act = self._substep_args
+        gg_out, qpos, q0, inertia, kep = self._gg_kernel_args
+        motor, friction = self._motor, self._friction
+        if dry:
+            ctrl, qfrc, gg_out = ctrl.copy(), qfrc.copy(), np.zeros(3)
+            motor, friction = motor.copy(), friction.copy()
+        substep_inputs(qvel, ctrl, qfrc, dof, act, par, state, motor, friction, dt_s,
+                       gg_out, qpos, q0, inertia, kep, self._epoch_unix_s + self.t_ns * 1e-9, dist.EARTH_MU_M3_S2)
+        if dry:
             return
+        self._unpack_wheels(state)
+        if not self._gg_fast:
+            self._apply_torque()
+
+    def _apply_torque(self) -> None:
+        """The disturbance torques of the Python path (any other than the gravity gradient alone on a
+        Kepler orbit), held over the substep."""
+        d = self.data
         torque = self._disturbance_torque_body()
         if torque is not None:
             rot = _mat_from_wxyz(d.qpos[self._qpos_bus + 3 : self._qpos_bus + 7])
@@ -392,21 +439,31 @@ class Spacecraft:
         dirs = np.atleast_2d(np.asarray(directions_sensor, float))
         if dirs.ndim != 2 or dirs.shape[1] != 3:
             raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs.shape}")
-        x, y, z, w = self.sensor_from_body_xyzw(sensor)
-        body_from_sensor = matrix_from_xyzw((-x, -y, -z, w))  # a matrix product: Rotation.apply costs ~60 us
-        return self._cast(self.model.site_pos[sid].copy(), dirs @ body_from_sensor.T)
+        x, y, z, w = q = self.sensor_from_body_xyzw(sensor)
+        cached = self._ray_mounts.get(sid)
+        if cached is None or cached[0] is not q:  # the fixed mount's matrix, built once per mount
+            # (a matrix product: Rotation.apply costs ~60 us)
+            cached = self._ray_mounts[sid] = (q, matrix_from_xyzw((-x, -y, -z, w)).T)
+        return self._cast(self.model.site_pos[sid].copy(), dirs @ cached[1])
 
     def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray) -> np.ndarray:
-        """Ray casts in the bus frame (the scratch data places the bus at the identity pose)."""
-        m, s = self.model, self._scratch
-        if dirs_body.ndim != 2 or dirs_body.shape[1] != 3 or not np.all(np.isfinite(dirs_body)):
+        """Ray casts in the bus frame (the ray data places the bus at the identity pose)."""
+        m = self.model
+        if dirs_body.ndim != 2 or dirs_body.shape[1] != 3 or not np.isfinite(dirs_body).all():
             raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs_body.shape}")
         n = len(dirs_body)
         if n == 0 or m.ngeom == 0:
             return np.zeros(n, dtype=bool)
-        s.qpos[:] = self.data.qpos
-        s.qpos[self._qpos_bus : self._qpos_bus + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-        mujoco.mj_kinematics(m, s)
+        s = self._ray_data
+        if s is None or not self._rays_rigid:
+            # the kinematics of the bus at the identity pose; when every occluder is fixed to the
+            # bus (or the world), their poses never change: computed once, on data of the rays' own
+            if s is None:
+                s = self._ray_data = mujoco.MjData(m)
+                self._rays_rigid = _occluders_rigid(m, self._bus)
+            s.qpos[:] = self.data.qpos
+            s.qpos[self._qpos_bus : self._qpos_bus + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+            mujoco.mj_kinematics(m, s)
         group = _OCCLUDER_MASK
         geomid = np.zeros(n, dtype=np.int32)
         dist_out = np.zeros(n)
@@ -439,16 +496,25 @@ class Spacecraft:
         self._clipped[:] = state.clipped_nm
 
 
-def _as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """``index`` (ascending integers) as the slice it spans when it has no gaps, else itself."""
-    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
-        return slice(int(index[0]), int(index[0]) + len(index))
-    return index
-
+_MODE_CODE = {mode: MODE_CODES[mode.value] for mode in WheelMode}
 
 _OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
 _OCCLUDER_MASK[OCCLUDER_GROUP] = 1
 _OCCLUDER_MASK.setflags(write=False)
+
+
+def _occluders_rigid(m: mujoco.MjModel, bus: int) -> bool:
+    """Whether every occluder geom (group ``OCCLUDER_GROUP``) hangs on the bus or the world by
+    bodies without joints or mocap: with the bus at the identity pose their poses are fixed."""
+    for g in range(m.ngeom):
+        if m.geom_group[g] != OCCLUDER_GROUP:
+            continue
+        b = int(m.geom_bodyid[g])
+        while b not in (bus, 0):
+            if m.body_jntnum[b] != 0 or m.body_mocapid[b] >= 0:
+                return False
+            b = int(m.body_parentid[b])
+    return True
 
 
 def _is_descendant(m: mujoco.MjModel, body: int, ancestor: int) -> bool:
