@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from background_jobs import background, start, stop  # noqa: F401 - `background` is the suite's fixture
 from hypothesis import HealthCheck, settings
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -44,7 +45,21 @@ def _needs_kernels(items: list[pytest.Item]) -> bool:
     return False
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "background(fn, *args): the test's `background` fixture is fn(out_dir, *args), "
+                                       "computed in a background process (tests/background_jobs.py)")
+
+
 def pytest_collection_finish(session: pytest.Session) -> None:
+    _warm_up(session)
+    start(session)  # after the warm-up: the workers load the kernels it compiled
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    stop(config)
+
+
+def _warm_up(session: pytest.Session) -> None:
     if os.environ.get("STEMU_TEST_NO_WARM_UP") or not _needs_kernels(session.items):  # opt out: a warm checkout
         return
     env = dict(os.environ)

@@ -196,10 +196,10 @@ def check_two_heads(scenario, frames, recording, estimates) -> None:
     assert rms[2] < rms[1], f"two heads {rms[2]:.2f} arcsec rms, one head {rms[1]:.2f}"
 
 
-def _estimates(tmp_path, scenario) -> list[tuple]:
+def _estimates(out, scenario) -> list[tuple]:
     """The reference OBC's estimate log: (t_ns, estimator, heads valid, body_from_icrf x y z w) per cycle."""
     epoch_us = round(epoch_unix_ns(scenario.epoch_utc) / 1000)
-    rows = [r.split() for r in (tmp_path / "estimates.txt").read_text().split("\n") if r.strip()]
+    rows = [r.split() for r in (out / "estimates.txt").read_text().split("\n") if r.strip()]
     return [((int(r[0]) - epoch_us) * 1000, r[1], int(r[2]), [float(v) for v in r[3:]]) for r in rows]
 
 
@@ -315,20 +315,21 @@ class _St16Poller(threading.Thread):
         self.link.close()
 
 
-@pytest.mark.parametrize("name", SHIPPED)
-def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, tmp_path):
+def fly_shipped(out: Path, name: str) -> dict:
+    """The shipped scenario ``name`` recorded live (background job, ``tests/background_jobs.py``),
+    then replayed with ``replay verify``: the whole recording, or (``VERIFY_S``) its first seconds.
+    Returns what the test asserts on: the recording's path, the loop's summary, the replay's result."""
     scenario = load_scenario(SCENARIOS / f"{name}.toml")
-    assert scenario.description.endswith(".") and len(scenario.description) > 60
-    path = tmp_path / f"{name}.mcap"
+    path = out / f"{name}.mcap"
     poller = None
     links = {k: "pty://" for k in scenario.links}
     kwargs = {}
     if name == "faults":
-        kwargs["obc_overrides"] = {"attitude_log": str(tmp_path / "decoded.txt")}
+        kwargs["obc_overrides"] = {"attitude_log": str(out / "decoded.txt")}
     if name.startswith("two-heads"):
-        kwargs["obc_overrides"] = {"estimate_log": str(tmp_path / "estimates.txt")}
+        kwargs["obc_overrides"] = {"estimate_log": str(out / "estimates.txt")}
     if name == "st16-poll":
-        links = {"tracker": f"mem://{name}-{id(tmp_path)}"}
+        links = {"tracker": f"mem://{name}-{id(out)}"}
         poller = _St16Poller(links["tracker"])
         poller.start()
     try:
@@ -337,35 +338,50 @@ def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, tmp
         if poller is not None:
             poller.stop.set()
             poller.join(10)
-    assert summary.loop.timed_out is None
-    recording = Recording(path)
+    flown = {"path": path, "timed_out": summary.loop.timed_out, "dropped": summary.loop.dropped,
+             "frames": summary.frames, "polled": None if poller is None else poller.results, "first": None}
+    if name in VERIFY_S:  # the first seconds: every frame up to the cut, byte for byte
+        flown["first"] = first_seconds(path, VERIFY_S[name], out / f"{name}-first.mcap")
+        flown["verify"] = verify_recording(Recording(flown["first"]))
+    else:
+        flown["verify"] = verify_recording(Recording(path))
+    return flown
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.background(fly_shipped, n)) for n in SHIPPED])
+def test_shipped_scenario_shows_its_sentence_and_replays_byte_for_byte(name, background):
+    scenario = load_scenario(SCENARIOS / f"{name}.toml")
+    assert scenario.description.endswith(".") and len(scenario.description) > 60
+    flown = background
+    out = flown["path"].parent
+    assert flown["timed_out"] is None
+    recording = Recording(flown["path"])
     frames = _frames(recording)
     expected_frames = 0.9 * scenario.duration_s / scenario.tracker.interval_s
-    assert len(frames) + summary.loop.dropped == summary.frames >= expected_frames
-    if poller is not None:
-        check_st16_poll(scenario, frames, poller.results)
+    assert len(frames) + flown["dropped"] == flown["frames"] >= expected_frames
+    if flown["polled"] is not None:
+        check_st16_poll(scenario, frames, flown["polled"])
     elif name == "faults":
         epoch_us = round(epoch_unix_ns(scenario.epoch_utc) / 1000)
-        rows = (tmp_path / "decoded.txt").read_text().split("\n")
+        rows = (out / "decoded.txt").read_text().split("\n")
         decoded = [(int(r.split()[0]) - epoch_us) * 1000 for r in rows if r.strip()]
         check_faults(scenario, frames, recording, decoded)
     elif name == "two-heads":
-        check_two_heads(scenario, frames, recording, _estimates(tmp_path, scenario))
+        check_two_heads(scenario, frames, recording, _estimates(out, scenario))
     elif name == "two-heads-coast":
-        check_two_heads_coast(scenario, frames, recording, _estimates(tmp_path, scenario))
+        check_two_heads_coast(scenario, frames, recording, _estimates(out, scenario))
     else:
         CHECKS[name](scenario, frames)
+    result = flown["verify"]
     if name in VERIFY_S:  # the first seconds: every frame up to the cut, byte for byte
-        first = Recording(first_seconds(path, VERIFY_S[name], tmp_path / f"{name}-first.mcap"))
+        first = Recording(flown["first"])
         n_first = round(VERIFY_S[name] / scenario.tracker.interval_s) + 1
         assert len(first.outputs()) == n_first and first.links() == sorted(scenario.links)
-        result = verify_recording(first)
         assert result.ok, "\n".join(result.lines())
         assert result.frames == n_first + sum(1 for m in first.messages("event") if m.value[0] == "frame_dropped")
     else:
-        result = verify_recording(recording)
         assert result.ok, "\n".join(result.lines())
-        assert result.frames == len(frames) + summary.loop.dropped
+        assert result.frames == len(frames) + flown["dropped"]
     assert sum(result.bytes_compared.values()) > 0
 
 
@@ -398,27 +414,35 @@ def test_unopenable_link_fails_before_anything_starts(tmp_path, capsys):
     assert Recording(path).message_count == 0  # nothing ran: no frame, no byte
 
 
-def test_high_rate_needs_the_gyro():
-    """What the gyro buys in ``high-rate``: the same scenario and flight computer without the
-    gyro (tracker only, in process) has no measurement while the tracker is lost above 3 deg/s;
-    its model-based coast with the 10 % inertia error overshoots the commanded 5 deg/s, the
-    tracker never gets it back, and the pointing never settles (with the gyro it settles, see
-    the shipped-scenario test)."""
+def fly_without_the_gyro(out: Path, name: str) -> tuple:
+    """The shipped scenario ``name`` without its gyro, flown in process (background job):
+    (scenario, the truth of every frame)."""
     import tomllib
 
     from emulator.app.session import run_session
     from emulator.sim.scenario import scenario_from_dict
 
-    data = tomllib.loads((SCENARIOS / "high-rate.toml").read_text())
+    data = tomllib.loads((SCENARIOS / f"{name}.toml").read_text())
     del data["gyro"], data["links"]["gyro"]
-    scenario = scenario_from_dict(data, "high-rate without the gyro")
-    assert scenario.gyro is None and "gyro" not in scenario.links
+    scenario = scenario_from_dict(data, f"{name} without the gyro")
     rows = []
     run_session(scenario, {"tracker": "mem://hr-tracker?baud=115200", "wheels": "mem://hr-wheels?baud=115200"},
                 "lockstep", obc_in_process=True, print_links=None,
-                on_frame=lambda r, t: rows.append((r.truth, r.output)))
+                on_frame=lambda r, t: rows.append(r.truth))
+    return scenario, rows
+
+
+@pytest.mark.background(fly_without_the_gyro, "high-rate")
+def test_high_rate_needs_the_gyro(background):
+    """What the gyro buys in ``high-rate``: the same scenario and flight computer without the
+    gyro (tracker only, in process) has no measurement while the tracker is lost above 3 deg/s;
+    its model-based coast with the 10 % inertia error overshoots the commanded 5 deg/s, the
+    tracker never gets it back, and the pointing never settles (with the gyro it settles, see
+    the shipped-scenario test)."""
+    scenario, rows = background
+    assert scenario.gyro is None and "gyro" not in scenario.links
     target = Rotation.from_quat(scenario.timeline[-1].params["target_xyzw"])
-    rate = np.array([_rate_deg_s(tr) for tr, _ in rows])
-    err = np.array([_deg(Rotation.from_quat(tr.body_from_icrf_xyzw) * target.inv()) * 3600 for tr, _ in rows])
+    rate = np.array([_rate_deg_s(tr) for tr in rows])
+    err = np.array([_deg(Rotation.from_quat(tr.body_from_icrf_xyzw) * target.inv()) * 3600 for tr in rows])
     assert rate.max() > 6.0  # the commanded limit is 5 deg/s: the coast lost the rate
     assert err[-1] > 3600.0 and np.all(err[-50:] > 30.0)  # more than a degree off at the end
