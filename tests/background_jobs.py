@@ -1,13 +1,14 @@
 """Long deterministic flights computed in a background process while the suite runs other tests.
 
-A test marked ``@pytest.mark.background(fn, *args)`` asks for the fixture ``background`` and gets
-``fn(out_dir, *args)``'s return value (give at least one argument: pytest reads a mark called with a
-single function as a decorator of that function). Every such job of the selected tests is submitted right
-after collection (and after the Numba warm-up flight) to a pool of spawned worker processes, in
-test order; the test blocks on its own job when it comes (no wall-clock condition: the job's own
-lockstep reply timeouts end a stuck flight, ``JOB_TIMEOUT_S`` a hung worker). The same job (same
-function and arguments) marked on several tests is computed once and shared. The test itself
-asserts on the result, so what is checked does not change; only where the flight is flown does.
+A test marked ``@pytest.mark.background(fn, *args, **kwargs)`` asks for the fixture ``background``
+and gets ``fn(out_dir, *args, **kwargs)``'s return value (give at least one argument: pytest reads a
+mark called with a single function as a decorator of that function). Every such job of the
+selected tests is submitted right after collection (and after the Numba warm-up flight) to a pool
+of spawned worker processes, in test order; the test blocks on its own job when it comes (no
+wall-clock condition: the job's own lockstep reply timeouts end a stuck flight, ``JOB_TIMEOUT_S``
+a hung worker). The same job (same function and arguments) marked on several tests is computed
+once and shared. The test itself asserts on the result, so what is checked does not change; only
+the process the flight is flown in does.
 
 Jobs must be deterministic (lockstep, seeded) and must not depend on the test process's state: a
 job is a module-level function of a test module, importable in the worker by the same name, that
@@ -44,16 +45,18 @@ class BackgroundJobError(Exception):
     """A background job raised: the worker's traceback (the original exception is chained)."""
 
 
-def _job_key(marker: pytest.Mark) -> tuple[str, str, str]:
-    if len(marker.args) < 2 or not callable(marker.args[0]):
-        raise pytest.UsageError(f"@pytest.mark.{MARKER}(fn, *args) needs a function and at least one argument, "
-                                f"got {marker.args!r}")
+def _job(marker: pytest.Mark) -> tuple[tuple[str, str, str], Callable[..., Any], tuple, dict]:
+    """(key, fn, args, kwargs) of a ``background`` mark; the key names the job (same key: one job)."""
+    if not marker.args or not callable(marker.args[0]) or len(marker.args) + len(marker.kwargs) < 2:
+        raise pytest.UsageError(f"@pytest.mark.{MARKER}(fn, *args, **kwargs) needs a function and at least one "
+                                f"argument, got {marker.args!r} {marker.kwargs!r}")
     fn, *args = marker.args
-    return fn.__module__, fn.__qualname__, repr(tuple(args))
+    return (fn.__module__, fn.__qualname__, repr((tuple(args), sorted(marker.kwargs.items())))), fn, tuple(args), \
+        dict(marker.kwargs)
 
 
-def _run_job(filters: list[str], fn: Callable[..., Any], out: Path, args: tuple) -> tuple:
-    """In the worker: ``fn(out, *args)`` under the suite's warning filters, its output captured.
+def _run_job(filters: list[str], fn: Callable[..., Any], out: Path, args: tuple, kwargs: dict) -> tuple:
+    """In the worker: ``fn(out, *args, **kwargs)`` under the suite's warning filters, output captured.
     Returns (ok, result or exception, traceback text, output)."""
     import warnings
 
@@ -75,7 +78,7 @@ def _run_job(filters: list[str], fn: Callable[..., Any], out: Path, args: tuple)
                 warnings.filterwarnings("always", category=PendingDeprecationWarning)
                 for f in filters:
                     warnings.filterwarnings(*parse_warning_filter(f, escape=False))
-                result = fn(out, *args)
+                result = fn(out, *args, **kwargs)
             left = memory_link.open_names()
             assert left == [], f"the background job left mem:// links open: {left}"
             ok, tb = True, ""
@@ -102,23 +105,20 @@ class Background:
 
     def __init__(self, config: pytest.Config, items: list[pytest.Item]) -> None:
         self.filters = list(config.getini("filterwarnings"))
-        self.jobs: dict[tuple, tuple[Callable[..., Any], tuple, Path]] = {}
-        for item in items:
-            marker = item.get_closest_marker(MARKER)
-            if marker is not None and _job_key(marker) not in self.jobs:
-                fn, *args = marker.args
-                self.jobs[_job_key(marker)] = (fn, tuple(args), Path())
-        self.root = self._root(config)
-        for k, key in enumerate(self.jobs):
-            fn, args, _ = self.jobs[key]
-            self.jobs[key] = (fn, args, self.root / f"job{k}-{fn.__name__}")
+        self.jobs: dict[tuple, tuple[Callable[..., Any], tuple, dict, Path]] = {}
+        marks = [m for m in (item.get_closest_marker(MARKER) for item in items) if m is not None]
+        self.root = self._root(config) if marks else Path()
+        for marker in marks:
+            key, fn, args, kwargs = _job(marker)
+            if key not in self.jobs:
+                self.jobs[key] = (fn, args, kwargs, self.root / f"job{len(self.jobs)}-{fn.__name__}")
         self.futures: dict[tuple, concurrent.futures.Future] = {}
         self.pool = None
-        workers = self._workers(len(self.jobs))
+        workers = 0 if config.option.collectonly else self._workers(len(self.jobs))
         if workers:
             self.pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
-            for key, (fn, args, out) in self.jobs.items():
-                self.futures[key] = self.pool.submit(_run_job, self.filters, fn, out, args)
+            for key, (fn, args, kwargs, out) in self.jobs.items():
+                self.futures[key] = self.pool.submit(_run_job, self.filters, fn, out, args, kwargs)
 
     @staticmethod
     def _root(config: pytest.Config) -> Path:
@@ -136,11 +136,11 @@ class Background:
         return min(max(1, cpus - 1), n_jobs)
 
     def result(self, marker: pytest.Mark) -> Any:
-        key = _job_key(marker)
-        fn, args, out = self.jobs[key]
+        key = _job(marker)[0]
+        fn, args, kwargs, out = self.jobs[key]
         future = self.futures.get(key)
         if future is None:  # inline: in this process, now
-            ok, value, tb, output = _run_job(self.filters, fn, out, args)
+            ok, value, tb, output = _run_job(self.filters, fn, out, args, kwargs)
         else:
             ok, value, tb, output = future.result(timeout=JOB_TIMEOUT_S)
         if output:

@@ -42,7 +42,9 @@ def _scenario(duration_s: float, **fc) -> object:
     })
 
 
-def test_slew_30_deg_settles_below_30_arcsec_and_stays(tmp_path):
+def fly_slew_30_deg(out, duration_s: float) -> tuple:
+    """A 30 deg slew with the reference OBC over ptys (background job): (target, timed-out message,
+    valid and all frames, rows of (t s, pointing error arcsec), the OBC's stderr)."""
     target = _target(30.0)
     rows = []
 
@@ -50,31 +52,45 @@ def test_slew_30_deg_settles_below_30_arcsec_and_stays(tmp_path):
         err = Rotation.from_quat(result.truth.body_from_icrf_xyzw) * Rotation.from_quat(target).inv()
         rows.append((result.truth.t_ns * 1e-9, err.magnitude() * ARCSEC))
 
-    with open(tmp_path / "obc.log", "w") as obc_log:
-        summary = run_session(_scenario(60.0, controller="slew", target_xyzw=list(target)), pacing="lockstep",
+    with open(out / "obc.log", "w") as obc_log:
+        summary = run_session(_scenario(duration_s, controller="slew", target_xyzw=list(target)), pacing="lockstep",
                               on_frame=on_frame, obc_stderr=obc_log, print_links=None)
-    assert summary.loop.timed_out is None, (tmp_path / "obc.log").read_text()[-2000:]
+    return summary.loop.timed_out, summary.loop.valid, summary.loop.frames, rows, (out / "obc.log").read_text()
+
+
+@pytest.mark.background(fly_slew_30_deg, 60.0)
+def test_slew_30_deg_settles_below_30_arcsec_and_stays(background):
+    timed_out, valid, frames, rows, obc_log = background
+    assert timed_out is None, obc_log[-2000:]
     t, err = np.array(rows).T
     assert err[0] == pytest.approx(30 * 3600, rel=1e-3)
     above = np.nonzero(err >= 30.0)[0]
     settle_t = t[above[-1] + 1] if above.size else t[0]
     assert settle_t < t[-1] - 10.0, f"never settled below 30 arcsec for 10 s; last error {err[-1]:.1f}"
-    assert summary.loop.valid > 0.8 * summary.loop.frames
+    assert valid > 0.8 * frames
 
 
-def test_tumble_1_deg_s_is_detumbled_and_lock_recovered(tmp_path):
-    rate = np.radians(1.0) * np.array([0.6, -0.48, 0.64])
+def fly_tumble(out, rate_deg_s: float) -> tuple:
+    """A tumble at ``rate_deg_s`` detumbled by the reference OBC over ptys, 40 s (background job):
+    (timed-out message, rows of (t s, |rate| rad/s, tracker valid), the OBC's stderr)."""
+    rate = np.radians(rate_deg_s) * np.array([0.6, -0.48, 0.64])
     rows = []
 
     def on_frame(result, _t):
         rows.append((result.truth.t_ns * 1e-9, np.linalg.norm(result.truth.rate_body_rad_s), result.output.valid))
 
-    with open(tmp_path / "obc.log", "w") as obc_log:
+    with open(out / "obc.log", "w") as obc_log:
         summary = run_session(
             _scenario(40.0, controller="detumble",
                       spacecraft={"initial_rate_deg_s": np.degrees(rate).tolist()}),
             pacing="lockstep", on_frame=on_frame, obc_stderr=obc_log, print_links=None)
-    assert summary.loop.timed_out is None, (tmp_path / "obc.log").read_text()[-2000:]
+    return summary.loop.timed_out, rows, (out / "obc.log").read_text()
+
+
+@pytest.mark.background(fly_tumble, 1.0)
+def test_tumble_1_deg_s_is_detumbled_and_lock_recovered(background):
+    timed_out, rows, obc_log = background
+    assert timed_out is None, obc_log[-2000:]
     t, w, valid = np.array(rows).T
     assert np.degrees(w[0]) == pytest.approx(1.0, rel=0.02)
     last = t > t[-1] - 5.0

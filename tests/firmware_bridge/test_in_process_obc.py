@@ -39,22 +39,34 @@ def _fly(scenario, links, **kwargs):
     return summary, frames, per_byte
 
 
-def test_faults_scenario_is_identical_in_process_and_over_ptys():
+def fly_both_ways(_out, name: str, **quiet) -> tuple:
+    """The shipped scenario ``name`` flown over ptys (the reference OBC's own process), then in
+    process over ``mem://`` links with the ptys' wire time (a background job,
+    ``tests/background_jobs.py``): (summary, frames, bytes) of each."""
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+    with open(os.devnull, "w") as devnull:
+        ref = _fly(scenario, None, obc_stderr=devnull, **quiet)
+    # the ptys' wire time (115200 8N1) on the in-process links too: the turns start at the same times
+    bauds = {"tracker": 115200, "wheels": 115200, "gyro": 460800}
+    got = _fly(scenario, {k: f"mem://ip-{name}-{k}?baud={bauds[k]}" for k in scenario.links}, obc_in_process=True,
+               **quiet)
+    assert open_names() == []  # both ends of every mem:// pair closed
+    return ref, got
+
+
+# The process checks the tracker's Version after recover_after_s of *wall* time without a
+# Solution; on a loaded machine the two corrupted frames (a step the loop does not wait on)
+# can take longer than 1 s, and the process then sends an extra Version request. 4 s keeps
+# that wall-clock dependence out of the truth path; the power cycle's recovery (where the
+# loop does wait) then takes 4 s of wall time, inside the 30 s reply timeout.
+QUIET = {"obc_overrides": {"recover_after_s": 4.0}, "reply_timeout_s": 30.0}
+
+
+@pytest.mark.background(fly_both_ways, "faults", **QUIET)
+def test_faults_scenario_is_identical_in_process_and_over_ptys(background):
     """Every timeline fault (drops, corrupted, delayed and baud-skewed telemetry, a tracker power
     cycle the flight computer recovers from, an attitude command) on both paths."""
-    scenario = load_scenario(ROOT / "scenarios" / "faults.toml")
-    # The process checks the tracker's Version after recover_after_s of *wall* time without a
-    # Solution; on a loaded machine the two corrupted frames (a step the loop does not wait on)
-    # can take longer than 1 s, and the process then sends an extra Version request. 4 s keeps
-    # that wall-clock dependence out of the truth path; the power cycle's recovery (where the
-    # loop does wait) then takes 4 s of wall time, inside the 30 s reply timeout.
-    quiet = {"obc_overrides": {"recover_after_s": 4.0}, "reply_timeout_s": 30.0}
-    with open(os.devnull, "w") as devnull:
-        ref, ref_frames, ref_bytes = _fly(scenario, None, obc_stderr=devnull, **quiet)
-    # the ptys' wire time (115200 8N1) on the in-process links too: the turns start at the same times
-    got, frames, got_bytes = _fly(scenario, {"tracker": "mem://ip-tracker?baud=115200",
-                                             "wheels": "mem://ip-wheels?baud=115200"},
-                                  obc_in_process=True, **quiet)
+    (ref, ref_frames, ref_bytes), (got, frames, got_bytes) = background
     assert ref.loop.timed_out is None and got.loop.timed_out is None
     assert ref.loop.reboots == 1 and ref.loop.dropped == 2 and ref.loop.corrupted_writes == 2
     assert len(frames) == len(ref_frames) == 65 + 1
@@ -65,7 +77,6 @@ def test_faults_scenario_is_identical_in_process_and_over_ptys():
     for name, stats in ref.loop.link_stats.items():  # (a pty also counts its far end's open as a reconnect)
         counts = ("bytes_in", "bytes_out", "bytes_dropped")
         assert [got.loop.link_stats[name][c] for c in counts] == [stats[c] for c in counts], name
-    assert open_names() == []  # both ends of every mem:// pair closed
 
 
 def test_in_process_needs_lockstep_and_memory_links():
@@ -137,18 +148,12 @@ def test_the_flight_computers_console_lines_go_to_the_stream_given():
     assert "obc: wheel 0x20: " in lines[0] and "obc: ready" in lines and len(lines) >= 6
 
 
-def test_gyro_slew_is_identical_in_process_and_over_ptys():
+@pytest.mark.background(fly_both_ways, "gyro-slew", **QUIET, duration_s=9.0)
+def test_gyro_slew_is_identical_in_process_and_over_ptys(background):
     """The gyro-stellar flight computer (STIM210 on its own link, MEKF) in process: the same
     frames and the same bytes at the same simulation times on every link, the gyro's included,
     through the gyro's start-up and into the 5 deg/s slew."""
-    scenario = load_scenario(ROOT / "scenarios" / "gyro-slew.toml")
-    quiet = {"obc_overrides": {"recover_after_s": 4.0}, "reply_timeout_s": 30.0, "duration_s": 9.0}
-    with open(os.devnull, "w") as devnull:
-        ref, ref_frames, ref_bytes = _fly(scenario, None, obc_stderr=devnull, **quiet)
-    got, frames, got_bytes = _fly(scenario, {"tracker": "mem://ipg-tracker?baud=115200",
-                                             "wheels": "mem://ipg-wheels?baud=115200",
-                                             "gyro": "mem://ipg-gyro?baud=460800"},
-                                  obc_in_process=True, **quiet)
+    (ref, ref_frames, ref_bytes), (got, frames, got_bytes) = background
     assert ref.loop.timed_out is None and got.loop.timed_out is None
     assert len(frames) == len(ref_frames) == 91
     assert frames == ref_frames
@@ -160,4 +165,3 @@ def test_gyro_slew_is_identical_in_process_and_over_ptys():
     assert len(ref_bytes[("gyro", "tx")]) == 18 * 81  # 1.045 s .. 9.045 s, at the output times
     rates = [sum(w * w for w in f[3]) ** 0.5 for f in frames]
     assert max(rates) > 0.05  # rad/s: about 3 deg/s, above the tracker's limit by 9 s
-    assert open_names() == []

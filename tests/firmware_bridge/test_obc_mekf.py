@@ -115,15 +115,16 @@ def nees(x: np.ndarray, p: np.ndarray) -> float:
     return float(x @ np.linalg.solve(p, x))
 
 
-@pytest.fixture(scope="module")
-def monte_carlo():
-    return monte_carlo_runs()
+@pytest.fixture
+def monte_carlo(background):
+    """The 40 runs below, computed once (in a background process) for the tests marked with them."""
+    return background
 
 
-def monte_carlo_runs() -> dict:
-    """40 runs: 40 s tracking on one head at 5 Hz, then a 60 s coast on the gyro only."""
+def monte_carlo_runs(_out, runs: int) -> dict:
+    """``runs`` runs: 40 s tracking on one head at 5 Hz, then a 60 s coast on the gyro only."""
     out = {"nees_track": [], "nees_coast": [], "att_coast": [], "sig_coast": [], "chi2": []}
-    for seed in range(40):
+    for seed in range(runs):
         run = Run(seed, 100.0, track_until_s=40.0, bias_sigma=5e-4)
         run.go(40.0 + DT)             # last measurement at 40.0 s, then one step
         out["nees_track"].append(nees(run.error(401), run.filter.covariance))
@@ -143,6 +144,7 @@ def _band(dof_per_run: int, runs: int, level: float = 0.95) -> tuple[float, floa
     return (chi2.ppf(tail, dof_per_run * runs) / runs, chi2.ppf(1 - tail, dof_per_run * runs) / runs)
 
 
+@pytest.mark.background(monte_carlo_runs, 40)
 def test_average_nees_lies_in_the_chi_square_95_band(monte_carlo):
     for key in ("nees_track", "nees_coast"):
         lo, hi = _band(6, 40)
@@ -157,6 +159,7 @@ def test_average_nees_lies_in_the_chi_square_95_band(monte_carlo):
     assert np.mean(c > chi2.ppf(0.999, 3)) < 0.003
 
 
+@pytest.mark.background(monte_carlo_runs, 40)
 def test_coast_drift_matches_the_predicted_sigma_within_two_sigma_statistics(monte_carlo):
     err, sig = monte_carlo["att_coast"], monte_carlo["sig_coast"]
     # The coast really drifted: ARW alone gives 0.1 deg/sqrt(h) * sqrt(60 s) = 46.5 arcsec per axis;

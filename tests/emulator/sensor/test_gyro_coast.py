@@ -87,9 +87,14 @@ def _coast(seed: int) -> dict:
     return {"e0": e0, "e1": e1, "db0": db0, "p0": p0, "p1": mekf.covariance.copy()}
 
 
-@pytest.fixture(scope="module")
-def runs() -> list[dict]:
-    return [_coast(seed) for seed in range(SEEDS)]
+def coast_runs(_out, seeds: int) -> list[dict]:
+    """The coast of every seed (computed in a background process, ``tests/background_jobs.py``)."""
+    return [_coast(seed) for seed in range(seeds)]
+
+
+@pytest.fixture
+def runs(background) -> list[dict]:
+    return background
 
 
 def test_flicker_drift_variance_short_interval_closed_form():
@@ -102,6 +107,7 @@ def test_flicker_drift_variance_short_interval_closed_form():
     assert flicker_drift_variance(B, t, band) == pytest.approx(want, rel=1e-3)
 
 
+@pytest.mark.background(coast_runs, SEEDS)
 def test_sixty_second_coast_drift_matches_the_analytic_prediction_within_two_sigma(runs):
     t = COAST_S
     v_flicker = flicker_drift_variance(B, t, CFG.bias_instability_band_s)

@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
@@ -39,11 +40,13 @@ def _flicker_drift_variance(b: float, t: float, band_s: tuple[float, float]) -> 
     return mod.flicker_drift_variance(b, t, band_s)
 
 
-def test_sixty_second_sun_blinding_coasts_on_the_gyro_then_reacquires():
+def fly_coast(_out, coast_s: float) -> tuple:
+    """The closed-loop flight (in process, lockstep; a background job, ``tests/background_jobs.py``):
+    (scenario, timed-out message, one row per frame)."""
     data = tomllib.loads((ROOT / "scenarios" / "gyro-slew.toml").read_text())
-    data["name"], data["duration_s"] = "gyro-coast", BLIND_FROM_S + COAST_S + 10.0
+    data["name"], data["duration_s"] = "gyro-coast", BLIND_FROM_S + coast_s + 10.0
     data["flight_computer"].pop("inertia_scale")
-    data["timeline"] = [{"t_s": BLIND_FROM_S, "event": "sun_in_fov", "duration_s": COAST_S}]
+    data["timeline"] = [{"t_s": BLIND_FROM_S, "event": "sun_in_fov", "duration_s": coast_s}]
     scenario = scenario_from_dict(data, "gyro coast")
     obc, rows = [], []
 
@@ -57,7 +60,13 @@ def test_sixty_second_sun_blinding_coasts_on_the_gyro_then_reacquires():
     links = {name: f"mem://coast-{name}?baud={460800 if name == 'gyro' else 115200}" for name in scenario.links}
     summary = run_session(scenario, links, "lockstep", obc_in_process=True, print_links=None,
                           on_frame=on_frame, on_obc=obc.append)
-    assert summary.loop.timed_out is None
+    return scenario, summary.loop.timed_out, rows
+
+
+@pytest.mark.background(fly_coast, COAST_S)
+def test_sixty_second_sun_blinding_coasts_on_the_gyro_then_reacquires(background):
+    scenario, timed_out, rows = background
+    assert timed_out is None
     t = np.array([r[0] for r in rows])
     blind = (t >= BLIND_FROM_S) & (t < BLIND_FROM_S + COAST_S)
     assert all(not r[1] and r[2] == "sun_in_fov" for r, b in zip(rows, blind, strict=True) if b)
