@@ -1,14 +1,14 @@
 """Long deterministic flights computed in a background process while the suite runs other tests.
 
 A test marked ``@pytest.mark.background(fn, *args, **kwargs)`` asks for the fixture ``background``
-and gets ``fn(out_dir, *args, **kwargs)``'s return value (give at least one argument: pytest reads a
-mark called with a single function as a decorator of that function). Every such job of the
+and gets ``fn(out_dir, *args, **kwargs)``'s return value (give at least one argument: pytest reads
+a mark called with a single function as a decorator of that function). Every such job of the
 selected tests is submitted right after collection (and after the Numba warm-up flight) to a pool
-of spawned worker processes, in test order; the test blocks on its own job when it comes (no
-wall-clock condition: the job's own lockstep reply timeouts end a stuck flight, ``JOB_TIMEOUT_S``
-a hung worker). The same job (same function and arguments) marked on several tests is computed
-once and shared. The test itself asserts on the result, so what is checked does not change; only
-the process the flight is flown in does.
+of spawned worker processes, in test order, and those tests run after all the others (``last``);
+each blocks on its own job when it comes (no wall-clock condition: the job's own lockstep reply
+timeouts end a stuck flight, ``JOB_TIMEOUT_S`` a hung worker). The same job (same function and
+arguments) marked on several tests is computed once and shared. The test itself asserts on the
+result, so what is checked does not change; only the process the flight is flown in does.
 
 Jobs must be deterministic (lockstep, seeded) and must not depend on the test process's state: a
 job is a module-level function of a test module, importable in the worker by the same name, that
@@ -159,6 +159,13 @@ class Background:
 
 
 BACKGROUND_KEY = pytest.StashKey[Background]()
+
+
+def last(items: list[pytest.Item]) -> None:
+    """Run the tests with a background job after all the others (each group in its own order):
+    the worker computes the jobs while the test process runs the rest, and the rest never waits."""
+    items[:] = [i for i in items if i.get_closest_marker(MARKER) is None] + \
+        [i for i in items if i.get_closest_marker(MARKER) is not None]
 
 
 def start(session: pytest.Session) -> None:

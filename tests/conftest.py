@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from background_jobs import background, start, stop  # noqa: F401 - `background` is the suite's fixture
+from background_jobs import background, last, start, stop  # noqa: F401 - `background` is the suite's fixture
 from hypothesis import HealthCheck, settings
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,6 +48,10 @@ def _needs_kernels(items: list[pytest.Item]) -> bool:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "background(fn, *args): the test's `background` fixture is fn(out_dir, *args), "
                                        "computed in a background process (tests/background_jobs.py)")
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
+    last(items)
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:
