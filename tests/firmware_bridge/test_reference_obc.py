@@ -45,8 +45,10 @@ def _rhs(_t, y, u):
     return np.concatenate([qdot, wdot, wsdot])
 
 
-def test_closed_loop_slew_with_noisy_measurements_settles(rng):
-    """30 deg eigen-axis slew, 10 Hz measurements with 5/5/40 arcsec noise, integrated by solve_ivp."""
+def slew_with_noisy_measurements(_out, seed: int) -> np.ndarray:
+    """The pointing error (arcsec) of every 0.1 s step of the slew below (a background job,
+    ``tests/background_jobs.py``)."""
+    rng = np.random.default_rng(seed)
     ctl = AttitudeController(J, AXES, JW, 0.02)
     flt = AttitudeFilter(J)
     target = Rotation.from_rotvec(np.radians(30) * np.array([0.0, 0.6, 0.8]))
@@ -65,7 +67,13 @@ def test_closed_loop_slew_with_noisy_measurements_settles(rng):
         tau = -AXES.T @ u
         y = solve_ivp(_rhs, (t, t + 0.1), y, args=(u,), rtol=1e-9, atol=1e-12).y[:, -1]
         errors.append((Rotation.from_quat(y[:4]) * target.inv()).magnitude() * 206264.8)
-    errors = np.array(errors)
+    return np.array(errors)
+
+
+@pytest.mark.background(slew_with_noisy_measurements, 20261213)  # the suite's `rng` seed
+def test_closed_loop_slew_with_noisy_measurements_settles(background):
+    """30 deg eigen-axis slew, 10 Hz measurements with 5/5/40 arcsec noise, integrated by solve_ivp."""
+    errors = background
     assert errors[0] > 29 * 3600
     assert errors[-100:].max() < 30.0  # the last 10 s all below 30 arcsec
     assert np.sqrt(np.mean(errors[-100:] ** 2)) < 15.0
