@@ -17,7 +17,8 @@ writes only under ``out_dir`` and returns a picklable value. In the worker the s
 job's stdout/stderr are returned and printed by the test (shown on failure), and a job that leaves
 ``mem://`` links open fails like a test that does.
 
-Workers: one less than the CPUs this process may use (at least one), at most one per job;
+Workers: one less than the CPUs this process may use (at least one), at most one per job, niced
+(``WORKER_NICE``) below the test process;
 ``STEMU_TEST_BACKGROUND=0`` runs every job in the test process when its test asks (inline, as
 before), ``STEMU_TEST_BACKGROUND=N`` sets N workers.
 """
@@ -100,6 +101,15 @@ def _run_job(filters: list[str], fn: Callable[..., Any], out: Path, args: tuple,
     return ok, result, tb, log_path.read_text()
 
 
+WORKER_NICE = 5
+
+
+def _worker_init() -> None:
+    """A worker yields the CPU to the test process (its real-time and pty tests) when they contend;
+    a lockstep flight's result does not depend on its speed."""
+    os.nice(WORKER_NICE)
+
+
 class Background:
     """The jobs of one session and the pool computing them."""
 
@@ -116,7 +126,8 @@ class Background:
         self.pool = None
         workers = 0 if config.option.collectonly else self._workers(len(self.jobs))
         if workers:
-            self.pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+            self.pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                                               initializer=_worker_init)
             for key, (fn, args, kwargs, out) in self.jobs.items():
                 self.futures[key] = self.pool.submit(_run_job, self.filters, fn, out, args, kwargs)
 

@@ -113,7 +113,7 @@ def _subscribe(path: str) -> serial.Serial:
     return port
 
 
-def _solutions(port: serial.Serial, n: int, timeout_s: float = 20.0) -> int:
+def _solutions(port: serial.Serial, n: int, timeout_s: float = 120.0) -> int:  # ends at n: only a failure waits
     reader = sagitta.SagittaReader()
     got = 0
     deadline = time.monotonic() + timeout_s

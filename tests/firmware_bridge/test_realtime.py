@@ -291,7 +291,7 @@ def _read_reply(read, fd) -> bool:
     import select
 
     reader = sagitta.SagittaReader()
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60  # ends at the first reply: only a failure waits this long
     while time.monotonic() < deadline:
         if fd is not None:
             select.select([fd], [], [], 0.1)
