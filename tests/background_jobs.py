@@ -26,6 +26,7 @@ before), ``STEMU_TEST_BACKGROUND=N`` sets N workers.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
 import os
 import sys
@@ -74,7 +75,7 @@ def _run_job(filters: list[str], fn: Callable[..., Any], out: Path, args: tuple,
         os.dup2(log.fileno(), 1)
         os.dup2(log.fileno(), 2)
         try:
-            with warnings.catch_warnings():
+            with warnings.catch_warnings(), contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
                 warnings.filterwarnings("always", category=DeprecationWarning)
                 warnings.filterwarnings("always", category=PendingDeprecationWarning)
                 for f in filters:
@@ -86,18 +87,20 @@ def _run_job(filters: list[str], fn: Callable[..., Any], out: Path, args: tuple,
         except BaseException as exc:  # noqa: BLE001 - handed to the test, which raises it
             ok, result, tb = False, exc, traceback.format_exc()
         finally:
+            log.flush()
             sys.stdout.flush()
             sys.stderr.flush()
             os.dup2(saved[0], 1)
             os.dup2(saved[1], 2)
             os.close(saved[0])
             os.close(saved[1])
-    try:
+    if not ok:
         import pickle
 
-        pickle.dumps(result)
-    except Exception:  # noqa: BLE001 - an unpicklable exception still reaches the test as text
-        result = BackgroundJobError(repr(result))
+        try:
+            pickle.dumps(result)
+        except Exception:  # noqa: BLE001 - an unpicklable exception still reaches the test as text
+            result = BackgroundJobError(repr(result))
     return ok, result, tb, log_path.read_text()
 
 
