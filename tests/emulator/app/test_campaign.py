@@ -320,8 +320,10 @@ def test_table_round_trips_exactly_and_worst_runs_sort_nan_first(tmp_path):
 
 # ----------------------------------------------------------- executors give the same rows
 # Dask's scheduler serves HTTP on 8787, or warns and takes another port when something else on the
-# machine holds it (another suite's cluster, a neighbour's); the warning is about the machine, not the run.
+# machine holds it (another suite's cluster, a neighbour's), leaking the socket of its failed try
+# (distributed.node.start_http_server); both warnings are about the machine, not the run.
 @pytest.mark.filterwarnings("ignore:Port 8787 is already in use:UserWarning")
+@pytest.mark.filterwarnings("ignore:unclosed <socket.socket:ResourceWarning")
 def test_ten_run_campaign_is_identical_locally_and_on_a_dask_local_cluster():
     camp = load_campaign(CAMPAIGN_DATA / "short-slew.toml")
     assert camp.runs == 10
