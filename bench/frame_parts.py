@@ -3,7 +3,8 @@
     PYTHONPATH=$PWD .venv/bin/python bench/frame_parts.py [--duration 20] [--root DIR]
 
 Runs the shipped slew scenario (``scenarios/slew.toml``: what ``make demo`` flies) open loop,
-the bus turning at 0.3 deg/s so that the attitude moves as in the demo's slew, and prints the
+the bus turning at 0.3 deg/s so that the attitude moves as in the demo's slew (``--scenario
+default``: ``bench/frame.py``'s scenario instead; ``--scenario FILE.toml``: that file), and prints the
 frame thread's CPU (``thread_time``) per frame of each part: the dynamics (``step_to``), the
 environment (orbit, Sun, Moon), the bright-body check, the sky query, the render, and the
 firmware (``Tracker.plan`` + ``Tracker.process``, another part's work), with the total.
@@ -28,6 +29,9 @@ import numpy as np
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--duration", type=float, default=20.0)
 ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parent.parent)
+ap.add_argument("--scenario", default="slew",
+                help="slew (scenarios/slew.toml turning at 0.3 deg/s, the default), default (bench/frame.py's "
+                "scenario: the defaults, seed 11, external flight computer) or FILE.toml (flown as it is)")
 ap.add_argument("--tracking-only", action="store_true", help="windowed TRACKING frames only (no periodic search)")
 args = ap.parse_args()
 ROOT = args.root.resolve()
@@ -79,9 +83,19 @@ from machine import calibration_line  # noqa: E402  (bench/, this script's direc
 
 print(f"code: {ROOT}; load average {os.getloadavg()[0]:.2f}")
 print(calibration_line())
-scenario = dataclasses.replace(load_scenario(ROOT / "scenarios" / "slew.toml"), duration_s=args.duration)
+if args.scenario == "default":
+    from emulator.sim.scenario import scenario_from_dict
+
+    scenario = scenario_from_dict(
+        {"name": "frame-bench", "seed": 11, "duration_s": args.duration, "flight_computer": {"kind": "external"}}
+    )
+else:
+    path = ROOT / "scenarios" / "slew.toml" if args.scenario == "slew" else Path(args.scenario)
+    scenario = dataclasses.replace(load_scenario(path), duration_s=args.duration)
+print(f"scenario: {args.scenario}")
 sim = loop.Simulation(scenario)
-sim.spacecraft.data.qvel[3:6] = np.radians([0.3, 0.0, 0.0])
+if args.scenario == "slew":
+    sim.spacecraft.data.qvel[3:6] = np.radians([0.3, 0.0, 0.0])
 if args.tracking_only:
     sim.tracker.settings = dataclasses.replace(sim.tracker.settings, search_interval=0)
     for _ in range(10):
