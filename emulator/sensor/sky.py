@@ -258,7 +258,11 @@ class BodyEnvironment:
         for name in ("sun_icrf", "moon_icrf", "earth_icrf"):
             v = np.asarray(getattr(self, name), dtype=float)
             # np.linalg.norm's arithmetic (sqrt of the dot product) without its overhead
-            n = math.sqrt(float(v.dot(v))) if v.shape == (3,) and all(map(math.isfinite, v.tolist())) else 0.0
+            n = 0.0
+            if v.shape == (3,):
+                x, y, z = v.tolist()
+                if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+                    n = math.sqrt(float(v.dot(v)))
             if n < 1e-12:
                 raise ValueError(f"{name} must be a finite non-zero 3-vector, got {getattr(self, name)}")
             object.__setattr__(self, name, v / n)
@@ -273,15 +277,21 @@ class BodyEnvironment:
 def _environment_from(env: object) -> BodyEnvironment:
     """A BodyEnvironment from any object with the same fields (``*_radius_rad`` or
     ``*_angular_radius_rad``), e.g. the dynamics' ``Environment``."""
-    def radius(body: str) -> float:
-        for name in (f"{body}_radius_rad", f"{body}_angular_radius_rad"):
-            if hasattr(env, name):
-                return float(getattr(env, name))
+    def radius(body: str, names: tuple[str, str]) -> float:
+        for name in names:
+            r = getattr(env, name, _MISSING)  # (not hasattr + getattr: a missing name raised twice)
+            if r is not _MISSING:
+                return float(r)
         raise ValueError(f"env must give {body}_radius_rad (or {body}_angular_radius_rad)")
     return BodyEnvironment(
         np.asarray(env.sun_icrf, float), np.asarray(env.moon_icrf, float), np.asarray(env.earth_icrf, float),
-        radius("sun"), radius("moon"), radius("earth"), float(getattr(env, "sunlit_fraction", 1.0)),
+        radius("sun", _RADIUS_NAMES[0]), radius("moon", _RADIUS_NAMES[1]), radius("earth", _RADIUS_NAMES[2]),
+        float(getattr(env, "sunlit_fraction", 1.0)),
     )
+
+
+_MISSING = object()
+_RADIUS_NAMES = tuple((f"{b}_radius_rad", f"{b}_angular_radius_rad") for b in ("sun", "moon", "earth"))
 
 
 @dataclass(frozen=True)

@@ -197,19 +197,21 @@ class Spacecraft:
         gg_out, qpos, q0, inertia, kep = self._gg_kernel_args
         motor, friction, mu, epoch = self._motor, self._friction, dist.EARTH_MU_M3_S2, self._epoch_unix_s
         python_torque = not self._gg_fast
+        t = self.t_ns  # a local, written back after every step (the Python torque path reads the attribute)
         try:
-            while self.t_ns < t_ns:
-                dt_ns = min(dt_nominal, t_ns - self.t_ns)
-                if dt_ns == dt_nominal:
-                    dt_s = nominal
+            while t < t_ns:
+                dt_ns = t_ns - t
+                if dt_ns >= dt_nominal:
+                    dt_ns, dt_s = dt_nominal, nominal
                 else:  # the shortened last step
                     dt_s = opt.timestep = dt_ns * 1e-9
                 substep_inputs(qvel, ctrl, qfrc, dof, act, par, state, motor, friction, dt_s,
-                               gg_out, qpos, q0, inertia, kep, epoch + self.t_ns * 1e-9, mu)
+                               gg_out, qpos, q0, inertia, kep, epoch + t * 1e-9, mu)
                 if python_torque:
                     self._apply_torque()
                 step(m, d)
-                self.t_ns += dt_ns
+                t += dt_ns
+                self.t_ns = t
         finally:
             opt.timestep = nominal
             self._unpack_wheels(state)
