@@ -85,7 +85,7 @@ def _checked_velocity(v: np.ndarray | None, name: str) -> tuple[np.ndarray | Non
     v = np.asarray(v, dtype=float)
     if v.shape != (3,) or not all(map(math.isfinite, v.tolist())):
         raise ValueError(f"{name} must be 3 finite numbers with |v| < {_MAX_SPEED_M_S:.3g} m/s, got {v}")
-    speed = float(np.linalg.norm(v))
+    speed = math.sqrt(float(v.dot(v)))  # np.linalg.norm's arithmetic for a 1-D float array, without its overhead
     if speed > _MAX_SPEED_M_S:
         raise ValueError(f"{name} must be 3 finite numbers with |v| < {_MAX_SPEED_M_S:.3g} m/s, got {v}")
     return v, speed

@@ -409,9 +409,11 @@ class Simulation:
         return out
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Exposure:
-    """What :meth:`Simulation.begin_frame` read of the world for one frame."""
+    """What :meth:`Simulation.begin_frame` read of the world for one frame (not frozen: nothing
+    writes it after, and a frozen dataclass's ``__init__``, an ``object.__setattr__`` a field,
+    cost ~3 us a frame more)."""
 
     t_ns: int
     effects: object
