@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from scipy.special import erf
 
 from emulator.sensor.camera import Camera
+from emulator.sensor.camera_kernels import pinhole_project
 from emulator.sensor.model import SensorModel
 from emulator.sensor.render_kernels import (
     add_stars,
@@ -72,12 +73,21 @@ class StarImager:
     def __init__(self, camera: Camera, sensor: SensorModel) -> None:
         self.camera, self.sensor = camera, sensor
         self._half_diagonal_rad = camera.half_diagonal_rad  # (computed from the border; the camera is frozen)
+        # the per-frame constants of the frozen camera and sensor, resolved once (floats, as each frame made them)
+        self._pinhole = (float(camera.focal_length_px), float(camera.cx), float(camera.cy))
+        sx, sy = sensor.psf_sigma_px, sensor.psf_sigma_px * sensor.psf_aspect
+        self._stamp = (sx, sy, int(np.ceil(4.5 * sx + sensor.psf_defocus_px)) + 1,
+                       int(np.ceil(4.5 * sy + sensor.psf_defocus_px)) + 1)
+        self._times: tuple = (0, 0.0, None)  # (k, exposure, the last track times): the same array again
 
     def smear_px(self, rate: np.ndarray, exposure_s: float) -> float:
         """An upper bound of how far (px) a star moves on the detector during the exposure."""
         cam = self.camera
-        return float(np.linalg.norm(rate[:2]) * exposure_s * cam.focal_length_px
-                     + np.abs(rate[2]) * exposure_s * self._half_diagonal_rad * cam.focal_length_px)
+        # (np.linalg.norm of a vector is sqrt(x.dot(x)): the same bits on plain floats, without its overhead)
+        rate = np.asarray(rate, float)
+        xy = rate[:2]
+        return float(math.sqrt(float(xy.dot(xy))) * exposure_s * cam.focal_length_px
+                     + abs(float(rate[2])) * exposure_s * self._half_diagonal_rad * cam.focal_length_px)
 
     def tracks(self, v: np.ndarray, rate: np.ndarray, exposure_s: float,
                xy_mid: np.ndarray | None = None) -> np.ndarray:
@@ -95,7 +105,12 @@ class StarImager:
     def _track_times(self, smear_px: float, exposure_s: float) -> np.ndarray:
         """The midpoint times (s from mid-exposure) of the track: steps of <= 0.2 sigma."""
         k = min(max(math.ceil(smear_px / (0.2 * self.sensor.psf_sigma_px)), 1), 2000)  # (floats: np.clip costs us)
-        return (np.arange(k) + 0.5) / k * exposure_s - exposure_s / 2.0
+        last = self._times
+        if last[0] == k and last[1] == exposure_s:  # (read only by its callers: the same values)
+            return last[2]
+        t = (np.arange(k) + 0.5) / k * exposure_s - exposure_s / 2.0
+        self._times = (k, exposure_s, t)
+        return t
 
     def _track_xy(self, v: np.ndarray, rate: np.ndarray, exposure_s: float, xy_mid: np.ndarray,
                   smear_px: float) -> tuple[np.ndarray, np.ndarray]:
@@ -136,19 +151,17 @@ class StarImager:
             v_mid = Rotation.from_rotvec(-t_star[:, None] * rate[None, :]).apply(v) if np.any(t_star) else v
         else:  # a global shutter: every star at mid-exposure
             v_mid = v
-        truth_xy = cam.project(v_mid)
+        truth_xy = (cam.project(v_mid) if cam.has_distortion
+                    else pinhole_project(np.ascontiguousarray(v_mid), *self._pinhole))  # (what project calls)
         electrons = s.electrons_per_s(stars.mag) * exposure_s
-        sx, sy = s.psf_sigma_px, s.psf_sigma_px * s.psf_aspect
-        pad_x = int(np.ceil(4.5 * sx + s.psf_defocus_px)) + 1
-        pad_y = int(np.ceil(4.5 * sy + s.psf_defocus_px)) + 1
+        sx, sy, pad_x, pad_y = self._stamp
         smear = self.smear_px(rate, exposure_s)
         h, w = frame.shape
         if boxes is not None and not cam.has_distortion and s.psf_defocus_px <= 0:
             # a windowed frame, the common case: selection, tracks and stamps in one compiled pass
             x0, y0, x_lo, y_lo, wx, wy, e_stamp = window_stamps(
                 truth_xy, v_mid, electrons, boxes, 2.0 * smear + max(pad_x, pad_y) + 4.0, rate,
-                self._track_times(smear, exposure_s), float(cam.focal_length_px), float(cam.cx), float(cam.cy),
-                pad_x, pad_y, w, h)
+                self._track_times(smear, exposure_s), *self._pinhole, pad_x, pad_y, w, h)
             if len(x_lo):
                 add_stars_pooled(frame, prnu, x0, y0, float(sx), float(sy), x_lo, y_lo, wx, wy, e_stamp,
                                  float(s.gain_e_per_adu), float(sat_adu), int(rng.integers(0, 2**32)), POOLED_BELOW_E)
