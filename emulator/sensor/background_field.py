@@ -25,6 +25,7 @@ single frame), so in tracking the worker is idle.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -54,6 +55,14 @@ def _lit_key(bodies: BodyStatus, exposure_s: float) -> tuple:
     """What must be equal for stray-light maps to be reused (besides the body directions)."""
     return (exposure_s, bodies.sun.excluded, bodies.earth.in_fov, bodies.moon.in_fov,
             round(float(bodies.sunlit_fraction), 3))
+
+
+def _moved(a: np.ndarray, b: np.ndarray) -> float:
+    """``np.max(np.abs(a - b))`` of two 11-vectors of body directions (NaN if any difference is
+    NaN, as NumPy's max gives) on plain floats: a few NumPy calls on tiny arrays cost microseconds."""
+    d = [abs(x - y) for x, y in zip(a.tolist(), b.tolist(), strict=True)]
+    total = sum(d)  # (NaN exactly when some difference is: they are all >= 0)
+    return max(d) if total == total else math.nan
 
 
 def _body_dirs(bodies: BodyStatus) -> np.ndarray:
@@ -210,7 +219,7 @@ class BackgroundField:
         reuse rule, or None (``key_dirs``: their :func:`_lit_key` and :func:`_body_dirs`, if known)."""
         key, dirs = (_lit_key(bodies, exposure_s), _body_dirs(bodies)) if key_dirs is None else key_dirs
         for cached in (self.lit_cache, self.lit_ahead):
-            if cached is not None and cached[0] == key and np.max(np.abs(cached[1] - dirs)) < LIT_CACHE_RAD:
+            if cached is not None and cached[0] == key and _moved(cached[1], dirs) < LIT_CACHE_RAD:
                 return cached[3]
         return None
 
@@ -218,7 +227,7 @@ class BackgroundField:
         """The glare grid of ``bodies``, reused under the same rule as the full-frame maps."""
         key, dirs = (_lit_key(bodies, exposure_s), _body_dirs(bodies)) if key_dirs is None else key_dirs
         cached = self._glare
-        if cached is None or cached[0] != key or np.max(np.abs(cached[1] - dirs)) >= LIT_CACHE_RAD:
+        if cached is None or cached[0] != key or _moved(cached[1], dirs) >= LIT_CACHE_RAD:
             cached = self._glare = (key, dirs, self.stray_light.glare_grid(bodies))
         return cached[2]
 
