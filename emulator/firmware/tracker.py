@@ -27,7 +27,7 @@ windowed frame coasts; at the ``lost_after``-th the next frame is a full lost-in
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -93,6 +93,21 @@ class TrackerOutput:
     @property
     def sensor_from_icrf(self) -> Rotation:
         return Rotation.from_quat(self.quaternion_xyzw)
+
+
+_OUTPUT_DEFAULTS = {f.name: f.default for f in fields(TrackerOutput)}  # (MISSING for the 5 always given)
+
+
+def _locked_output(**values: object) -> TrackerOutput:
+    """The :class:`TrackerOutput` ``TrackerOutput(**values)`` makes, for a lock's output, whose
+    ``mode`` and ``reason`` are literals of :data:`MODES` and :data:`REASONS`: its ``__dict__``
+    filled at once (the same keys in the same order) instead of the frozen ``__init__``'s 20
+    ``object.__setattr__`` calls and the checks (~12 us of a ~0.5 ms windowed frame)."""
+    out = object.__new__(TrackerOutput)
+    d = out.__dict__
+    d.update(_OUTPUT_DEFAULTS)
+    d.update(values)
+    return out
 
 
 @dataclass(frozen=True)
@@ -505,7 +520,7 @@ class Tracker:
         rate_ok = math.degrees(math.sqrt(wx * wx + wy * wy + wz * wz)) <= cfg.max_rate_deg_s
         n_id = len(matches)
         prob = float(prob)
-        return TrackerOutput(
+        return _locked_output(
             t_ns=t_ns, frame=st.frame, mode="TRACKING", valid=bool(rate_ok),
             reason="ok" if rate_ok else "rate_too_high",
             quaternion_xyzw=tuple(q.tolist()), rate_rad_s=(wx, wy, wz),

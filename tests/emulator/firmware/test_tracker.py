@@ -135,3 +135,26 @@ def test_rotation_vector_helpers_agree_with_scipy():
     np.testing.assert_allclose(mats, Rotation.from_rotvec(vecs).as_matrix(), atol=1e-14)
     np.testing.assert_allclose(_rotvecs_from_matrices(Rotation.from_rotvec(vecs).as_matrix()), vecs,
                                atol=1e-12, rtol=1e-9)
+
+
+def test_locked_output_is_the_dataclass_instance():
+    """The lock's fast TrackerOutput equals ``TrackerOutput(**same)`` field for field, with the
+    same ``__dict__`` order (so the same pickle bytes), defaults filled, and stays frozen."""
+    import dataclasses
+    import pickle
+
+    from emulator.firmware.tracker import _locked_output
+
+    values = dict(t_ns=123_000_000, frame=7, mode="TRACKING", valid=True, reason="ok",
+                  quaternion_xyzw=(0.1, 0.2, 0.3, 0.927), rate_rad_s=(1e-4, 0.0, -2e-4), confidence=0.99,
+                  n_detected=12, n_identified=10, n_removed=2, stable_count=5,
+                  centroids=((1.5, 2.5, 6.0),), matched=((42, 1.5, 2.5, 0.01, -0.02),),
+                  sigma_arcsec=(3.0, 3.5, 20.0), strategy="tracking", false_match_probability=1e-9,
+                  readout="tracking", n_windows=14)
+    fast, ref = _locked_output(**values), TrackerOutput(**values)
+    assert fast == ref and list(vars(fast)) == list(vars(ref))
+    assert pickle.dumps(fast) == pickle.dumps(ref)
+    short = {k: values[k] for k in ("t_ns", "frame", "mode", "valid", "reason")}
+    assert vars(_locked_output(**short)) == vars(TrackerOutput(**short))  # defaults: temperature_c, ...
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.valid = False
