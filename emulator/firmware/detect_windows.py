@@ -30,6 +30,7 @@ images with a large component).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable, Sequence
@@ -140,7 +141,18 @@ def _detect(img: np.ndarray, arr: np.ndarray, opts: dict) -> Detections:
         img, peak, bounds, bg0, major, s_est, fit_sigma, sat_adu, float(noise), float(opts["gain"]),
         int(opts["iterations"]), _ABS_TOL, _REL_TOL, _LOWER, _UPPER, float(min_sig), float(opts["max_sigma_px"]),
         min_snr, int(max_stars), float(opts["merge_radius_sigma"]))
-    return Detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected + n_bad)
+    return _detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected + n_bad)
+
+
+_DETECTIONS_FIELDS = tuple(f.name for f in dataclasses.fields(Detections))
+
+
+def _detections(*values: object) -> Detections:
+    """``Detections(*values)`` (all nine fields, in order) with its ``__dict__`` filled at once: the
+    frozen ``__init__``'s nine ``object.__setattr__`` calls cost ~2 us a windowed frame."""
+    out = object.__new__(Detections)
+    out.__dict__.update(zip(_DETECTIONS_FIELDS, values, strict=True))
+    return out
 
 
 _DTYPE_MAX: dict = {}

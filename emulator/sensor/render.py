@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -166,10 +166,11 @@ class Renderer:
             if len(cr_xy):
                 cr_xy = cr_xy[_inside(cr_xy, boxes)]
         self.background.prefetch(rng)  # the next frame's field, if it asks alike
-        truth = StarTruth(np.asarray(stars.ids), truth_xy, electrons, np.asarray(stars.mag, float))
+        truth = _frozen(StarTruth, _TRUTH_FIELDS, np.asarray(stars.ids), truth_xy, electrons,
+                        np.asarray(stars.mag, float))
         washed = bool(bodies is not None and bodies.sun.excluded)
         merged = None if boxes is None else tuple(map(tuple, boxes.tolist()))
-        return RenderResult(image, truth, t_exp, cr_xy, washed, merged)
+        return _frozen(RenderResult, _RESULT_FIELDS, image, truth, t_exp, cr_xy, washed, merged)
 
     def prefetch_full(self, rng: np.random.Generator) -> None:
         """After a windowed frame, when the caller expects the next frame to be read in full (a
@@ -207,6 +208,18 @@ class Renderer:
         if not math.isfinite(np.add.reduce(v, None)):  # (a NaN or inf anywhere makes the sum one: 3x cheaper)
             raise ValueError("stars.v_sensor must be finite unit vectors")
         return float(t_exp), rate
+
+
+_TRUTH_FIELDS = tuple(f.name for f in fields(StarTruth))
+_RESULT_FIELDS = tuple(f.name for f in fields(RenderResult))
+
+
+def _frozen(cls: type, names: tuple[str, ...], *values: object):
+    """``cls(*values)`` of a frozen dataclass with no ``__post_init__`` (every field given, in
+    order), its ``__dict__`` filled at once instead of one ``object.__setattr__`` per field."""
+    out = object.__new__(cls)
+    out.__dict__.update(zip(names, values, strict=True))
+    return out
 
 
 def _inside(xy: np.ndarray, boxes: np.ndarray) -> np.ndarray:

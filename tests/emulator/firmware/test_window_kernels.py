@@ -208,3 +208,19 @@ def test_no_window_or_nothing_above_the_threshold_detects_nothing(boxes):
 def test_bad_windows_raise():
     with pytest.raises(ValueError, match="windows"):
         detect_windows(_frame([]), [(1.5, 2, 3, 4)])
+
+
+def test_windowed_detections_are_the_dataclass_instance():
+    """The windowed detector's fast Detections equals ``Detections(*same)``: same ``__dict__``
+    keys in order and values, still frozen."""
+    import dataclasses
+
+    from emulator.firmware.detect_windows import _detections
+
+    xy, v = np.ones((2, 2)), np.arange(2.0)
+    fast = _detections(xy, v, v + 1, v + 2, np.zeros(2, bool), np.ones(2, bool), 100.0, 3.5, 4)
+    ref = det.Detections(xy, v, v + 1, v + 2, np.zeros(2, bool), np.ones(2, bool), 100.0, 3.5, 4)
+    assert list(vars(fast)) == list(vars(ref))
+    assert all(np.array_equal(vars(fast)[k], vars(ref)[k]) for k in vars(ref)) and len(fast) == 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.noise = 1.0

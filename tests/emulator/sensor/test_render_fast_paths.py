@@ -91,3 +91,25 @@ def test_pooled_star_counts_are_independent_poisson_of_the_pixel_integrated_psf(
     ring = np.argwhere(pooled & (lam > 0.3))
     a, b = counts[:, ring[0][0], ring[0][1]], counts[:, ring[1][0], ring[1][1]]
     assert abs(np.corrcoef(a, b)[0, 1]) < 5.0 / np.sqrt(n)
+
+
+def test_frozen_results_are_the_dataclass_instances():
+    """The renderer's fast StarTruth / RenderResult are what their frozen ``__init__`` makes: the
+    same ``__dict__`` (keys in order, values), still frozen; a wrong field count is refused."""
+    import dataclasses
+
+    from emulator.sensor.render import _RESULT_FIELDS, _TRUTH_FIELDS, RenderResult, StarTruth, _frozen
+
+    a, b = np.arange(3), np.ones((3, 2))
+    truth = _frozen(StarTruth, _TRUTH_FIELDS, a, b, a * 2.0, a + 0.5)
+    ref = StarTruth(a, b, a * 2.0, a + 0.5)
+    assert list(vars(truth)) == list(vars(ref)) == ["ids", "xy", "electrons", "mag"]
+    assert all(np.array_equal(vars(truth)[k], vars(ref)[k]) for k in vars(ref))
+    image = np.zeros((4, 4), np.uint16)
+    res = _frozen(RenderResult, _RESULT_FIELDS, image, truth, 0.1, b, True, ((0, 0, 2, 2),))
+    assert list(vars(res)) == list(vars(RenderResult(image, truth, 0.1, b, True, ((0, 0, 2, 2),))))
+    assert res.windows == ((0, 0, 2, 2),) and res.washed_out is True and res.truth is truth
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.exposure_s = 1.0
+    with pytest.raises(ValueError):
+        _frozen(StarTruth, _TRUTH_FIELDS, a, b, a)
