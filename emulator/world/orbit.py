@@ -18,6 +18,7 @@ import numpy as np
 from sgp4.api import Satrec
 
 from emulator.world.config import OrbitConfig
+from emulator.world.substep_kernel import eccentric_anomaly
 from emulator.world.timescale import jd_utc, julian_centuries_tt
 
 __all__ = [
@@ -63,13 +64,7 @@ class KeplerPropagator:
         """Kepler's equation M = E - e sin E solved for E by Newton's method (rad)."""
         e = self.orbit.e
         m = math.fmod(self._m0 + self._n * (unix_time_s - self.epoch_unix_s), 2.0 * math.pi)
-        ea = m if e < 0.8 else math.pi
-        for _ in range(30):
-            delta = (ea - e * math.sin(ea) - m) / (1.0 - e * math.cos(ea))
-            ea -= delta
-            if abs(delta) < 1e-15:
-                break
-        return ea
+        return eccentric_anomaly(m, e)
 
     def position_xyz(self, unix_time_s: float) -> tuple[float, float, float]:
         """The position of :meth:`state` (m) as three floats, without numpy: the dynamics evaluate

@@ -22,7 +22,7 @@ import numpy as np
 
 from emulator.world.gravity_kernel import gravity_gradient_into
 
-__all__ = ["MODE_CODES", "PAR_COLUMNS", "kepler_position", "substep_inputs"]
+__all__ = ["MODE_CODES", "PAR_COLUMNS", "eccentric_anomaly", "kepler_position", "substep_inputs"]
 
 MODE_CODES = {"idle": 0, "torque": 1, "speed": 2, "momentum": 3}
 """The controller modes' codes in the state array's column 0 (``WheelMode.value`` -> code)."""
@@ -52,16 +52,24 @@ def _limit(torque: float, speed: float, max_torque: float, max_speed: float) -> 
 
 
 @numba.njit(cache=True, nogil=True)
-def kepler_position(kep: np.ndarray, unix_s: float) -> tuple[float, float, float]:
-    """``KeplerPropagator.position_xyz``: ``kep`` = (m0, n, epoch_unix_s, e, a, P (3), Q (3))."""
-    m0, n, epoch, e, a = kep[0], kep[1], kep[2], kep[3], kep[4]
-    m = np.fmod(m0 + n * (unix_s - epoch), 2.0 * math.pi)  # C fmod (exact: any correct one gives these bits)
+def eccentric_anomaly(m: float, e: float) -> float:
+    """Kepler's equation M = E - e sin E solved for E by Newton's method (rad); the one solver of
+    both the compiled substep and :class:`~emulator.world.orbit.KeplerPropagator`."""
     ea = m if e < 0.8 else math.pi
     for _ in range(30):
         delta = (ea - e * math.sin(ea) - m) / (1.0 - e * math.cos(ea))
         ea -= delta
         if abs(delta) < 1e-15:
             break
+    return ea
+
+
+@numba.njit(cache=True, nogil=True)
+def kepler_position(kep: np.ndarray, unix_s: float) -> tuple[float, float, float]:
+    """``KeplerPropagator.position_xyz``: ``kep`` = (m0, n, epoch_unix_s, e, a, P (3), Q (3))."""
+    m0, n, epoch, e, a = kep[0], kep[1], kep[2], kep[3], kep[4]
+    m = np.fmod(m0 + n * (unix_s - epoch), 2.0 * math.pi)  # C fmod (exact: any correct one gives these bits)
+    ea = eccentric_anomaly(m, e)
     u, v = a * (math.cos(ea) - e), a * math.sqrt(1.0 - e * e) * math.sin(ea)
     return (kep[5] * u + kep[8] * v, kep[6] * u + kep[9] * v, kep[7] * u + kep[10] * v)
 
