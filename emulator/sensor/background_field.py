@@ -32,7 +32,7 @@ import numpy as np
 
 from emulator.sensor.detector import Detector, NoiseMaps
 from emulator.sensor.noise import NoiseField, draw_normals, peek_seed
-from emulator.sensor.render_kernels import compose_boxes, lit_compose_boxes
+from emulator.sensor.render_kernels import compose_boxes, glare_compose_boxes, lit_compose_boxes
 from emulator.sensor.sky import BodyStatus
 from emulator.sensor.stray_light import StrayLight
 
@@ -57,10 +57,13 @@ def _lit_key(bodies: BodyStatus, exposure_s: float) -> tuple:
             round(float(bodies.sunlit_fraction), 3))
 
 
-def _moved(a: np.ndarray, b: np.ndarray) -> float:
-    """``np.max(np.abs(a - b))`` of two 11-vectors of body directions (NaN if any difference is
-    NaN, as NumPy's max gives) on plain floats: a few NumPy calls on tiny arrays cost microseconds."""
-    d = [abs(x - y) for x, y in zip(a.tolist(), b.tolist(), strict=True)]
+def _moved(a: np.ndarray | list, b: np.ndarray | list) -> float:
+    """``np.max(np.abs(a - b))`` of two 11-vectors of body directions (arrays or lists of floats;
+    NaN if any difference is NaN, as NumPy's max gives) on plain floats: a few NumPy calls on tiny
+    arrays cost microseconds."""
+    a = a.tolist() if type(a) is np.ndarray else a
+    b = b.tolist() if type(b) is np.ndarray else b
+    d = [abs(x - y) for x, y in zip(a, b, strict=True)]
     total = sum(d)  # (NaN exactly when some difference is: they are all >= 0)
     return max(d) if total == total else math.nan
 
@@ -69,6 +72,12 @@ def _body_dirs(bodies: BodyStatus) -> np.ndarray:
     """Sun, Earth, Moon directions (sensor frame) and the Earth and Moon radii, in one vector."""
     return np.concatenate([bodies.sun.v_sensor, bodies.earth.v_sensor, bodies.moon.v_sensor,
                            [bodies.earth.radius_rad, bodies.moon.radius_rad]])
+
+
+def _body_dirs_list(bodies: BodyStatus) -> list[float]:
+    """:func:`_body_dirs` as a list of the same floats (what :func:`_moved` compares; ~4x cheaper)."""
+    return [*bodies.sun.v_sensor.tolist(), *bodies.earth.v_sensor.tolist(), *bodies.moon.v_sensor.tolist(),
+            float(bodies.earth.radius_rad), float(bodies.moon.radius_rad)]
 
 
 class BackgroundField:
@@ -101,18 +110,19 @@ class BackgroundField:
             self._lit_sets[k] = {name: np.zeros(self.shape, np.float32) + 0.0 for name in _LIT_BUFFERS}
 
     def draw(self, seed: int, exposure_s: float, bodies: BodyStatus | None,
-             boxes: np.ndarray | None = None) -> tuple[np.ndarray, np.float32]:
+             boxes: np.ndarray | None = None, n_px: int | None = None) -> tuple[np.ndarray, np.float32]:
         """``(frame, sat_adu)``: the background in ADU, ``min(mean + sigma * N(0, 1), full well)``
         per pixel, drawn from ``seed`` (the prefetched field when it was foreseen). With
         ``boxes`` (rows ``(x0, y0, x1, y1)`` of an int64 array, disjoint, on the detector) only
-        their pixels are drawn, and the rest of the returned full-size frame is meaningless.
-        The frame is the caller's until the next :meth:`prefetch` but one."""
+        their pixels are drawn, and the rest of the returned full-size frame is meaningless
+        (``n_px``: their number of pixels, if known). The frame is the caller's until the next
+        :meth:`prefetch` but one."""
         ahead = self.noise.settle()  # maps the worker built ahead for this frame, if any
         if ahead is not None:
             self.lit_ahead = ahead
         self._windowed = (boxes is not None, self._windowed[0])
         if boxes is not None:
-            return self._draw_windows(seed, exposure_s, bodies, boxes)
+            return self._draw_windows(seed, exposure_s, bodies, boxes, n_px)
         maps = self.detector.noise_maps(exposure_s) if bodies is None else self._lit_maps(bodies, exposure_s)
         self._frame = (exposure_s, bodies, maps)
         return self.noise.take(seed, *maps), maps[2]
@@ -232,21 +242,28 @@ class BackgroundField:
         return cached[2]
 
     def _draw_windows(self, seed: int, exposure_s: float, bodies: BodyStatus | None,
-                      boxes: np.ndarray) -> tuple[np.ndarray, np.float32]:
+                      boxes: np.ndarray, n_px: int | None) -> tuple[np.ndarray, np.float32]:
         self.noise.discard()  # a field drawn ahead for a full frame is not this frame's
         self._body_track = []  # the lit-map history of full frames restarts after windows
         det, s = self.detector, self.detector.sensor
         if self._work is None:
             self._work = np.zeros(self.shape, np.float32) + 0.0  # pages mapped once, reused
-        n = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in boxes.tolist())
+        n = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in boxes.tolist()) if n_px is None else n_px
         if self._raw is None or self._raw.size < n + _SKIP:
             self._raw = np.empty(max(n + _SKIP, 1 << 16), np.float32)
         raw = draw_normals(self._raw[:n + _SKIP], seed)[_SKIP:]
-        key_dirs = None if bodies is None else (_lit_key(bodies, exposure_s), _body_dirs(bodies))
+        key_dirs = None if bodies is None else (_lit_key(bodies, exposure_s), _body_dirs_list(bodies))
         maps = det.noise_maps(exposure_s) if bodies is None else self._cached_lit_maps(bodies, exposure_s, key_dirs)
         if maps is not None:  # the full frame's maps hold here: read them at the window pixels
             sat = maps[2]
             compose_boxes(self._work, boxes, raw, maps[0], maps[1], float(sat))
+        elif not (bodies.earth.in_fov or bodies.moon.in_fov or bodies.sun.excluded):
+            # the stray light of the windows is their glare alone: interpolated and composed in one pass
+            sat = det.sat_adu
+            cam = det.camera
+            glare_compose_boxes(self._work, boxes, raw, self._window_glare(bodies, exposure_s, key_dirs), cam.height,
+                                cam.width, det.prnu_map, det.dark_frame(exposure_s), det.offset_adu, float(exposure_s),
+                                float(s.gain_e_per_adu), float(s.read_noise_e), float(s.full_well_e), float(sat))
         else:  # the stray light of the windows only
             sat = det.sat_adu
             light = self.stray_light.field_in(bodies, exposure_s, boxes,

@@ -79,6 +79,20 @@ class StarImager:
         self._stamp = (sx, sy, int(np.ceil(4.5 * sx + sensor.psf_defocus_px)) + 1,
                        int(np.ceil(4.5 * sy + sensor.psf_defocus_px)) + 1)
         self._times: tuple = (0, 0.0, None)  # (k, exposure, the last track times): the same array again
+        self._last_electrons: tuple | None = None  # ((magnitudes' bytes, exposure), electrons)
+
+    def _electrons(self, mag: np.ndarray, exposure_s: float) -> np.ndarray:
+        """``sensor.electrons_per_s(mag) * exposure_s``, a fresh array; the last one's values again
+        when the magnitudes and exposure are those of the last call (a tracked field: the same
+        stars frame after frame; the check costs a tenth of the NumPy chain)."""
+        m = np.asarray(mag, float)
+        key = (m.shape, m.tobytes(), exposure_s)
+        last = self._last_electrons
+        if last is not None and last[0] == key:
+            return last[1].copy()
+        electrons = self.sensor.electrons_per_s(m) * exposure_s
+        self._last_electrons = (key, electrons.copy())
+        return electrons
 
     def smear_px(self, rate: np.ndarray, exposure_s: float) -> float:
         """An upper bound of how far (px) a star moves on the detector during the exposure."""
@@ -153,7 +167,7 @@ class StarImager:
             v_mid = v
         truth_xy = (cam.project(v_mid) if cam.has_distortion
                     else pinhole_project(np.ascontiguousarray(v_mid), *self._pinhole))  # (what project calls)
-        electrons = s.electrons_per_s(stars.mag) * exposure_s
+        electrons = self._electrons(stars.mag, exposure_s)
         sx, sy, pad_x, pad_y = self._stamp
         smear = self.smear_px(rate, exposure_s)
         h, w = frame.shape

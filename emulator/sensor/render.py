@@ -150,9 +150,14 @@ class Renderer:
         """
         t_exp, rate = self._check(stars, rng, rate_sensor_rad_s, exposure_s)
         cam = self.camera
-        boxes = None if windows is None else window_boxes(windows, cam.width, cam.height)  # merged, int64 rows
+        if windows is None:
+            boxes = rows = n_px = None
+        else:
+            boxes = window_boxes(windows, cam.width, cam.height)  # merged, int64 rows
+            rows = boxes.tolist()
+            n_px = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rows)
         # 1. background: electrons of dark, sky and stray light -> ADU with read noise
-        frame, sat_adu = self.background.draw(int(rng.integers(0, SEED_BOUND)), t_exp, bodies, boxes)
+        frame, sat_adu = self.background.draw(int(rng.integers(0, SEED_BOUND)), t_exp, bodies, boxes, n_px)
         # 2. stars: photons -> photo-electrons (Poisson) -> ADU, into the frame
         truth_xy, electrons = self.stars.add(frame, self.detector.prnu_map, stars, rate, t_exp, rng, sat_adu, boxes)
         # 3. cosmic rays, 4. the ADC
@@ -169,7 +174,7 @@ class Renderer:
         truth = _frozen(StarTruth, _TRUTH_FIELDS, np.asarray(stars.ids), truth_xy, electrons,
                         np.asarray(stars.mag, float))
         washed = bool(bodies is not None and bodies.sun.excluded)
-        merged = None if boxes is None else tuple(map(tuple, boxes.tolist()))
+        merged = None if rows is None else tuple(map(tuple, rows))
         return _frozen(RenderResult, _RESULT_FIELDS, image, truth, t_exp, cr_xy, washed, merged)
 
     def prefetch_full(self, rng: np.random.Generator) -> None:

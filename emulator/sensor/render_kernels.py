@@ -16,8 +16,8 @@ import numba
 import numpy as np
 
 __all__ = ["add_stars", "add_stars_pooled", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes",
-           "first_empty", "glare_in_boxes", "glare_levels", "lit_compose_boxes", "lit_noise_maps", "near_windows",
-           "pinhole_tracks", "stamp_boxes", "window_stamps"]
+           "first_empty", "glare_compose_boxes", "glare_in_boxes", "glare_levels", "lit_compose_boxes",
+           "lit_noise_maps", "near_windows", "pinhole_tracks", "stamp_boxes", "window_stamps"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -209,6 +209,44 @@ def lit_compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, light
         for i in range(boxes[b, 1], boxes[b, 3]):
             for j in range(boxes[b, 0], boxes[b, 2]):
                 e = min(light[n] * prnu[i, j] * t + dark[i, j], fw)
+                mean = np.float32(e * ig + offset[i, j])
+                sigma = np.float32(np.sqrt(e * ig2 + r2))
+                out[i, j] = min(mean + sigma * raw[n], c)
+                n += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def glare_compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, coarse: np.ndarray, height: int,
+                        width: int, prnu: np.ndarray, dark: np.ndarray, offset: np.ndarray, exposure_s: float,
+                        gain_e_per_adu: float, read_noise_e: float, full_well_e: float, clip: float) -> None:
+    """:func:`glare_in_boxes` then :func:`lit_compose_boxes` in one pass, for a stray-light field
+    that is the glare alone (no disc, no washout): each pixel's glare computed as the former
+    computes it (float32) and used at once as the latter uses it, the same bits without the
+    intermediate array, its pass and its call."""
+    ny, nx = coarse.shape
+    t = np.float32(exposure_s)
+    ig = np.float32(1.0 / gain_e_per_adu)
+    ig2 = np.float32(1.0 / gain_e_per_adu ** 2)
+    r2 = np.float32((read_noise_e / gain_e_per_adu) ** 2)
+    fw = np.float32(full_well_e)
+    c = np.float32(clip)
+    n = 0
+    cols, weights = np.empty(width, np.int64), np.empty(width)
+    for b in range(boxes.shape[0]):
+        for j in range(boxes[b, 0], boxes[b, 2]):
+            u = min(max((j + 0.5) * nx / width - 0.5, 0.0), nx - 1.0)
+            cols[j] = min(int(u), nx - 2)
+            weights[j] = u - cols[j]
+        for i in range(boxes[b, 1], boxes[b, 3]):
+            v = min(max((i + 0.5) * ny / height - 0.5, 0.0), ny - 1.0)
+            i0 = min(int(v), ny - 2)
+            tv = v - i0
+            for j in range(boxes[b, 0], boxes[b, 2]):
+                j0, tu = cols[j], weights[j]
+                top = coarse[i0, j0] * (1.0 - tu) + coarse[i0, j0 + 1] * tu
+                bottom = coarse[i0 + 1, j0] * (1.0 - tu) + coarse[i0 + 1, j0 + 1] * tu
+                light = np.float32(top * (1.0 - tv) + bottom * tv)
+                e = min(light * prnu[i, j] * t + dark[i, j], fw)
                 mean = np.float32(e * ig + offset[i, j])
                 sigma = np.float32(np.sqrt(e * ig2 + r2))
                 out[i, j] = min(mean + sigma * raw[n], c)
