@@ -113,3 +113,37 @@ def test_frozen_results_are_the_dataclass_instances():
         res.exposure_s = 1.0
     with pytest.raises(ValueError):
         _frozen(StarTruth, _TRUTH_FIELDS, a, b, a)
+
+
+def test_glare_only_windows_follow_the_full_frames_lit_maps_and_the_two_pass_bits():
+    """Glare alone (no disc in view, no washout): the windows' background, composed in one pass,
+    is ``min(mean + sigma * N, full well)`` with the full frame's lit maps (``cv2.resize`` of the
+    grid, whose float weights differ from the exact bilinear ones by < 4e-5 of the glare) read at
+    the window pixels; and bit for bit what the two passes (interpolate, then compose) gave."""
+    from emulator.sensor.background_field import _SKIP, BackgroundField
+    from emulator.sensor.detector import Detector
+    from emulator.sensor.noise import draw_normals
+    from emulator.sensor.render_kernels import glare_in_boxes, lit_compose_boxes
+
+    cam, s = Camera.preset("paper"), SensorModel.preset("paper")
+    bodies = BodyStatus(_view(35.0, 4.65e-3), _view(150.0, 0.3), _view(100.0, 0.01), sunlit_fraction=0.7)
+    assert not (bodies.earth.in_fov or bodies.moon.in_fov or bodies.sun.excluded)
+    det, light = Detector(cam, s, 5), StrayLight(cam, s)
+    boxes = window_boxes([(0, 0, 20, 16), (500, 300, 531, 322), (1000, 1010, 1024, 1024), (63, 64, 65, 700)], 1024, 1024)
+    frame, sat = BackgroundField(det, light).draw(1234, 0.1, bodies, boxes)
+    mean, sigma, clip = det.lit_noise_maps(0.1, light.full_field(bodies, 0.1))
+    n = sum(int((x1 - x0) * (y1 - y0)) for x0, y0, x1, y1 in boxes)
+    raw = draw_normals(np.empty(n + _SKIP, np.float32), 1234)[_SKIP:]
+    glare = np.empty(n, np.float32)
+    glare_in_boxes(light.glare_grid(bodies), boxes, 1024, 1024, glare)
+    two_pass = np.zeros((1024, 1024), np.float32)
+    lit_compose_boxes(two_pass, boxes, raw, glare, det.prnu_map, det.dark_frame(0.1), det.offset_adu, 0.1,
+                      s.gain_e_per_adu, s.read_noise_e, s.full_well_e, float(sat))
+    k = 0
+    for x0, y0, x1, y1 in boxes.tolist():
+        m = (y1 - y0) * (x1 - x0)
+        want = np.minimum(mean[y0:y1, x0:x1] + sigma[y0:y1, x0:x1] * raw[k:k + m].reshape(y1 - y0, x1 - x0), clip)
+        np.testing.assert_allclose(frame[y0:y1, x0:x1], want, rtol=1e-4)
+        assert np.array_equal(frame[y0:y1, x0:x1], two_pass[y0:y1, x0:x1])
+        k += m
+    assert sat == clip and float(np.ptp(mean)) > 1.0  # a glare gradient across the frame, not a flat field
