@@ -129,7 +129,8 @@ def test_glare_only_windows_follow_the_full_frames_lit_maps_and_the_two_pass_bit
     bodies = BodyStatus(_view(35.0, 4.65e-3), _view(150.0, 0.3), _view(100.0, 0.01), sunlit_fraction=0.7)
     assert not (bodies.earth.in_fov or bodies.moon.in_fov or bodies.sun.excluded)
     det, light = Detector(cam, s, 5), StrayLight(cam, s)
-    boxes = window_boxes([(0, 0, 20, 16), (500, 300, 531, 322), (1000, 1010, 1024, 1024), (63, 64, 65, 700)], 1024, 1024)
+    boxes = window_boxes([(0, 0, 20, 16), (500, 300, 531, 322), (1000, 1010, 1024, 1024), (63, 64, 65, 700)],
+                         1024, 1024)
     frame, sat = BackgroundField(det, light).draw(1234, 0.1, bodies, boxes)
     mean, sigma, clip = det.lit_noise_maps(0.1, light.full_field(bodies, 0.1))
     n = sum(int((x1 - x0) * (y1 - y0)) for x0, y0, x1, y1 in boxes)
