@@ -17,7 +17,8 @@ import numpy as np
 
 __all__ = ["add_stars", "add_stars_pooled", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes",
            "first_empty", "glare_compose_boxes", "glare_in_boxes", "glare_levels", "lit_compose_boxes",
-           "lit_noise_maps", "near_windows", "pinhole_tracks", "stamp_boxes", "window_stamps"]
+           "lit_noise_maps", "near_windows", "pinhole_tracks", "POISSON_INVERSION_BELOW", "poisson_by_inversion",
+           "stamp_boxes", "window_stamps"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -62,6 +63,29 @@ def _edge_erf_differences(lo: int, centre: float, k: float, out: np.ndarray) -> 
         c0 = c1
 
 
+POISSON_INVERSION_BELOW = 10.0
+"""In a windowed frame (pooled draws), a pixel of mean in [``pooled_below``, this) e- gets its
+Poisson count by inversion (:func:`poisson_by_inversion`); above it, Numba's Poisson (PTRS)."""
+
+
+@numba.njit(cache=True, nogil=True)
+def poisson_by_inversion(lam: float) -> int:
+    """A Poisson count of mean ``lam`` (0 <= lam < ~30) from one uniform of Numba's generator:
+    the smallest ``k`` whose cumulative probability exceeds it (the pmf by its recurrence
+    ``p(k) = p(k - 1) lam / k`` from ``exp(-lam)``). Exact in distribution up to the float64
+    rounding of the cumulative sum (< 1e-14); Numba's own sampler below 10 (Knuth's product of
+    uniforms) draws ``lam + 1`` uniforms per count, ~4x the time at the windowed frames' means."""
+    u = np.random.random()
+    p = math.exp(-lam)
+    c = p
+    k = 0
+    while u >= c and k < 400:  # (P(K >= 400) < 1e-300 for lam < 30: the cap only guards rounding)
+        k += 1
+        p *= lam / k
+        c += p
+    return k
+
+
 @numba.njit(cache=True, nogil=True)
 def _add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarray, sigma_x: float, sigma_y: float,
                x_lo: np.ndarray, y_lo: np.ndarray, wx: int, wy: int, electrons: np.ndarray, gain_e_per_adu: float,
@@ -99,6 +123,8 @@ def _add_stars(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np.ndarr
                         pool += lam
                         cum[n_pool], pool_y[n_pool], pool_x[n_pool] = pool, y, x_lo[s] + j
                         n_pool += 1
+                    elif pooled_below > 0.0 and lam < POISSON_INVERSION_BELOW:
+                        frame[y, x_lo[s] + j] += np.float32(poisson_by_inversion(lam) * inv_g)
                     else:
                         frame[y, x_lo[s] + j] += np.float32(np.random.poisson(lam) * inv_g)
         if n_pool > 0:
@@ -154,6 +180,8 @@ def add_stars_pooled(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np
     them with probability proportional to its mean (a binary search of the cumulative means).
     Independent Poisson counts given their sum are multinomial, so every pixel's count has the
     same joint distribution as per-pixel draws: the statistics are identical, the bits are not.
+    The other pixels of mean below :data:`POISSON_INVERSION_BELOW` draw by inversion
+    (:func:`poisson_by_inversion`: one uniform each, the same distribution).
     (~4300 draws of 40-100 ns for a windowed frame's ~20 stars become ~900 + ~150 placements.)"""
     _add_stars(frame, prnu, x0, y0, sigma_x, sigma_y, x_lo, y_lo, wx, wy, electrons, gain_e_per_adu, sat_adu, seed,
                pooled_below)

@@ -148,3 +148,31 @@ def test_glare_only_windows_follow_the_full_frames_lit_maps_and_the_two_pass_bit
         assert np.array_equal(frame[y0:y1, x0:x1], two_pass[y0:y1, x0:x1])
         k += m
     assert sat == clip and float(np.ptp(mean)) > 1.0  # a glare gradient across the frame, not a flat field
+
+
+def test_poisson_by_inversion_has_the_poisson_distribution():
+    """The windowed frames' sampler of pixel means in [1, 10) e-: chi-square against the Poisson pmf
+    (scipy), and mean = variance = lam, at the ends and the middle of its range."""
+    import numba
+    from scipy import stats
+
+    from emulator.sensor.render_kernels import poisson_by_inversion
+
+    @numba.njit
+    def draws(lam, n, seed):
+        np.random.seed(seed)
+        out = np.empty(n, np.int64)
+        for i in range(n):
+            out[i] = poisson_by_inversion(lam)
+        return out
+
+    n = 200_000
+    for lam, seed in ((1.0, 1), (3.7, 2), (9.99, 3), (0.2, 4)):
+        k = draws(lam, n, seed)
+        assert abs(k.mean() - lam) < 5.0 * np.sqrt(lam / n)
+        assert abs(k.var() - lam) < 6.0 * np.sqrt((lam + 2 * lam ** 2) / n)
+        top = int(stats.poisson.ppf(1 - 1e-4, lam))  # cells 0..top-1 and the tail k >= top
+        observed = np.bincount(np.minimum(k, top), minlength=top + 1)
+        expected = n * np.append(stats.poisson.pmf(np.arange(top), lam), stats.poisson.sf(top - 1, lam))
+        chi2 = float(np.sum((observed - expected) ** 2 / expected))
+        assert stats.chi2.sf(chi2, top) > 1e-3, (lam, chi2, top)
