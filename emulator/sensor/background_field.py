@@ -26,6 +26,7 @@ single frame), so in tracking the worker is idle.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import replace
 
 import numpy as np
@@ -63,7 +64,7 @@ def _moved(a: np.ndarray | list, b: np.ndarray | list) -> float:
     arrays cost microseconds."""
     a = a.tolist() if type(a) is np.ndarray else a
     b = b.tolist() if type(b) is np.ndarray else b
-    d = [abs(x - y) for x, y in zip(a, b, strict=True)]
+    d = list(map(abs, map(operator.sub, a, b)))
     total = sum(d)  # (NaN exactly when some difference is: they are all >= 0)
     return max(d) if total == total else math.nan
 

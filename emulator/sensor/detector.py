@@ -46,6 +46,7 @@ class Detector:
         self.offset_adu = (self.dsnu_map / np.float32(g) + np.float32(sensor.bias_adu)).astype(np.float32)
         self.sat_adu = np.float32(sensor.bias_adu + sensor.full_well_e / g)
         self._maps: dict[float, NoiseMaps] = {}
+        self._hits_mean: tuple = (None, 0.0)  # (exposure, mean cosmic-ray hits on the detector)
         self._dark_e: dict[float, np.ndarray] = {}
 
     def background_e(self, exposure_s: float, extra_e_s: np.ndarray | float = 0.0) -> np.ndarray:
@@ -115,10 +116,17 @@ class Detector:
         ``windowed``: a frame without hits returns at once (a full frame draws its empty
         positions too, as it always has, so its generator moves as it did)."""
         s, cam = self.sensor, self.camera
-        area_cm2 = cam.width * cam.height * (cam.pixel_pitch_m * 100.0) ** 2
-        n = rng.poisson(s.cosmic_ray_rate_per_cm2_s * area_cm2 * exposure_s)
-        if windowed and n == 0:
-            return _NO_HITS
+        if windowed:  # (the mean hits of the last exposure kept: the same float; a windowed frame is short of time)
+            last = self._hits_mean
+            if last[0] != exposure_s:
+                area_cm2 = cam.width * cam.height * (cam.pixel_pitch_m * 100.0) ** 2
+                last = self._hits_mean = (exposure_s, s.cosmic_ray_rate_per_cm2_s * area_cm2 * exposure_s)
+            n = rng.poisson(last[1])
+            if n == 0:
+                return _NO_HITS
+        else:
+            area_cm2 = cam.width * cam.height * (cam.pixel_pitch_m * 100.0) ** 2
+            n = rng.poisson(s.cosmic_ray_rate_per_cm2_s * area_cm2 * exposure_s)
         xy = np.column_stack([rng.uniform(0, cam.width - 1, n), rng.uniform(0, cam.height - 1, n)])
         for x, y in xy:
             length = rng.uniform(0.0, 4.0)
