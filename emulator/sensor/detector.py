@@ -13,6 +13,8 @@ Cosmic-ray hits are charge deposits along short tracks, clipped at the full well
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from emulator.sensor.camera import Camera
@@ -128,14 +130,23 @@ class Detector:
             area_cm2 = cam.width * cam.height * (cam.pixel_pitch_m * 100.0) ** 2
             n = rng.poisson(s.cosmic_ray_rate_per_cm2_s * area_cm2 * exposure_s)
         xy = np.column_stack([rng.uniform(0, cam.width - 1, n), rng.uniform(0, cam.height - 1, n)])
-        for x, y in xy:
+        for x, y in xy.tolist():
             length = rng.uniform(0.0, 4.0)
             ang = rng.uniform(0.0, np.pi)
-            m = max(int(np.ceil(length * 2)), 1)
-            f = (np.arange(m) + 0.5) / m - 0.5
-            px = np.clip(np.rint(x + f * length * np.cos(ang)).astype(int), 0, cam.width - 1)
-            py = np.clip(np.rint(y + f * length * np.sin(ang)).astype(int), 0, cam.height - 1)
-            charge = rng.exponential(s.cosmic_ray_mean_e) / m / s.gain_e_per_adu
-            np.add.at(frame, (py, px), np.float32(charge))
-            frame[py, px] = np.minimum(frame[py, px], sat_adu)
+            m = max(math.ceil(length * 2), 1)
+            cos, sin = float(np.cos(ang)), float(np.sin(ang))  # (NumPy's, as the track always had)
+            # the track's m points, to the nearest pixel (ties to even, as np.rint) on the detector:
+            # plain floats, the same operations in the same order as the array expressions they
+            # replace (a dozen NumPy calls on arrays of 1-8 values cost ~0.2 ms a hit)
+            track = []
+            for k in range(m):
+                f = (k + 0.5) / m - 0.5
+                track.append((min(max(round(y + f * length * sin), 0), cam.height - 1),
+                              min(max(round(x + f * length * cos), 0), cam.width - 1)))
+            charge = np.float32(rng.exponential(s.cosmic_ray_mean_e) / m / s.gain_e_per_adu)
+            for p in track:  # np.add.at: in order, repeated pixels adding up (float32)
+                frame[p] += charge
+            for p in track:  # then clipped at the full well
+                if frame[p] > sat_adu:
+                    frame[p] = sat_adu
         return xy
