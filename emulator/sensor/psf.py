@@ -5,9 +5,10 @@ disc), averaged over sub-exposures along the star's track on the detector (body 
 integrated with the midpoint rule at <= 0.2 sigma steps), optionally at the star's own row time
 (rolling shutter). Each pixel of a star's stamp gets an exact Poisson draw of its mean
 electrons times the pixel's response (PRNU); in a windowed frame the pixels of mean < 1 e- (the
-PSF's tails) share one pooled draw per star with the same joint distribution
-(:func:`emulator.sensor.render_kernels.add_stars_pooled`). The stamps of a frame are one batch (a common
-stamp size, one compiled pass: :func:`emulator.sensor.render_kernels.add_stars`).
+PSF's tails) share one pooled draw per star with the same joint distribution, and those below
+10 e- draw by inversion (:func:`emulator.sensor.render_kernels.add_stars_pooled`). The stamps of
+a frame are one batch (a common stamp size, one compiled pass:
+:func:`emulator.sensor.render_kernels.add_stars`).
 """
 
 from __future__ import annotations
