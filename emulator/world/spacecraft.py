@@ -25,6 +25,7 @@ from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment
 from emulator.world.ephemeris import sun_position_icrf_m
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
 from emulator.world.orbit import KeplerPropagator, make_propagator
+from emulator.world.step_kernel import MJ_STEP_ADDRESS, substeps
 from emulator.world.substep_kernel import MODE_CODES, substep_inputs
 from emulator.world.timescale import check_in_range
 from emulator.world.wheels import WheelBank, WheelControllerState, WheelMode, limit_motor_torque
@@ -112,8 +113,28 @@ class Spacecraft:
                               self._wheel_act.astype(np.int64))
         self._gg_kernel_args = (self._gg_args[0], d.qpos, int(self._qpos_bus + 3), self._gg_args[3], kep)
         self._apply_inputs(self.config.timestep_s, dry=True)  # load the compiled kernel now, not in the first frame
+        # the compiled substep loop (step_kernel.py) for the compiled gravity gradient's path
+        self._compiled_steps = self._gg_fast and MJ_STEP_ADDRESS is not None
+        self._model_address, self._data_address = self.model._address, self.data._address
+        self._no_constraints()
+        if self._compiled_steps:  # load it now, not in the first frame: zero substeps
+            substeps(MJ_STEP_ADDRESS, self._model_address, self._data_address, 0, *self._substep_args,
+                     *self._pack_wheels(), self._motor, self._friction, config.timestep_s, *self._gg_kernel_args,
+                     self._epoch_unix_s, 0, self._dt_ns, dist.EARTH_MU_M3_S2)
 
     # ----------------------------------------------------------------- setup
+    def _no_constraints(self) -> None:
+        """Skip MuJoCo's constraint stage (``mjDSBL_CONSTRAINT``, ~1 us of a ~18 us step) when the
+        model can have no constraint at all: contacts disabled, no equality, no joint or tendon
+        limits, no friction loss (the built spacecraft's model). With no constraint rows the stage
+        computes nothing: the same bits (tests/emulator/world/test_step_kernel.py)."""
+        m = self.model
+        flags = m.opt.disableflags
+        if (flags & mujoco.mjtDisableBit.mjDSBL_CONTACT and m.neq == 0 and m.nflex == 0 and not m.jnt_limited.any()
+                and not m.tendon_limited.any() and not m.dof_frictionloss.any()
+                and not m.tendon_frictionloss.any()):
+            m.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+
     def _bind_names(self) -> None:
         m = self.model
         self._bus = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, BUS_BODY)
@@ -199,6 +220,13 @@ class Spacecraft:
         python_torque = not self._gg_fast
         t = self.t_ns  # a local, written back after every step (the Python torque path reads the attribute)
         try:
+            whole = (t_ns - t) // dt_nominal
+            if self._compiled_steps and whole:
+                # the whole nominal substeps in one compiled call (step_kernel.py: the same
+                # substep inputs and the same C mj_step, the same bits)
+                t = self.t_ns = substeps(MJ_STEP_ADDRESS, self._model_address, self._data_address, whole,
+                                         qvel, ctrl, qfrc, dof, act, par, state, motor, friction, nominal,
+                                         gg_out, qpos, q0, inertia, kep, epoch, t, dt_nominal, mu)
             while t < t_ns:
                 dt_ns = t_ns - t
                 if dt_ns >= dt_nominal:
@@ -232,7 +260,8 @@ class Spacecraft:
                 rows.append((c.kp, c.ki, cw.max_torque_nm, cw.max_speed_rad_s, cw.inertia_kg_m2,
                              w.viscous_nm_s, w.coulomb_nm, w.inertia_kg_m2))
             cached = self._wheel_par = (self.wheel_bank, np.array(rows, dtype=float).reshape(len(rows), 8))
-        state = [(_MODE_CODE[c.mode], c.setpoint, c.integrator) for c in controllers]
+        codes = MODE_CODES  # keyed by the mode's value (an Enum member's hash is a Python call)
+        state = [(codes[c.mode._value_], c.setpoint, c.integrator) for c in controllers]
         return cached[1], np.array(state, dtype=float).reshape(len(state), 3)
 
     def _unpack_wheels(self, state: np.ndarray) -> None:
@@ -497,8 +526,6 @@ class Spacecraft:
         self._friction[:] = state.friction_torques_nm
         self._clipped[:] = state.clipped_nm
 
-
-_MODE_CODE = {mode: MODE_CODES[mode.value] for mode in WheelMode}
 
 _OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
 _OCCLUDER_MASK[OCCLUDER_GROUP] = 1
