@@ -277,6 +277,9 @@ class BodyEnvironment:
 def _environment_from(env: object) -> BodyEnvironment:
     """A BodyEnvironment from any object with the same fields (``*_radius_rad`` or
     ``*_angular_radius_rad``), e.g. the dynamics' ``Environment``."""
+    fast = _fast_environment(env)
+    if fast is not None:
+        return fast
     def radius(body: str, names: tuple[str, str]) -> float:
         for name in names:
             r = getattr(env, name, _MISSING)  # (not hasattr + getattr: a missing name raised twice)
@@ -290,8 +293,50 @@ def _environment_from(env: object) -> BodyEnvironment:
     )
 
 
+def _fast_environment(env: object) -> BodyEnvironment | None:
+    """``_environment_from(env)`` for an environment of the dynamics (``Environment``: float64
+    3-vectors, ``*_angular_radius_rad``) that passes every check, the same normalisation
+    (``v / sqrt(v . v)``, NumPy's dot and division) without the checks' NumPy calls and the frozen
+    ``__init__``'s: its ``__dict__`` filled at once. None (the general constructor, which names
+    what is wrong) for anything else."""
+    kind = type(env)
+    ok = _FAST_KINDS.get(kind)
+    if ok is None:  # a dataclass with the angular radii and not the plain ones (which would come first)
+        names = set(getattr(kind, "__dataclass_fields__", ()))
+        ok = _FAST_KINDS[kind] = (names >= {*_VECTOR_NAMES, *_ANGULAR_NAMES, "sunlit_fraction"}
+                                  and not any(hasattr(kind, r[0]) or r[0] in names for r in _RADIUS_NAMES))
+    if not ok:
+        return None
+    vectors = (env.sun_icrf, env.moon_icrf, env.earth_icrf)
+    radii = (env.sun_angular_radius_rad, env.moon_angular_radius_rad, env.earth_angular_radius_rad)
+    lit = env.sunlit_fraction
+    values = []
+    for v in vectors:
+        if type(v) is not np.ndarray or v.dtype != _F8 or v.shape != (3,):
+            return None
+        x, y, z = v.tolist()
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return None
+        n = math.sqrt(float(v.dot(v)))
+        if n < 1e-12:
+            return None
+        values.append(v / n)
+    for r in radii:
+        if type(r) is not float or not (math.isfinite(r) and 0.0 <= r < math.pi / 2):
+            return None
+    if type(lit) is not float or not (math.isfinite(lit) and 0.0 <= lit <= 1.0):
+        return None
+    out = object.__new__(BodyEnvironment)
+    out.__dict__.update(zip(_BODY_ENV_FIELDS, (*values, *radii, lit), strict=True))
+    return out
+
+
+_F8 = np.dtype(np.float64)
 _MISSING = object()
 _RADIUS_NAMES = tuple((f"{b}_radius_rad", f"{b}_angular_radius_rad") for b in ("sun", "moon", "earth"))
+_VECTOR_NAMES = ("sun_icrf", "moon_icrf", "earth_icrf")
+_ANGULAR_NAMES = tuple(r[1] for r in _RADIUS_NAMES)
+_FAST_KINDS: dict[type, bool] = {}  # environment type -> may take _fast_environment
 
 
 @dataclass(frozen=True)
@@ -373,23 +418,31 @@ def bright_body_check(
     exclusion = _DEFAULT_EXCLUSION if exclusion is None else exclusion
     half_diag = camera.half_diagonal_rad
 
-    def view(v_icrf: np.ndarray, radius: float, limit: float, limb_aware: bool) -> BodyView:
+    def view(v_icrf: np.ndarray, radius: float, limit: float, limb_aware: bool, lit: bool = True) -> BodyView:
         v = m @ v_icrf
         x, y, z = v.tolist()
         theta = math.atan2(math.hypot(x, y), z)
         limb = theta - radius
-        return BodyView(v, float(radius), theta, limb, bool((limb if limb_aware else theta) < limit),
-                        bool(limb < half_diag))
+        # BodyView(...) of these values (its __dict__ at once: no __post_init__, no checks to skip)
+        out = object.__new__(BodyView)
+        out.__dict__.update(zip(_VIEW_FIELDS, (v, float(radius), theta, limb,
+                                               lit and bool((limb if limb_aware else theta) < limit),
+                                               lit and bool(limb < half_diag)), strict=True))
+        return out
 
-    sun = view(env.sun_icrf, env.sun_radius_rad, exclusion.sun_rad, False)
-    if env.sunlit_fraction <= 0.0:  # eclipsed: the Sun cannot blind the sensor
-        sun = BodyView(sun.v_sensor, sun.radius_rad, sun.boresight_angle_rad, sun.limb_angle_rad, False, False)
-    return BodyStatus(
-        sun=sun,
-        sunlit_fraction=float(env.sunlit_fraction),
-        earth=view(env.earth_icrf, env.earth_radius_rad, exclusion.earth_limb_rad, True),
-        moon=view(env.moon_icrf, env.moon_radius_rad, exclusion.moon_limb_rad, True),
-    )
+    # eclipsed (sunlit fraction 0): the Sun cannot blind the sensor
+    sun = view(env.sun_icrf, env.sun_radius_rad, exclusion.sun_rad, False, env.sunlit_fraction > 0.0)
+    status = object.__new__(BodyStatus)  # BodyStatus(sun, earth, moon, sunlit_fraction), its __dict__ at once
+    status.__dict__.update(sun=sun,
+                           earth=view(env.earth_icrf, env.earth_radius_rad, exclusion.earth_limb_rad, True),
+                           moon=view(env.moon_icrf, env.moon_radius_rad, exclusion.moon_limb_rad, True),
+                           sunlit_fraction=float(env.sunlit_fraction))
+    return status
+
+
+_VIEW_FIELDS = ("v_sensor", "radius_rad", "boresight_angle_rad", "limb_angle_rad", "excluded", "in_fov")
+_BODY_ENV_FIELDS = ("sun_icrf", "moon_icrf", "earth_icrf", "sun_radius_rad", "moon_radius_rad", "earth_radius_rad",
+                    "sunlit_fraction")
 
 
 # -- self-occlusion -----------------------------------------------------------------------

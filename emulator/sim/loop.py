@@ -292,25 +292,20 @@ class Simulation:
             output = self.tracker.process(result.image, t_ns, blinded_by=blinded,
                                           observer_velocity_icrf_m_s=velocity, readout=readout)
         self._foresee_search(result)
-        truth = Truth(
-            t_ns=t_ns,
-            sensor_from_icrf_xyzw=_canonical(exp.sensor_from_icrf_xyzw),
-            body_from_icrf_xyzw=_canonical(exp.body_from_icrf),
-            rate_body_rad_s=exp.rate_body,
-            wheel_speeds_rad_s=exp.wheel_speeds,
-            n_stars_in_view=len(stars.ids),
-            sun_icrf=_tuple(env.sun_icrf), moon_icrf=_tuple(env.moon_icrf), earth_icrf=_tuple(env.earth_icrf),
-            blinded_by=blinded,
-        )
+        # Truth(...) of these values, its __dict__ at once (the frozen __init__'s ten object.__setattr__)
+        truth = _frozen(Truth, _TRUTH_FIELDS, t_ns, _canonical(exp.sensor_from_icrf_xyzw),
+                        _canonical(exp.body_from_icrf), exp.rate_body, exp.wheel_speeds, len(stars.ids),
+                        _tuple(env.sun_icrf), _tuple(env.moon_icrf), _tuple(env.earth_icrf), blinded)
         names: tuple[str, ...] = ()
         if effects is not None:
             names = tuple(n for n, on in (("sun_in_fov", effects.sun), ("false_stars", len(effects.false_mag) > 0),
                                           ("frame_drop", effects.drop), ("tracker_reboot", effects.reboot)) if on)
         image = self._kept_image(result, shown, exp, bodies) if self.keep_images else None
-        parts = [HeadFrame(head0, output, truth.sensor_from_icrf_xyzw, truth.n_stars_in_view, blinded, image)]
+        parts = [_frozen(HeadFrame, _HEAD_FIELDS, head0, output, truth.sensor_from_icrf_xyzw,
+                         truth.n_stars_in_view, blinded, image)]
         for head, geometry in zip(self.heads[1:], exp.heads, strict=True):
             parts.append(self._finish_head(head, geometry, exp))
-        return FrameResult(output, truth, image, names, tuple(parts))
+        return _frozen(FrameResult, _RESULT_FIELDS, output, truth, image, names, tuple(parts))
 
     def _foresee_search(self, result) -> None:
         """After a windowed frame of head 0 that the tracker's periodic search should follow (its
@@ -378,9 +373,10 @@ class Simulation:
         casts from the head's site) does not hide, when the head's ``occlusion`` is on."""
         if not head.config.occlusion or not self.spacecraft.config.panels or len(stars.ids) == 0:
             return stars
-        seen = ~self.spacecraft.occluded(np.asarray(stars.v_sensor, float).reshape(-1, 3), head.sensor)
-        if seen.all():
+        distance = self.spacecraft.ray_distances(stars.v_sensor, head.sensor)
+        if distance.max() < 0.0:  # nothing hit (-1 each): every star seen
             return stars
+        seen = ~(distance >= 0.0)
         return StarsInView(np.asarray(stars.ids)[seen], np.asarray(stars.v_sensor)[seen],
                            np.asarray(stars.mag)[seen], np.asarray(stars.xy)[seen])
 
@@ -453,6 +449,19 @@ def spacecraft_config(scenario: Scenario, wheel: dict | None = None):
     elif spec.tracker_body_from_sensor_xyzw is not None:
         kwargs["sensors"] = (SensorMount(scenario.tracker.sensor, spec.tracker_body_from_sensor_xyzw, (0, 0, -0.3)),)
     return SpacecraftConfig(**kwargs)
+
+
+_TRUTH_FIELDS = tuple(f.name for f in dataclasses.fields(Truth))
+_RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(FrameResult))
+_HEAD_FIELDS = tuple(f.name for f in dataclasses.fields(HeadFrame))
+
+
+def _frozen(cls: type, names: tuple[str, ...], *values: object):
+    """``cls(*values)`` of a frozen dataclass without ``__post_init__`` (every field given, in
+    order), its ``__dict__`` filled at once instead of one ``object.__setattr__`` per field."""
+    out = object.__new__(cls)
+    out.__dict__.update(zip(names, values, strict=True))
+    return out
 
 
 def _canonical(q: tuple) -> tuple[float, float, float, float]:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -67,9 +67,13 @@ def _unit(v: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def environment_at(
-    t_ns: int, unix_time_s: float, position_icrf_m: np.ndarray, velocity_icrf_m_s: np.ndarray
+    t_ns: int, unix_time_s: float, position_icrf_m: np.ndarray, velocity_icrf_m_s: np.ndarray, *,
+    copy: bool = True,
 ) -> Environment:
-    """The Environment for a spacecraft at ``position_icrf_m`` (geocentric) at a UTC instant."""
+    """The Environment for a spacecraft at ``position_icrf_m`` (geocentric) at a UTC instant.
+
+    ``copy=False``: the position and velocity are float64 arrays nobody else holds (a
+    propagator's fresh output): the Environment keeps them (made read-only) instead of copies."""
     r = np.asarray(position_icrf_m, dtype=float)
     if r.shape != (3,):
         raise ValueError(f"position_icrf_m must be a 3-vector (m), got shape {r.shape}")
@@ -90,25 +94,19 @@ def environment_at(
     sep = math.atan2(math.sqrt(float(cross.dot(cross))), float(sun_u @ earth_u))  # np.linalg.norm's arithmetic
     for arr in (sun_u, moon_u, earth_u):
         arr.setflags(write=False)
-    pos = r.copy()
-    vel = np.asarray(velocity_icrf_m_s, dtype=float).copy()
+    vel = np.asarray(velocity_icrf_m_s, dtype=float)
+    if copy or vel.shape != (3,):
+        r, vel = r.copy(), vel.copy()
     v_earth = earth_velocity_icrf_m_s(unix_time_s)
-    for arr in (pos, vel, v_earth):
+    for arr in (r, vel, v_earth):
         arr.setflags(write=False)
-    return Environment(
-        t_ns=t_ns,
-        position_icrf_m=pos,
-        velocity_icrf_m_s=vel,
-        sun_icrf=sun_u,
-        moon_icrf=moon_u,
-        earth_icrf=earth_u,
-        sun_distance_m=sun_d,
-        moon_distance_m=moon_d,
-        earth_distance_m=earth_d,
-        sun_angular_radius_rad=sun_ar,
-        moon_angular_radius_rad=moon_ar,
-        earth_angular_radius_rad=earth_ar,
-        eclipse=sep < earth_ar,
-        sunlit_fraction=sunlit_fraction(sun_ar, earth_ar, sep),
-        earth_velocity_icrf_m_s=v_earth,
-    )
+    # Environment(...) of these values, its __dict__ at once (the frozen __init__'s fifteen
+    # object.__setattr__ calls cost ~6 us a frame)
+    out = object.__new__(Environment)
+    out.__dict__.update(zip(_FIELDS, (t_ns, r, vel, sun_u, moon_u, earth_u, sun_d, moon_d, earth_d, sun_ar, moon_ar,
+                                      earth_ar, sep < earth_ar, sunlit_fraction(sun_ar, earth_ar, sep), v_earth),
+                            strict=True))
+    return out
+
+
+_FIELDS = tuple(f.name for f in fields(Environment))

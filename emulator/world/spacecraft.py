@@ -83,6 +83,8 @@ class Spacecraft:
         self._ray_data: mujoco.MjData | None = None  # the ray casts' own (``_cast``)
         self._rays_rigid = False
         self._bind_names()
+        # the model's arrays read per frame, held (each attribute access builds a new view)
+        self._site_quat, self._site_pos, self._ngeom = self.model.site_quat, self.model.site_pos, self.model.ngeom
         self._dt_ns = config.timestep_ns
         self.t_ns = 0
         self.wheel_bank = WheelBank(config.wheels)
@@ -375,7 +377,7 @@ class Spacecraft:
     def sensor_from_body_xyzw(self, name: str = "tracker") -> tuple[float, float, float, float]:
         """The inverse of the fixed mount :meth:`body_from_sensor` as a scalar-last quaternion."""
         sid = self._site(name)
-        q = self.model.site_quat[sid]
+        q = self._site_quat[sid]  # (the model's array, held: each attribute access builds a view)
         key = (sid, q.tobytes())
         cached = self._inv_mounts.get(sid)
         if cached is None or cached[0] != key:
@@ -451,8 +453,8 @@ class Spacecraft:
     def environment(self) -> Environment:
         unix_s = self._epoch_unix_s + self.t_ns * 1e-9
         check_in_range(unix_s, "epoch_utc + t_ns")
-        pos, vel = self._propagator.state(unix_s)
-        return environment_at(self.t_ns, unix_s, pos, vel)
+        pos, vel = self._propagator.state(unix_s)  # (fresh arrays: kept, not copied)
+        return environment_at(self.t_ns, unix_s, pos, vel, copy=False)
 
     # -------------------------------------------------------------- occlusion
     def _site(self, name: str) -> int:
@@ -466,8 +468,15 @@ class Spacecraft:
 
     def occluded(self, directions_sensor: np.ndarray, sensor: str = "tracker") -> np.ndarray:
         """For (N, 3) directions in the sensor frame: is the line of sight blocked by the spacecraft's own geometry?"""
+        return self.ray_distances(directions_sensor, sensor) >= 0.0
+
+    def ray_distances(self, directions_sensor: np.ndarray, sensor: str = "tracker") -> np.ndarray:
+        """:meth:`occluded`'s ray casts: the distance (m) to the first occluder along each of the (N, 3)
+        sensor-frame directions, -1 where nothing is hit (``occluded`` is ``>= 0``)."""
         sid = self._site(sensor)
-        dirs = np.atleast_2d(np.asarray(directions_sensor, float))
+        dirs = directions_sensor
+        if type(dirs) is not np.ndarray or dirs.dtype != _F8 or dirs.ndim != 2:  # (an (N, 3) float array as is)
+            dirs = np.atleast_2d(np.asarray(directions_sensor, float))
         if dirs.ndim != 2 or dirs.shape[1] != 3:
             raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs.shape}")
         x, y, z, w = q = self.sensor_from_body_xyzw(sensor)
@@ -475,16 +484,20 @@ class Spacecraft:
         if cached is None or cached[0] is not q:  # the fixed mount's matrix, built once per mount
             # (a matrix product: Rotation.apply costs ~60 us)
             cached = self._ray_mounts[sid] = (q, matrix_from_xyzw((-x, -y, -z, w)).T)
-        return self._cast(self.model.site_pos[sid].copy(), dirs @ cached[1])
+        # the site's position as the model holds it (mj_multiRay only reads it)
+        return self._cast(self._site_pos[sid], dirs @ cached[1], distances=True)
 
-    def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray) -> np.ndarray:
-        """Ray casts in the bus frame (the ray data places the bus at the identity pose)."""
+    def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray, distances: bool = False) -> np.ndarray:
+        """Ray casts in the bus frame (the ray data places the bus at the identity pose): hit or not
+        per ray (``distances``: the distance to the hit, -1 for none)."""
         m = self.model
-        if dirs_body.ndim != 2 or dirs_body.shape[1] != 3 or not np.isfinite(dirs_body).all():
+        # a finite sum means every entry is finite (an inf or NaN makes the sum one): one NumPy call
+        if dirs_body.ndim != 2 or dirs_body.shape[1] != 3 or not (
+                math.isfinite(float(dirs_body.sum())) or np.isfinite(dirs_body).all()):
             raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs_body.shape}")
         n = len(dirs_body)
-        if n == 0 or m.ngeom == 0:
-            return np.zeros(n, dtype=bool)
+        if n == 0 or self._ngeom == 0:
+            return np.full(n, -1.0) if distances else np.zeros(n, dtype=bool)
         s = self._ray_data
         if s is None or not self._rays_rigid:
             # the kinematics of the bus at the identity pose; when every occluder is fixed to the
@@ -496,11 +509,14 @@ class Spacecraft:
             s.qpos[self._qpos_bus : self._qpos_bus + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
             mujoco.mj_kinematics(m, s)
         group = _OCCLUDER_MASK
-        geomid = np.zeros(n, dtype=np.int32)
-        dist_out = np.zeros(n)
-        vec = np.ascontiguousarray(dirs_body, dtype=float).ravel()
-        mujoco.mj_multiRay(m, s, origin_body.astype(float), vec, group, 1, -1, geomid, dist_out, None, n, 1e9)
-        return dist_out >= 0.0
+        geomid = np.empty(n, dtype=np.int32)  # (mj_multiRay writes every entry of both)
+        dist_out = np.empty(n)
+        vec = (dirs_body if dirs_body.dtype == _F8 and dirs_body.flags.c_contiguous
+               else np.ascontiguousarray(dirs_body, dtype=float)).ravel()
+        if origin_body.dtype != _F8:
+            origin_body = origin_body.astype(float)
+        mujoco.mj_multiRay(m, s, origin_body, vec, group, 1, -1, geomid, dist_out, None, n, 1e9)
+        return dist_out if distances else dist_out >= 0.0
 
     # ----------------------------------------------------------- save/restore
     def state(self) -> SpacecraftState:
@@ -527,6 +543,7 @@ class Spacecraft:
         self._clipped[:] = state.clipped_nm
 
 
+_F8 = np.dtype(np.float64)
 _OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
 _OCCLUDER_MASK[OCCLUDER_GROUP] = 1
 _OCCLUDER_MASK.setflags(write=False)

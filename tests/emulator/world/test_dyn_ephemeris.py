@@ -27,6 +27,7 @@ def de421():
     earth = eph["earth"].at(t)
     sun = eph["sun"].at(t).position.m - earth.position.m
     moon = eph["moon"].at(t).position.m - earth.position.m
+    eph.close()  # (left open, its file's ResourceWarning surfaced in whichever later test the collector ran)
     return unix, sun.T, moon.T, earth.velocity.m_per_s.T, ts, t
 
 

@@ -63,7 +63,8 @@ def _commands(sc: Spacecraft, k: int) -> None:
 
 def test_the_compiled_loop_is_taken_and_gives_the_python_loops_bits():
     assert MJ_STEP_ADDRESS is not None  # Linux: the package's own libmujoco, found
-    maps = {line.split()[-1] for line in open("/proc/self/maps") if "libmujoco" in line}
+    with open("/proc/self/maps") as f:
+        maps = {line.split()[-1] for line in f if "libmujoco" in line}
     assert len(maps) == 1  # one copy of the library in the process, not a second one
     fast, ref = Spacecraft(CFG), Spacecraft(CFG)
     assert fast._compiled_steps
