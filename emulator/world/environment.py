@@ -7,7 +7,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from emulator.world.ephemeris import _moon_xyz, earth_velocity_icrf_m_s
+from emulator.world.environment_kernel import DDOT_ADDRESS, environment_values
+from emulator.world.ephemeris import _DIST_TERMS, _LAT_TERMS, _LON_TERMS, _moon_xyz, earth_velocity_icrf_m_s
 from emulator.world.ephemeris_kernel import sun_xyz
 from emulator.world.timescale import julian_centuries_tt
 
@@ -77,10 +78,21 @@ def environment_at(
     r = np.asarray(position_icrf_m, dtype=float)
     if r.shape != (3,):
         raise ValueError(f"position_icrf_m must be a 3-vector (m), got shape {r.shape}")
-    # the bodies from the compiled series (ephemeris_kernel.py) as floats, the differences
-    # elementwise as NumPy takes them; the norms' dot products stay NumPy's
     rx, ry, rz = r.tolist()
     t = julian_centuries_tt(unix_time_s)
+    if DDOT_ADDRESS is not None:  # all of it in one compiled call (environment_kernel.py), the same bits
+        e = 1.0 - 0.002516 * t  # (the Moon's eccentricity factor's powers, as _moon_xyz takes them)
+        h = EARTH_VELOCITY_HALF_STEP_S
+        out, sun_d, moon_d, earth_d, sun_ar, earth_ar, moon_ar, sep = environment_values(
+            DDOT_ADDRESS, rx, ry, rz, t, (e ** 0, e ** 1, e ** 2), _LON_TERMS, _LAT_TERMS, _DIST_TERMS,
+            julian_centuries_tt(unix_time_s + h), julian_centuries_tt(unix_time_s - h), h,
+            SUN_RADIUS_M, EARTH_RADIUS_M, MOON_RADIUS_M)
+        out.setflags(write=False)  # (its rows, the vectors below, are read-only views)
+        sun_u, moon_u, earth_u, v_earth = out
+        return _environment(t_ns, r, velocity_icrf_m_s, copy, sun_u, moon_u, earth_u, sun_d, moon_d, earth_d,
+                            sun_ar, moon_ar, earth_ar, sep, v_earth)
+    # the bodies from the compiled series (ephemeris_kernel.py) as floats, the differences
+    # elementwise as NumPy takes them; the norms' dot products stay NumPy's
     sx, sy, sz = sun_xyz(t)
     mx, my, mz = _moon_xyz(t)
     sun_u, sun_d = _unit(np.array([sx - rx, sy - ry, sz - rz]))
@@ -92,16 +104,28 @@ def environment_at(
     (a0, a1, a2), (b0, b1, b2) = sun_u.tolist(), earth_u.tolist()
     cross = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])  # np.cross's arithmetic
     sep = math.atan2(math.sqrt(float(cross.dot(cross))), float(sun_u @ earth_u))  # np.linalg.norm's arithmetic
-    for arr in (sun_u, moon_u, earth_u):
+    v_earth = earth_velocity_icrf_m_s(unix_time_s, EARTH_VELOCITY_HALF_STEP_S)
+    for arr in (sun_u, moon_u, earth_u, v_earth):
         arr.setflags(write=False)
+    return _environment(t_ns, r, velocity_icrf_m_s, copy, sun_u, moon_u, earth_u, sun_d, moon_d, earth_d,
+                        sun_ar, moon_ar, earth_ar, sep, v_earth)
+
+
+EARTH_VELOCITY_HALF_STEP_S = 300.0
+"""The central difference's half step of the Earth's velocity (``earth_velocity_icrf_m_s``'s default)."""
+
+
+def _environment(t_ns: int, r: np.ndarray, velocity_icrf_m_s, copy: bool, sun_u, moon_u, earth_u, sun_d: float,
+                 moon_d: float, earth_d: float, sun_ar: float, moon_ar: float, earth_ar: float, sep: float,
+                 v_earth: np.ndarray) -> Environment:
+    """The Environment of these values (the position and velocity copied unless ``copy`` is
+    False), its ``__dict__`` at once: the frozen ``__init__``'s fifteen ``object.__setattr__``
+    calls cost ~6 us a frame."""
     vel = np.asarray(velocity_icrf_m_s, dtype=float)
     if copy or vel.shape != (3,):
         r, vel = r.copy(), vel.copy()
-    v_earth = earth_velocity_icrf_m_s(unix_time_s)
-    for arr in (r, vel, v_earth):
-        arr.setflags(write=False)
-    # Environment(...) of these values, its __dict__ at once (the frozen __init__'s fifteen
-    # object.__setattr__ calls cost ~6 us a frame)
+    r.setflags(write=False)
+    vel.setflags(write=False)
     out = object.__new__(Environment)
     out.__dict__.update(zip(_FIELDS, (t_ns, r, vel, sun_u, moon_u, earth_u, sun_d, moon_d, earth_d, sun_ar, moon_ar,
                                       earth_ar, sep < earth_ar, sunlit_fraction(sun_ar, earth_ar, sep), v_earth),
