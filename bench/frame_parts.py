@@ -75,7 +75,8 @@ if args.tracking_only:
     import emulator.sensor.background_field as background_field
     import emulator.sensor.psf as psf
 
-    wrap(spc.Spacecraft, "occluded", "occlusion rays")
+    # (the loop's ray casts: ray_distances where the code has it, else occluded)
+    wrap(spc.Spacecraft, "ray_distances" if hasattr(spc.Spacecraft, "ray_distances") else "occluded", "occlusion rays")
     wrap(psf.StarImager, "add", "render: stars")
     wrap(background_field.BackgroundField, "draw", "render: background")
 

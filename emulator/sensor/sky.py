@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 from catalog import StarCatalog
 from emulator.sensor.camera import Camera
 from emulator.sensor.camera_kernels import aberrate_rows, in_bounds, rotation_matrix_ok
-from emulator.sensor.sky_kernels import rows_within, select_in_view
+from emulator.sensor.sky_kernels import BLAS_ADDRESSES, body_vectors, rows_within, select_in_view
 
 __all__ = [
     "BodyEnvironment",
@@ -301,10 +301,8 @@ def _fast_environment(env: object) -> BodyEnvironment | None:
     what is wrong) for anything else."""
     kind = type(env)
     ok = _FAST_KINDS.get(kind)
-    if ok is None:  # a dataclass with the angular radii and not the plain ones (which would come first)
-        names = set(getattr(kind, "__dataclass_fields__", ()))
-        ok = _FAST_KINDS[kind] = (names >= {*_VECTOR_NAMES, *_ANGULAR_NAMES, "sunlit_fraction"}
-                                  and not any(hasattr(kind, r[0]) or r[0] in names for r in _RADIUS_NAMES))
+    if ok is None:
+        ok = _FAST_KINDS[kind] = _fast_kind(kind)
     if not ok:
         return None
     vectors = (env.sun_icrf, env.moon_icrf, env.earth_icrf)
@@ -413,10 +411,14 @@ def bright_body_check(
     ``Environment``); ``exclusion`` defaults to :class:`Exclusion()`.
     """
     m = _matrix(sensor_from_icrf)
-    if not isinstance(env, BodyEnvironment):
-        env = _environment_from(env)
     exclusion = _DEFAULT_EXCLUSION if exclusion is None else exclusion
     half_diag = camera.half_diagonal_rad
+    fast = _fast_views(m, env)
+    if fast is not None:  # the vectors in one compiled call (sky_kernels.body_vectors, the same bits)
+        vectors, radii, lit = fast
+        return _status(vectors[0], vectors[1], vectors[2], *radii, lit, exclusion, half_diag)
+    if not isinstance(env, BodyEnvironment):
+        env = _environment_from(env)
 
     def view(v_icrf: np.ndarray, radius: float, limit: float, limb_aware: bool, lit: bool = True) -> BodyView:
         v = m @ v_icrf
@@ -438,6 +440,70 @@ def bright_body_check(
                            moon=view(env.moon_icrf, env.moon_radius_rad, exclusion.moon_limb_rad, True),
                            sunlit_fraction=float(env.sunlit_fraction))
     return status
+
+
+def _fast_views(m: np.ndarray, env: object) -> tuple | None:
+    """The bright-body check's sensor-frame vectors (Sun, Earth, Moon), their angular radii and the
+    sunlit fraction, by :func:`~emulator.sensor.sky_kernels.body_vectors` (NumPy's own BLAS calls:
+    the same bits as ``m @ v`` after ``_environment_from``'s normalisation), for a C-contiguous
+    float64 matrix and a :class:`BodyEnvironment` or an environment of the dynamics that passes
+    the checks; None (the NumPy path) otherwise."""
+    if BLAS_ADDRESSES is None or m.dtype != _F8 or not m.flags.c_contiguous:
+        return None
+    if isinstance(env, BodyEnvironment):
+        normalise = False
+        radii = (env.sun_radius_rad, env.earth_radius_rad, env.moon_radius_rad)
+    else:
+        kind = type(env)
+        ok = _FAST_KINDS.get(kind)
+        if ok is None:
+            ok = _FAST_KINDS[kind] = _fast_kind(kind)
+        if not ok:
+            return None
+        normalise = True
+        radii = (env.sun_angular_radius_rad, env.earth_angular_radius_rad, env.moon_angular_radius_rad)
+        for r in radii:
+            if type(r) is not float or not (math.isfinite(r) and 0.0 <= r < math.pi / 2):
+                return None
+    lit = env.sunlit_fraction
+    if type(lit) is not float or not (math.isfinite(lit) and 0.0 <= lit <= 1.0):
+        return None
+    bodies = (env.sun_icrf, env.earth_icrf, env.moon_icrf)
+    for v in bodies:
+        if type(v) is not np.ndarray or v.dtype != _F8 or v.shape != (3,) or not v.flags.c_contiguous:
+            return None
+    vectors, ok = body_vectors(BLAS_ADDRESSES[0], BLAS_ADDRESSES[1], m, bodies, normalise)
+    return (vectors, radii, lit) if ok else None
+
+
+def _status(sun_v: np.ndarray, earth_v: np.ndarray, moon_v: np.ndarray, sun_r: float, earth_r: float,
+            moon_r: float, lit: float, exclusion: Exclusion, half_diag: float) -> BodyStatus:
+    """:func:`bright_body_check`'s BodyStatus of the sensor-frame vectors and angular radii (the
+    objects' ``__dict__`` filled at once)."""
+    views = []
+    for v, radius, limit, limb_aware in ((sun_v, sun_r, exclusion.sun_rad, False),
+                                         (earth_v, earth_r, exclusion.earth_limb_rad, True),
+                                         (moon_v, moon_r, exclusion.moon_limb_rad, True)):
+        x, y, z = v.tolist()
+        theta = math.atan2(math.hypot(x, y), z)
+        limb = theta - radius
+        on = lit > 0.0 or limb_aware  # eclipsed (sunlit fraction 0): the Sun cannot blind the sensor
+        out = object.__new__(BodyView)
+        out.__dict__.update(zip(_VIEW_FIELDS, (v, float(radius), theta, limb,
+                                               on and bool((limb if limb_aware else theta) < limit),
+                                               on and bool(limb < half_diag)), strict=True))
+        views.append(out)
+    status = object.__new__(BodyStatus)
+    status.__dict__.update(sun=views[0], earth=views[1], moon=views[2], sunlit_fraction=float(lit))
+    return status
+
+
+def _fast_kind(kind: type) -> bool:
+    """Whether an environment type may take the fast paths: a dataclass with the angular radii
+    and not the plain ones (which the general path would take first)."""
+    names = set(getattr(kind, "__dataclass_fields__", ()))
+    return (names >= {*_VECTOR_NAMES, *_ANGULAR_NAMES, "sunlit_fraction"}
+            and not any(hasattr(kind, r[0]) or r[0] in names for r in _RADIUS_NAMES))
 
 
 _VIEW_FIELDS = ("v_sensor", "radius_rad", "boresight_angle_rad", "limb_angle_rad", "excluded", "in_fov")

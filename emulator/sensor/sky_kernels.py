@@ -10,10 +10,104 @@ products stay in NumPy (its BLAS fuses multiply-adds).
 
 from __future__ import annotations
 
+import ctypes
+import glob
+import math
+import os
+
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
-__all__ = ["rows_within", "select_in_view"]
+__all__ = ["BLAS_ADDRESSES", "body_vectors", "rows_within", "select_in_view"]
+
+
+def _blas_addresses() -> tuple[int, int] | None:
+    """``cblas_ddot`` and ``cblas_dgemv`` of the OpenBLAS NumPy has loaded (``scipy_cblas_*64_``,
+    the symbols NumPy's ``_multiarray_umath`` imports; ``RTLD_NOLOAD``: never a second copy), or None."""
+    noload = getattr(os, "RTLD_NOLOAD", None)
+    if noload is None:
+        return None
+    libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+    for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so*"))):
+        try:
+            lib = ctypes.CDLL(path, mode=noload | os.RTLD_LAZY)
+            return (ctypes.cast(lib.scipy_cblas_ddot64_, ctypes.c_void_p).value,
+                    ctypes.cast(lib.scipy_cblas_dgemv64_, ctypes.c_void_p).value)
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+BLAS_ADDRESSES: tuple[int, int] | None = _blas_addresses()
+"""(ddot, dgemv) of NumPy's BLAS (None: :func:`emulator.sensor.sky.bright_body_check` stays in NumPy)."""
+
+_COL_MAJOR, _TRANS = 102, 112  # CBLAS_ORDER CblasColMajor, CBLAS_TRANSPOSE CblasTrans
+
+
+@intrinsic
+def _ddot(typingctx, fn, x, y):
+    """``((double (*)(int64, double*, int64, double*, int64)) fn)(len(x), x, 1, y, 1)``."""
+    sig = types.float64(types.int64, x, y)
+
+    def codegen(context, builder, signature, args):
+        f64p, i64 = ir.DoubleType().as_pointer(), ir.IntType(64)
+        f = builder.inttoptr(args[0], ir.FunctionType(ir.DoubleType(), [i64, f64p, i64, f64p, i64]).as_pointer())
+        xa = context.make_array(signature.args[1])(context, builder, args[1])
+        ya = context.make_array(signature.args[2])(context, builder, args[2])
+        one = ir.Constant(i64, 1)
+        return builder.call(f, [builder.extract_value(xa.shape, 0), xa.data, one, ya.data, one])
+
+    return sig, codegen
+
+
+@intrinsic
+def _matvec3(typingctx, fn, a, x, y):
+    """``y = a @ x`` for a C-contiguous (3, 3) ``a`` as NumPy's matmul calls BLAS for it:
+    ``cblas_dgemv(ColMajor, Trans, 3, 3, 1.0, a, 3, x, 1, 0.0, y, 1)``."""
+    sig = types.void(types.int64, a, x, y)
+
+    def codegen(context, builder, signature, args):
+        f64p, i64, i32, f64 = ir.DoubleType().as_pointer(), ir.IntType(64), ir.IntType(32), ir.DoubleType()
+        fnty = ir.FunctionType(ir.VoidType(), [i32, i32, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p, i64])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        aa, xa, ya = (context.make_array(t)(context, builder, v)
+                      for t, v in zip(signature.args[1:], args[1:], strict=True))
+        three, one = ir.Constant(i64, 3), ir.Constant(i64, 1)
+        builder.call(f, [ir.Constant(i32, _COL_MAJOR), ir.Constant(i32, _TRANS), three, three, ir.Constant(f64, 1.0),
+                         aa.data, three, xa.data, one, ir.Constant(f64, 0.0), ya.data, one])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True)
+def body_vectors(ddot: int, dgemv: int, m: np.ndarray, bodies: tuple, normalise: bool):
+    """The bright-body check's vectors: for each of the three ICRF vectors of ``bodies``
+    (Sun, Earth, Moon), ``v / sqrt(v . v)`` when ``normalise`` (``BodyEnvironment``'s
+    normalisation) and then ``m @ v`` (the sensor frame): NumPy's own BLAS ``dot`` (``0.0 +
+    ddot``) and matmul (``dgemv``) on the same data, the division elementwise, so the same bits.
+    Returns the (3, 3) sensor-frame vectors (rows) and whether every vector was finite with a
+    norm of at least 1e-12 (else the caller's general path names what is wrong)."""
+    out = np.empty((3, 3))
+    unit = np.empty(3)
+    y = np.empty(3)
+    for k in range(3):
+        v = bodies[k]
+        if normalise:
+            if not (math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])):
+                return out, False
+            n = math.sqrt(0.0 + _ddot(ddot, v, v))
+            if n < 1e-12:
+                return out, False
+            unit[0], unit[1], unit[2] = v[0] / n, v[1] / n, v[2] / n
+        else:
+            unit[0], unit[1], unit[2] = v[0], v[1], v[2]
+        _matvec3(dgemv, m, unit, y)
+        out[k, 0], out[k, 1], out[k, 2] = y[0], y[1], y[2]
+    return out, True
 
 
 @numba.njit(cache=True, nogil=True)

@@ -37,3 +37,63 @@ def test_select_in_view_brightest_first_ties_in_order():
     assert select_in_view(rows, keep2, ids, mag2, v, xy)[0].tolist() == [105, 107, 102, 100]
     empty = select_in_view(rows[:0], keep[:0], ids, mag, v[:0], xy[:0])
     assert [a.shape for a in empty] == [(0,), (0, 3), (0,), (0, 2)]
+
+
+def test_body_vectors_are_numpys_normalisation_and_matmul_bit_for_bit():
+    from scipy.spatial.transform import Rotation
+
+    from emulator.sensor.sky_kernels import BLAS_ADDRESSES, body_vectors
+
+    assert BLAS_ADDRESSES is not None  # (the wheels' scipy-openblas on Linux)
+    ddot, dgemv = BLAS_ADDRESSES
+    rng = np.random.default_rng(17)
+    for k in range(4000):
+        m = Rotation.random(random_state=k).as_matrix() if k % 4 else rng.normal(size=(3, 3))
+        bodies = tuple(rng.normal(size=3) * 10.0 ** rng.uniform(-3, 3) for _ in range(3))
+        got, ok = body_vectors(ddot, dgemv, m, bodies, True)
+        assert ok
+        want = [m @ (v / math.sqrt(float(v.dot(v)))) for v in bodies]  # BodyEnvironment's, then the view's
+        assert got.tobytes() == np.array(want).tobytes()
+        got, ok = body_vectors(ddot, dgemv, m, bodies, False)
+        assert ok and got.tobytes() == np.array([m @ v for v in bodies]).tobytes()
+    e = np.eye(3)
+    assert not body_vectors(ddot, dgemv, e, (e[0], np.array([np.nan, 0.0, 1.0]), e[2]), True)[1]
+    assert not body_vectors(ddot, dgemv, e, (e[0], e[1], np.zeros(3)), True)[1]
+
+
+def test_bright_body_check_fast_path_equals_the_numpy_path(monkeypatch):
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    import emulator.sensor.sky as sky
+    from emulator.sensor.camera import Camera
+    from emulator.world.environment import environment_at
+
+    camera = Camera.from_fov(1024, 1024, 12.0)
+    rng = np.random.default_rng(5)
+    cases = []
+    for k in range(300):
+        r = rng.normal(size=3)
+        env = environment_at(0, float(rng.uniform(-6e8, 2.5e9)), r / np.linalg.norm(r) * rng.uniform(6.6e6, 4e7),
+                             np.zeros(3))
+        if k % 5 == 0:
+            env = dataclasses.replace(env, sunlit_fraction=0.0)
+        body_env = sky.BodyEnvironment(env.sun_icrf.copy(), env.moon_icrf.copy(), env.earth_icrf.copy(),
+                                       env.sun_angular_radius_rad, env.moon_angular_radius_rad,
+                                       env.earth_angular_radius_rad, env.sunlit_fraction)
+        cases.append((Rotation.random(random_state=k).as_matrix(), env, body_env))
+
+    def run():
+        out = []
+        for m, env, body_env in cases:
+            for e in (env, body_env):
+                s = sky.bright_body_check(m, camera, e)
+                out.append(repr(s) + repr([(getattr(s, b).v_sensor.tobytes(), getattr(s, b).limb_angle_rad.hex())
+                                           for b in ("sun", "earth", "moon")]))
+        return out
+
+    fast = run()
+    monkeypatch.setattr(sky, "BLAS_ADDRESSES", None)
+    assert run() == fast
+    assert any("excluded=True" in s for s in fast)
