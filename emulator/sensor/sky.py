@@ -25,7 +25,13 @@ from scipy.spatial.transform import Rotation
 from catalog import StarCatalog
 from emulator.sensor.camera import Camera
 from emulator.sensor.camera_kernels import aberrate_rows, in_bounds, rotation_matrix_ok
-from emulator.sensor.sky_kernels import BLAS_ADDRESSES, body_vectors, rows_within, select_in_view
+from emulator.sensor.sky_kernels import (
+    BLAS_ADDRESSES,
+    body_vectors,
+    pinhole_select,
+    rows_within_gather,
+    select_in_view,
+)
 
 __all__ = [
     "BodyEnvironment",
@@ -188,22 +194,31 @@ class Sky:
         angle = camera.half_diagonal_rad + max(margin_px, 0.0) / camera.focal_length_px \
             + 2.0 * speed / SPEED_OF_LIGHT_M_S + 1e-6
         angle = min(angle, math.pi)
-        rows = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
-        u = self.stars.unit_icrf[rows]
+        rows, u = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
+        if self._unit is not self.stars.unit_icrf:  # (a catalogue not in float64: its own values)
+            u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
             u = _aberrate(u, vel)
         v = u @ m.T if rows.size else np.zeros((0, 3))
-        xy = camera.project(v) if rows.size else np.zeros((0, 2))
-        # camera.in_image(xy, -margin_px) and a finite x, in one pass
+        # camera.in_image(xy, -margin_px) and a finite x, then the kept rows brightest first (a
+        # stable sort), gathered: one compiled pass (with the projection for a pinhole camera)
         grow = -margin_px
-        keep = in_bounds(xy, -0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
-        # the kept rows brightest first (a stable sort), gathered in one compiled pass
-        return StarsInView(*select_in_view(rows, keep, self._ids, self._mag, v, xy))
+        bounds = (-0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
+        if rows.size and not camera.has_distortion:
+            found = pinhole_select(rows, self._ids, self._mag, v, float(camera.focal_length_px), float(camera.cx),
+                                   float(camera.cy), *bounds)
+        else:
+            xy = camera.project(v) if rows.size else np.zeros((0, 2))
+            found = select_in_view(rows, in_bounds(xy, *bounds), self._ids, self._mag, v, xy)
+        out = object.__new__(StarsInView)  # StarsInView(*found), its __dict__ at once
+        out.__dict__.update(zip(_STARS_FIELDS, found, strict=True))
+        return out
 
 
     def _candidates(self, boresight_icrf: np.ndarray, chord: float, angle: float,
-                    mag_limit: float | None) -> np.ndarray:
-        """Catalogue rows (sorted) within ``chord`` (Euclidean, unit vectors) of the boresight: what
+                    mag_limit: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """Catalogue rows (sorted) within ``chord`` (Euclidean, unit vectors) of the boresight, and
+        their unit vectors (``unit_icrf[rows]``): the rows are what
         the tree query of that radius returns, taken from the rows of a cone ``CANDIDATE_MARGIN_RAD``
         wider, queried once and reused while the cone of half-angle ``angle`` about the new
         boresight lies inside that wide one (its angle from the wide cone's axis at most the wide
@@ -225,8 +240,10 @@ class Sky:
             c = (boresight_icrf, wide_angle, mag_limit, rows)
             self._cache = [c, *self._cache[:CANDIDATE_CACHE_SIZE - 1]]
         b0, b1, b2 = boresight_icrf.tolist()
-        return rows_within(self._unit, c[3], b0, b1, b2, chord * chord)
+        return rows_within_gather(self._unit, c[3], b0, b1, b2, chord * chord)
 
+
+_STARS_FIELDS = ("ids", "v_sensor", "mag", "xy")
 
 CANDIDATE_CACHE_SIZE = 8
 """How many candidate cones :meth:`Sky.stars_in_view` keeps (tracker heads sharing one sky)."""

@@ -21,7 +21,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["BLAS_ADDRESSES", "body_vectors", "rows_within", "select_in_view"]
+__all__ = ["BLAS_ADDRESSES", "body_vectors", "pinhole_select", "rows_within", "rows_within_gather", "select_in_view"]
 
 
 def _blas_addresses() -> tuple[int, int] | None:
@@ -156,3 +156,36 @@ def select_in_view(rows: np.ndarray, keep: np.ndarray, ids: np.ndarray, mag: np.
         out_v[k, 0], out_v[k, 1], out_v[k, 2] = v[i, 0], v[i, 1], v[i, 2]
         out_xy[k, 0], out_xy[k, 1] = xy[i, 0], xy[i, 1]
     return out_ids, out_v, out_mag, out_xy
+
+
+@numba.njit(cache=True, nogil=True)
+def rows_within_gather(unit: np.ndarray, rows: np.ndarray, b0: float, b1: float, b2: float,
+                       chord2: float):
+    """:func:`rows_within` and the kept rows' unit vectors (``unit[kept]``, exact copies), one pass."""
+    kept = rows_within(unit, rows, b0, b1, b2, chord2)
+    u = np.empty((kept.shape[0], 3))
+    for k in range(kept.shape[0]):
+        r = kept[k]
+        u[k, 0], u[k, 1], u[k, 2] = unit[r, 0], unit[r, 1], unit[r, 2]
+    return kept, u
+
+
+@numba.njit(cache=True, nogil=True)
+def pinhole_select(rows: np.ndarray, ids: np.ndarray, mag: np.ndarray, v: np.ndarray, focal_px: float, cx: float,
+                   cy: float, x_lo: float, x_hi: float, y_lo: float, y_hi: float):
+    """``select_in_view(rows, in_bounds(xy, ...), ids, mag, v, xy)`` for ``xy =
+    pinhole_project(v, focal_px, cx, cy)`` (camera_kernels.py's arithmetic), in one call."""
+    n = v.shape[0]
+    xy = np.empty((n, 2))
+    keep = np.empty(n, np.bool_)
+    for s in range(n):
+        z = v[s, 2]
+        if z > 0:
+            x = cx + focal_px * (v[s, 0] / z)
+            y = cy + focal_px * (v[s, 1] / z)
+        else:
+            x = np.nan
+            y = np.nan
+        xy[s, 0], xy[s, 1] = x, y
+        keep[s] = x >= x_lo and x <= x_hi and y >= y_lo and y <= y_hi
+    return select_in_view(rows, keep, ids, mag, v, xy)

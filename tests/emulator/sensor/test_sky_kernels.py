@@ -97,3 +97,27 @@ def test_bright_body_check_fast_path_equals_the_numpy_path(monkeypatch):
     monkeypatch.setattr(sky, "BLAS_ADDRESSES", None)
     assert run() == fast
     assert any("excluded=True" in s for s in fast)
+
+
+def test_the_fused_passes_equal_the_separate_ones():
+    from emulator.sensor.camera_kernels import in_bounds, pinhole_project
+    from emulator.sensor.sky_kernels import pinhole_select, rows_within_gather
+
+    rng = np.random.default_rng(23)
+    unit = rng.normal(size=(500, 3))
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    ids, mag = np.arange(500) + 1000, np.round(rng.uniform(0, 6, 500), 1)  # rounded: ties
+    for _ in range(200):
+        b = unit[rng.integers(500)]
+        rows = np.sort(rng.choice(500, size=rng.integers(0, 200), replace=False)).astype(np.int64)
+        kept, u = rows_within_gather(unit, rows, *b.tolist(), 0.3)
+        assert kept.tolist() == rows_within(unit, rows, *b.tolist(), 0.3).tolist()
+        assert u.tobytes() == unit[kept].tobytes()
+        v = rng.normal(size=(len(kept), 3)) + np.array([0.0, 0.0, 2.0])
+        v[::7, 2] *= -1  # some behind the camera: NaN pixels, never kept
+        bounds = (-0.5 - 3, 1023.5 + 3, -0.5 - 3, 1023.5 + 3)
+        xy = pinhole_project(v, 1000.0, 511.5, 511.5)
+        want = select_in_view(kept, in_bounds(xy, *bounds), ids, mag, v, xy)
+        got = pinhole_select(kept, ids, mag, v, 1000.0, 511.5, 511.5, *bounds)
+        assert [a.tobytes() for a in got] == [a.tobytes() for a in want]
+        assert [a.dtype for a in got] == [a.dtype for a in want]
