@@ -248,7 +248,7 @@ class Simulation:
             others.append((head_from_icrf, bright_body_check(head_from_icrf, head.camera, env),
                            matrix_from_xyzw(mount) @ rate_body, head_xyzw))
         return _Exposure(t_ns, effects, sensor_from_icrf, sensor_from_icrf_xyzw, body_from_icrf, env, velocity,
-                         bodies, rate_sensor, rate_body, _tuple(sc.wheel_speeds()), self.exposure_s, tuple(others))
+                         bodies, rate_sensor, rate_body, sc.wheel_speeds_tuple(), self.exposure_s, tuple(others))
 
     _mount: tuple = ((), None)
 
@@ -477,6 +477,11 @@ def _canonical(q: tuple) -> tuple[float, float, float, float]:
 
 def _tuple(v) -> tuple:
     """The values of ``v`` as a flat tuple of Python floats (one ``tolist``, not a float per value)."""
+    if type(v) is np.ndarray and v.dtype == _F8 and v.ndim == 1:  # (already a flat float64 array)
+        return tuple(v.tolist())
     return tuple(np.asarray(v, dtype=float).ravel().tolist())
+
+
+_F8 = np.dtype(np.float64)
 
 

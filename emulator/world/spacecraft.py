@@ -78,6 +78,7 @@ class Spacecraft:
             self.model = mujoco.MjModel.from_xml_path(str(mjcf_path))
             self.model.opt.timestep = config.timestep_s
         self.data = mujoco.MjData(self.model)
+        self._qpos, self._qvel = self.data.qpos, self.data.qvel  # (views of its buffers, held)
         self._scratch = mujoco.MjData(self.model)
         self._wheel_par: tuple | None = None  # (wheel bank, its parameter rows): _pack_wheels
         self._ray_data: mujoco.MjData | None = None  # the ray casts' own (``_cast``)
@@ -371,7 +372,7 @@ class Spacecraft:
     def attitude_xyzw(self) -> tuple[float, float, float, float]:
         """``body_from_icrf`` as a scalar-last quaternion of plain floats (the frame loop's hot path:
         no scipy ``Rotation``; :meth:`attitude` is the same rotation)."""
-        w, x, y, z = self.data.qpos[self._qpos_bus + 3: self._qpos_bus + 7].tolist()  # icrf_from_body
+        w, x, y, z = self._qpos[self._qpos_bus + 3: self._qpos_bus + 7].tolist()  # icrf_from_body
         return (-x, -y, -z, w)
 
     def sensor_from_body_xyzw(self, name: str = "tracker") -> tuple[float, float, float, float]:
@@ -391,7 +392,11 @@ class Spacecraft:
 
     def rate_body_tuple(self) -> tuple[float, float, float]:
         """:meth:`rate_body` as three floats."""
-        return tuple(self.data.qvel[self._qvel_bus + 3 : self._qvel_bus + 6].tolist())
+        return tuple(self._qvel[self._qvel_bus + 3 : self._qvel_bus + 6].tolist())
+
+    def wheel_speeds_tuple(self) -> tuple[float, ...]:
+        """:meth:`wheel_speeds` as floats."""
+        return tuple(self._qvel[self._wheel_dof].tolist())
 
     def rate_body(self) -> np.ndarray:
         """Bus angular velocity w.r.t. the ICRF, body axes (rad/s)."""
