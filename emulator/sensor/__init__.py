@@ -9,7 +9,7 @@ maps, cosmic rays), ``background_field`` (each frame's background behind one int
 caches and ``noise``, the field drawn ahead on a worker thread), ``windows`` (a windowed
 readout's boxes), ``render_kernels`` (the compiled per-pixel passes), ``camera_kernels`` (the
 compiled per-star geometry: projection, detector test, aberration) and ``sky_kernels`` (the sky
-query's compiled cone filter and in-view selection). Also the spacecraft's
+query's compiled cone filter, in-view selection and bright-body vectors). Also the spacecraft's
 rate gyro: ``gyro`` (the STIM210 error model: true body rate -> measured rate) and ``allan``
 (Allan deviation and its noise-term fit) and ``whittle`` (the periodogram's Whittle likelihood:
 the Cramer-Rao bound of the noise terms from one record, and their maximum-likelihood fit). It may import
