@@ -72,6 +72,7 @@ for label, f, n in (("dynamics: step_to 100 ms (less the restore)", dynamics, ar
                      args.repeat),
                     ("occlusion (Simulation._occlude)", lambda: sim._occlude(head, stars), args.repeat),
                     ("begin_frame without the dynamics", begin_without_dynamics, args.repeat)):
+    craft.restore(saved)  # (the state of the frame, as the dynamics' calls leave it elsewhere)
     us = median_us(f, n) - (restore if f is dynamics else 0.0)
     print(f"  {label:44s} {us:8.1f} us")
 print(calibration_line())
