@@ -27,6 +27,7 @@ from emulator.sensor.camera import Camera
 from emulator.sensor.camera_kernels import aberrate_rows, in_bounds, rotation_matrix_ok
 from emulator.sensor.sky_kernels import (
     BLAS_ADDRESSES,
+    aberrate_blas,
     body_vectors,
     pinhole_select,
     rows_within_gather,
@@ -198,7 +199,10 @@ class Sky:
         if self._unit is not self.stars.unit_icrf:  # (a catalogue not in float64: its own values)
             u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
-            u = _aberrate(u, vel)
+            if BLAS_ADDRESSES is not None and u.dtype == _F8 and u.flags.c_contiguous:  # one compiled call
+                u = aberrate_blas(BLAS_ADDRESSES[0], BLAS_ADDRESSES[1], u, vel, SPEED_OF_LIGHT_M_S)
+            else:
+                u = _aberrate(u, vel)
         v = u @ m.T if rows.size else np.zeros((0, 3))
         # camera.in_image(xy, -margin_px) and a finite x, then the kept rows brightest first (a
         # stable sort), gathered: one compiled pass (with the projection for a pinhole camera)

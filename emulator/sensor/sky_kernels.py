@@ -21,7 +21,8 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["BLAS_ADDRESSES", "body_vectors", "pinhole_select", "rows_within", "rows_within_gather", "select_in_view"]
+__all__ = ["BLAS_ADDRESSES", "aberrate_blas", "body_vectors", "pinhole_select", "rows_within", "rows_within_gather",
+           "select_in_view"]
 
 
 def _blas_addresses() -> tuple[int, int] | None:
@@ -81,6 +82,56 @@ def _matvec3(typingctx, fn, a, x, y):
         return context.get_dummy_value()
 
     return sig, codegen
+
+
+@intrinsic
+def _matvec_t(typingctx, fn, a, x, y):
+    """``y = a @ x`` for a C-contiguous (N, 3) ``a`` (N >= 2) as NumPy's matmul calls BLAS for it:
+    ``cblas_dgemv(ColMajor, Trans, 3, N, 1.0, a, 3, x, 1, 0.0, y, 1)``."""
+    sig = types.void(types.int64, a, x, y)
+
+    def codegen(context, builder, signature, args):
+        f64p, i64, i32, f64 = ir.DoubleType().as_pointer(), ir.IntType(64), ir.IntType(32), ir.DoubleType()
+        fnty = ir.FunctionType(ir.VoidType(), [i32, i32, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p, i64])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        aa, xa, ya = (context.make_array(t)(context, builder, v)
+                      for t, v in zip(signature.args[1:], args[1:], strict=True))
+        rows = builder.extract_value(aa.shape, 0)
+        three, one = ir.Constant(i64, 3), ir.Constant(i64, 1)
+        builder.call(f, [ir.Constant(i32, _COL_MAJOR), ir.Constant(i32, _TRANS), three, rows, ir.Constant(f64, 1.0),
+                         aa.data, three, xa.data, one, ir.Constant(f64, 0.0), ya.data, one])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True)
+def aberrate_blas(ddot: int, dgemv: int, u: np.ndarray, velocity: np.ndarray, c: float) -> np.ndarray:
+    """``sky._aberrate(u, velocity)`` for C-contiguous (N, 3) unit vectors, N >= 1: ``beta = v / c``,
+    ``gamma = 1 / sqrt(1 - beta @ beta)``, ``u @ beta`` (NumPy's own BLAS calls: ``0.0 + ddot`` for
+    a vector or a single row, ``dgemv`` for N >= 2 rows, as its matmul takes them), then
+    :func:`~emulator.sensor.camera_kernels.aberrate_rows`'s arithmetic: the same bits."""
+    beta = np.empty(3)
+    beta[0], beta[1], beta[2] = velocity[0] / c, velocity[1] / c, velocity[2] / c
+    b2 = 0.0 + _ddot(ddot, beta, beta)
+    gamma = 1.0 / math.sqrt(1.0 - b2)
+    n = u.shape[0]
+    ub = np.empty(n)
+    if n == 1:
+        ub[0] = 0.0 + _ddot(ddot, u[0], beta)
+    else:
+        _matvec_t(dgemv, u, beta, ub)
+    out = np.empty((n, 3))
+    k = gamma / (1.0 + gamma)
+    for s in range(n):
+        kb = k * ub[s]
+        d = 1.0 + ub[s]
+        a0 = (u[s, 0] / gamma + beta[0] + kb * beta[0]) / d
+        a1 = (u[s, 1] / gamma + beta[1] + kb * beta[1]) / d
+        a2 = (u[s, 2] / gamma + beta[2] + kb * beta[2]) / d
+        norm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        out[s, 0], out[s, 1], out[s, 2] = a0 / norm, a1 / norm, a2 / norm
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

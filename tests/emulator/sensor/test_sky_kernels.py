@@ -121,3 +121,17 @@ def test_the_fused_passes_equal_the_separate_ones():
         got = pinhole_select(kept, ids, mag, v, 1000.0, 511.5, 511.5, *bounds)
         assert [a.tobytes() for a in got] == [a.tobytes() for a in want]
         assert [a.dtype for a in got] == [a.dtype for a in want]
+
+
+def test_aberrate_blas_equals_the_numpy_aberration_bit_for_bit():
+    from emulator.sensor.sky import SPEED_OF_LIGHT_M_S, _aberrate
+    from emulator.sensor.sky_kernels import BLAS_ADDRESSES, aberrate_blas
+
+    rng = np.random.default_rng(29)
+    for k in range(3000):
+        n = 1 + k % 60  # one row (NumPy: a dot) and more (a dgemv)
+        u = rng.normal(size=(n, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        v = rng.normal(size=3) * 10.0 ** rng.uniform(2, 5)
+        got = aberrate_blas(BLAS_ADDRESSES[0], BLAS_ADDRESSES[1], u, v, SPEED_OF_LIGHT_M_S)
+        assert got.tobytes() == _aberrate(u, v).tobytes(), k
