@@ -4,7 +4,8 @@ Owns the MuJoCo bus with its reaction wheels (``spacecraft``, ``mjcf``, ``wheels
 the orbit (``orbit``), Sun/Moon/Earth (``ephemeris``, its series compiled in ``ephemeris_kernel``;
 ``environment``), disturbance torques (``disturbances``; the substep's gravity gradient compiled in
 ``gravity_kernel``, all of a substep's inputs in ``substep_kernel``, a frame's substeps with MuJoCo's
-``mj_step`` in ``step_kernel``, the environment's numbers in ``environment_kernel``) and time scales
+``mj_step`` in ``step_kernel``, the environment's numbers in ``environment_kernel``, the occlusion
+rays in ``ray_kernel``) and time scales
 (``timescale``).
 It may import ``emulator.frames`` (the conventions), numpy, scipy, sgp4, MuJoCo and Numba; nothing
 else of the project. The sensor, the firmware and the simulation read the world; the world knows

@@ -26,12 +26,12 @@ from numba.extending import intrinsic
 
 from emulator.world.ephemeris_kernel import moon_xyz, sun_velocity_xyz, sun_xyz
 
-__all__ = ["DDOT_ADDRESS", "blas_dot", "environment_values"]
+__all__ = ["DDOT_ADDRESS", "blas_dot", "blas_symbol", "environment_values"]
 
 
-def _ddot_address() -> int | None:
-    """``cblas_ddot`` of the OpenBLAS NumPy loaded (``scipy_cblas_ddot64_``, the symbol NumPy's
-    ``_multiarray_umath`` imports), or None."""
+def blas_symbol(name: str) -> int | None:
+    """The address of ``name`` (e.g. ``scipy_cblas_ddot64_``, a symbol NumPy's ``_multiarray_umath``
+    imports) in the OpenBLAS NumPy has loaded (``RTLD_NOLOAD``: never a second copy), or None."""
     noload = getattr(os, "RTLD_NOLOAD", None)
     if noload is None:
         return None
@@ -39,13 +39,13 @@ def _ddot_address() -> int | None:
     for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so*"))):
         try:
             lib = ctypes.CDLL(path, mode=noload | os.RTLD_LAZY)
-            return ctypes.cast(lib.scipy_cblas_ddot64_, ctypes.c_void_p).value
+            return ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
         except (OSError, AttributeError):
             continue
     return None
 
 
-DDOT_ADDRESS: int | None = _ddot_address()
+DDOT_ADDRESS: int | None = blas_symbol("scipy_cblas_ddot64_")
 """Where NumPy's ``cblas_ddot(int64 n, const double *x, int64 incx, const double *y, int64 incy)``
 is (None: :func:`emulator.world.environment.environment_at` stays in Python)."""
 

@@ -25,6 +25,7 @@ from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment
 from emulator.world.ephemeris import sun_position_icrf_m
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
 from emulator.world.orbit import KeplerPropagator, make_propagator
+from emulator.world.ray_kernel import RAY_ADDRESSES, cast
 from emulator.world.step_kernel import MJ_STEP_ADDRESS, substeps
 from emulator.world.substep_kernel import MODE_CODES, substep_inputs
 from emulator.world.timescale import check_in_range
@@ -489,8 +490,15 @@ class Spacecraft:
         if cached is None or cached[0] is not q:  # the fixed mount's matrix, built once per mount
             # (a matrix product: Rotation.apply costs ~60 us)
             cached = self._ray_mounts[sid] = (q, matrix_from_xyzw((-x, -y, -z, w)).T)
-        # the site's position as the model holds it (mj_multiRay only reads it)
-        return self._cast(self._site_pos[sid], dirs @ cached[1], distances=True)
+        origin = self._site_pos[sid]  # the site's position as the model holds it (mj_multiRay only reads it)
+        if (RAY_ADDRESSES is not None and self._rays_rigid and self._ngeom and len(dirs)
+                and dirs.dtype == _F8 and dirs.flags.c_contiguous):
+            # the product and the casts in one compiled call (ray_kernel.py: the same bits and hits)
+            dist, _, finite = cast(RAY_ADDRESSES, self._model_address, self._ray_data_address, dirs,
+                                   cached[1].T, origin, _OCCLUDER_MASK)
+            if finite:
+                return dist
+        return self._cast(origin, dirs @ cached[1], distances=True)
 
     def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray, distances: bool = False) -> np.ndarray:
         """Ray casts in the bus frame (the ray data places the bus at the identity pose): hit or not
@@ -509,6 +517,7 @@ class Spacecraft:
             # bus (or the world), their poses never change: computed once, on data of the rays' own
             if s is None:
                 s = self._ray_data = mujoco.MjData(m)
+                self._ray_data_address = s._address
                 self._rays_rigid = _occluders_rigid(m, self._bus)
             s.qpos[:] = self.data.qpos
             s.qpos[self._qpos_bus : self._qpos_bus + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)

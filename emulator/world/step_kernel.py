@@ -34,25 +34,26 @@ from numba.extending import intrinsic
 
 from emulator.world.substep_kernel import substep_inputs
 
-__all__ = ["MJ_STEP_ADDRESS", "substeps"]
+__all__ = ["MJ_STEP_ADDRESS", "mujoco_symbol", "substeps"]
 
 
-def _mj_step_address() -> int | None:
-    """The address of ``mj_step`` in the ``libmujoco`` already loaded by the ``mujoco`` package
-    (``RTLD_NOLOAD``: None rather than a second copy of the library, or on a platform without it)."""
+def mujoco_symbol(name: str) -> int | None:
+    """The address of ``name`` (e.g. ``mj_step``) in the ``libmujoco`` already loaded by the
+    ``mujoco`` package (``RTLD_NOLOAD``: None rather than a second copy of the library, or on a
+    platform without it)."""
     noload = getattr(os, "RTLD_NOLOAD", None)
     if noload is None:
         return None
     for path in sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*"))):
         try:
             lib = ctypes.CDLL(path, mode=noload | os.RTLD_LAZY)
-            return ctypes.cast(lib.mj_step, ctypes.c_void_p).value
+            return ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
         except (OSError, AttributeError):
             continue
     return None
 
 
-MJ_STEP_ADDRESS: int | None = _mj_step_address()
+MJ_STEP_ADDRESS: int | None = mujoco_symbol("mj_step")
 """Where MuJoCo's C ``mj_step(const mjModel*, mjData*)`` is (None: the Python loop only)."""
 
 
