@@ -30,6 +30,7 @@ from emulator.sensor.sky_kernels import (
     aberrate_blas,
     body_vectors,
     pinhole_select,
+    pinhole_view_select,
     rows_within_gather,
     select_in_view,
 )
@@ -203,15 +204,21 @@ class Sky:
                 u = aberrate_blas(BLAS_ADDRESSES[0], BLAS_ADDRESSES[1], u, vel, SPEED_OF_LIGHT_M_S)
             else:
                 u = _aberrate(u, vel)
-        v = u @ m.T if rows.size else np.zeros((0, 3))
         # camera.in_image(xy, -margin_px) and a finite x, then the kept rows brightest first (a
-        # stable sort), gathered: one compiled pass (with the projection for a pinhole camera)
+        # stable sort), gathered: one compiled pass (with the projection for a pinhole camera, and
+        # u @ m.T by NumPy's own BLAS call when u and m are C-contiguous float64)
         grow = -margin_px
         bounds = (-0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
-        if rows.size and not camera.has_distortion:
-            found = pinhole_select(rows, self._ids, self._mag, v, float(camera.focal_length_px), float(camera.cx),
-                                   float(camera.cy), *bounds)
+        pinhole = rows.size and not camera.has_distortion
+        if (pinhole and BLAS_ADDRESSES is not None and u.dtype == _F8 and u.flags.c_contiguous
+                and m.dtype == _F8 and m.flags.c_contiguous):
+            found = pinhole_view_select(BLAS_ADDRESSES[1], BLAS_ADDRESSES[2], rows, self._ids, self._mag, u, m,
+                                        float(camera.focal_length_px), float(camera.cx), float(camera.cy), *bounds)
+        elif pinhole:
+            found = pinhole_select(rows, self._ids, self._mag, u @ m.T, float(camera.focal_length_px),
+                                   float(camera.cx), float(camera.cy), *bounds)
         else:
+            v = u @ m.T if rows.size else np.zeros((0, 3))
             xy = camera.project(v) if rows.size else np.zeros((0, 2))
             found = select_in_view(rows, in_bounds(xy, *bounds), self._ids, self._mag, v, xy)
         out = object.__new__(StarsInView)  # StarsInView(*found), its __dict__ at once

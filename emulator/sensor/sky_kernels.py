@@ -21,12 +21,12 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["BLAS_ADDRESSES", "aberrate_blas", "body_vectors", "pinhole_select", "rows_within", "rows_within_gather",
-           "select_in_view"]
+__all__ = ["BLAS_ADDRESSES", "aberrate_blas", "body_vectors", "pinhole_select", "pinhole_view_select", "rows_within",
+           "rows_within_gather", "select_in_view"]
 
 
-def _blas_addresses() -> tuple[int, int] | None:
-    """``cblas_ddot`` and ``cblas_dgemv`` of the OpenBLAS NumPy has loaded (``scipy_cblas_*64_``,
+def _blas_addresses() -> tuple[int, int, int] | None:
+    """``cblas_ddot``, ``cblas_dgemv`` and ``cblas_dgemm`` of the OpenBLAS NumPy has loaded (``scipy_cblas_*64_``,
     the symbols NumPy's ``_multiarray_umath`` imports; ``RTLD_NOLOAD``: never a second copy), or None."""
     noload = getattr(os, "RTLD_NOLOAD", None)
     if noload is None:
@@ -35,17 +35,17 @@ def _blas_addresses() -> tuple[int, int] | None:
     for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so*"))):
         try:
             lib = ctypes.CDLL(path, mode=noload | os.RTLD_LAZY)
-            return (ctypes.cast(lib.scipy_cblas_ddot64_, ctypes.c_void_p).value,
-                    ctypes.cast(lib.scipy_cblas_dgemv64_, ctypes.c_void_p).value)
+            return tuple(ctypes.cast(getattr(lib, f"scipy_cblas_{name}64_"), ctypes.c_void_p).value
+                         for name in ("ddot", "dgemv", "dgemm"))
         except (OSError, AttributeError):
             continue
     return None
 
 
-BLAS_ADDRESSES: tuple[int, int] | None = _blas_addresses()
-"""(ddot, dgemv) of NumPy's BLAS (None: :func:`emulator.sensor.sky.bright_body_check` stays in NumPy)."""
+BLAS_ADDRESSES: tuple[int, int, int] | None = _blas_addresses()
+"""(ddot, dgemv, dgemm) of NumPy's BLAS (None: :func:`emulator.sensor.sky.bright_body_check` stays in NumPy)."""
 
-_COL_MAJOR, _TRANS = 102, 112  # CBLAS_ORDER CblasColMajor, CBLAS_TRANSPOSE CblasTrans
+_ROW_MAJOR, _COL_MAJOR, _NO_TRANS, _TRANS = 101, 102, 111, 112  # CBLAS_ORDER, CBLAS_TRANSPOSE
 
 
 @intrinsic
@@ -240,3 +240,46 @@ def pinhole_select(rows: np.ndarray, ids: np.ndarray, mag: np.ndarray, v: np.nda
         xy[s, 0], xy[s, 1] = x, y
         keep[s] = x >= x_lo and x <= x_hi and y >= y_lo and y <= y_hi
     return select_in_view(rows, keep, ids, mag, v, xy)
+
+
+@intrinsic
+def _times_transpose(typingctx, gemm, gemv, a, c, out):
+    """``out = a @ c.T`` for C-contiguous (N, 3) ``a`` (N >= 1) and (3, 3) ``c``, as NumPy's matmul
+    calls BLAS: ``dgemm(RowMajor, NoTrans, Trans, N, 3, 3, 1, a, 3, c, 3, 0, out, 3)`` for N >= 2
+    rows; for one row (its vector-matrix case) ``dgemv(ColMajor, Trans, 3, 3, 1, c, 3, a, 1, 0, out, 1)``
+    (the same as emulator/world/ray_kernel.py's: the layers share no module)."""
+    sig = types.void(types.int64, types.int64, a, c, out)
+
+    def codegen(context, builder, signature, args):
+        f64p, i64, i32, f64 = ir.DoubleType().as_pointer(), ir.IntType(64), ir.IntType(32), ir.DoubleType()
+        aa, ca, oa = (context.make_array(t)(context, builder, v)
+                      for t, v in zip(signature.args[2:], args[2:], strict=True))
+        rows = builder.extract_value(aa.shape, 0)
+        three, one = ir.Constant(i64, 3), ir.Constant(i64, 1)
+        alpha, beta = ir.Constant(f64, 1.0), ir.Constant(f64, 0.0)
+        gemm_t = ir.FunctionType(ir.VoidType(), [i32, i32, i32, i64, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p,
+                                                 i64])
+        gemv_t = ir.FunctionType(ir.VoidType(), [i32, i32, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p, i64])
+        with builder.if_else(builder.icmp_signed(">", rows, one)) as (many, single):
+            with many:
+                f = builder.inttoptr(args[0], gemm_t.as_pointer())
+                builder.call(f, [ir.Constant(i32, _ROW_MAJOR), ir.Constant(i32, _NO_TRANS), ir.Constant(i32, _TRANS),
+                                 rows, three, three, alpha, aa.data, three, ca.data, three, beta, oa.data, three])
+            with single:
+                f = builder.inttoptr(args[1], gemv_t.as_pointer())
+                builder.call(f, [ir.Constant(i32, _COL_MAJOR), ir.Constant(i32, _TRANS), three, three, alpha, ca.data,
+                                 three, aa.data, one, beta, oa.data, one])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True)
+def pinhole_view_select(dgemv: int, dgemm: int, rows: np.ndarray, ids: np.ndarray, mag: np.ndarray, u: np.ndarray,
+                        m: np.ndarray, focal_px: float, cx: float, cy: float, x_lo: float, x_hi: float, y_lo: float,
+                        y_hi: float):
+    """:func:`pinhole_select` of ``v = u @ m.T`` (the sky query's sensor-frame directions, NumPy's
+    own BLAS call as its matmul makes it) for C-contiguous (N, 3) ``u``, N >= 1, and (3, 3) ``m``."""
+    v = np.empty((u.shape[0], 3))
+    _times_transpose(dgemm, dgemv, u, m, v)
+    return pinhole_select(rows, ids, mag, v, focal_px, cx, cy, x_lo, x_hi, y_lo, y_hi)

@@ -45,7 +45,7 @@ def test_body_vectors_are_numpys_normalisation_and_matmul_bit_for_bit():
     from emulator.sensor.sky_kernels import BLAS_ADDRESSES, body_vectors
 
     assert BLAS_ADDRESSES is not None  # (the wheels' scipy-openblas on Linux)
-    ddot, dgemv = BLAS_ADDRESSES
+    ddot, dgemv = BLAS_ADDRESSES[:2]
     rng = np.random.default_rng(17)
     for k in range(4000):
         m = Rotation.random(random_state=k).as_matrix() if k % 4 else rng.normal(size=(3, 3))
@@ -135,3 +135,23 @@ def test_aberrate_blas_equals_the_numpy_aberration_bit_for_bit():
         v = rng.normal(size=3) * 10.0 ** rng.uniform(2, 5)
         got = aberrate_blas(BLAS_ADDRESSES[0], BLAS_ADDRESSES[1], u, v, SPEED_OF_LIGHT_M_S)
         assert got.tobytes() == _aberrate(u, v).tobytes(), k
+
+
+def test_pinhole_view_select_is_numpys_product_then_the_selection():
+    from scipy.spatial.transform import Rotation
+
+    from emulator.sensor.sky_kernels import BLAS_ADDRESSES, pinhole_select, pinhole_view_select
+
+    rng = np.random.default_rng(37)
+    ids, mag = np.arange(300) + 7, np.round(rng.uniform(0, 6, 300), 1)
+    bounds = (-3.5, 1026.5, -3.5, 1026.5)
+    for k in range(1500):
+        n = 1 + k % 50
+        rows = np.sort(rng.choice(300, size=n, replace=False)).astype(np.int64)
+        m = Rotation.random(random_state=k).as_matrix()
+        u = m[2] + rng.normal(size=(n, 3)) * 0.05  # around the boresight: some on the detector
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        got = pinhole_view_select(BLAS_ADDRESSES[1], BLAS_ADDRESSES[2], rows, ids, mag, u, m, 4700.0, 511.5, 511.5,
+                                  *bounds)
+        want = pinhole_select(rows, ids, mag, u @ m.T, 4700.0, 511.5, 511.5, *bounds)
+        assert [a.tobytes() for a in got] == [a.tobytes() for a in want], k
