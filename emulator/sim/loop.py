@@ -175,6 +175,10 @@ class Simulation:
             # the sky's compiled passes of a frame (attitude matrix check, aberration), answer unused
             head.sky.stars_in_view(sensor_from_icrf.as_matrix(), head.camera,
                                    observer_velocity_icrf_m_s=np.array([7.5e3, 0.0, 0.0]))
+            # the occlusion rays' data (the first cast) and their compiled casts (the next ones),
+            # answers unused (with rigid occluders the rays' data is the same whenever it is made)
+            for _ in range(2):
+                self._occlude(head, stars)
 
     # -- control hooks (used by firmware_bridge and the scenario timeline) ------------------
     def set_tracker_timing(self, *, exposure_s: float | None = None, interval_s: float | None = None,
