@@ -25,7 +25,15 @@ from scipy.spatial.transform import Rotation
 from catalog import StarCatalog
 from emulator.sensor.camera import Camera
 from emulator.sensor.camera_kernels import aberrate_rows, in_bounds, rotation_matrix_ok
-from emulator.sensor.sky_kernels import rows_within, select_in_view
+from emulator.sensor.sky_kernels import (
+    BLAS_ADDRESSES,
+    aberrate_blas,
+    body_vectors,
+    pinhole_select,
+    pinhole_view_select,
+    rows_within_gather,
+    select_in_view,
+)
 
 __all__ = [
     "BodyEnvironment",
@@ -188,22 +196,40 @@ class Sky:
         angle = camera.half_diagonal_rad + max(margin_px, 0.0) / camera.focal_length_px \
             + 2.0 * speed / SPEED_OF_LIGHT_M_S + 1e-6
         angle = min(angle, math.pi)
-        rows = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
-        u = self.stars.unit_icrf[rows]
+        rows, u = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
+        if self._unit is not self.stars.unit_icrf:  # (a catalogue not in float64: its own values)
+            u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
-            u = _aberrate(u, vel)
-        v = u @ m.T if rows.size else np.zeros((0, 3))
-        xy = camera.project(v) if rows.size else np.zeros((0, 2))
-        # camera.in_image(xy, -margin_px) and a finite x, in one pass
+            if BLAS_ADDRESSES is not None and u.dtype == _F8 and u.flags.c_contiguous:  # one compiled call
+                u = aberrate_blas(BLAS_ADDRESSES[0], BLAS_ADDRESSES[1], u, vel, SPEED_OF_LIGHT_M_S)
+            else:
+                u = _aberrate(u, vel)
+        # camera.in_image(xy, -margin_px) and a finite x, then the kept rows brightest first (a
+        # stable sort), gathered: one compiled pass (with the projection for a pinhole camera, and
+        # u @ m.T by NumPy's own BLAS call when u and m are C-contiguous float64)
         grow = -margin_px
-        keep = in_bounds(xy, -0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
-        # the kept rows brightest first (a stable sort), gathered in one compiled pass
-        return StarsInView(*select_in_view(rows, keep, self._ids, self._mag, v, xy))
+        bounds = (-0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
+        pinhole = rows.size and not camera.has_distortion
+        if (pinhole and BLAS_ADDRESSES is not None and u.dtype == _F8 and u.flags.c_contiguous
+                and m.dtype == _F8 and m.flags.c_contiguous):
+            found = pinhole_view_select(BLAS_ADDRESSES[1], BLAS_ADDRESSES[2], rows, self._ids, self._mag, u, m,
+                                        float(camera.focal_length_px), float(camera.cx), float(camera.cy), *bounds)
+        elif pinhole:
+            found = pinhole_select(rows, self._ids, self._mag, u @ m.T, float(camera.focal_length_px),
+                                   float(camera.cx), float(camera.cy), *bounds)
+        else:
+            v = u @ m.T if rows.size else np.zeros((0, 3))
+            xy = camera.project(v) if rows.size else np.zeros((0, 2))
+            found = select_in_view(rows, in_bounds(xy, *bounds), self._ids, self._mag, v, xy)
+        out = object.__new__(StarsInView)  # StarsInView(*found), its __dict__ at once
+        out.__dict__.update(zip(_STARS_FIELDS, found, strict=True))
+        return out
 
 
     def _candidates(self, boresight_icrf: np.ndarray, chord: float, angle: float,
-                    mag_limit: float | None) -> np.ndarray:
-        """Catalogue rows (sorted) within ``chord`` (Euclidean, unit vectors) of the boresight: what
+                    mag_limit: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """Catalogue rows (sorted) within ``chord`` (Euclidean, unit vectors) of the boresight, and
+        their unit vectors (``unit_icrf[rows]``): the rows are what
         the tree query of that radius returns, taken from the rows of a cone ``CANDIDATE_MARGIN_RAD``
         wider, queried once and reused while the cone of half-angle ``angle`` about the new
         boresight lies inside that wide one (its angle from the wide cone's axis at most the wide
@@ -225,8 +251,10 @@ class Sky:
             c = (boresight_icrf, wide_angle, mag_limit, rows)
             self._cache = [c, *self._cache[:CANDIDATE_CACHE_SIZE - 1]]
         b0, b1, b2 = boresight_icrf.tolist()
-        return rows_within(self._unit, c[3], b0, b1, b2, chord * chord)
+        return rows_within_gather(self._unit, c[3], b0, b1, b2, chord * chord)
 
+
+_STARS_FIELDS = ("ids", "v_sensor", "mag", "xy")
 
 CANDIDATE_CACHE_SIZE = 8
 """How many candidate cones :meth:`Sky.stars_in_view` keeps (tracker heads sharing one sky)."""
@@ -277,6 +305,9 @@ class BodyEnvironment:
 def _environment_from(env: object) -> BodyEnvironment:
     """A BodyEnvironment from any object with the same fields (``*_radius_rad`` or
     ``*_angular_radius_rad``), e.g. the dynamics' ``Environment``."""
+    fast = _fast_environment(env)
+    if fast is not None:
+        return fast
     def radius(body: str, names: tuple[str, str]) -> float:
         for name in names:
             r = getattr(env, name, _MISSING)  # (not hasattr + getattr: a missing name raised twice)
@@ -290,8 +321,48 @@ def _environment_from(env: object) -> BodyEnvironment:
     )
 
 
+def _fast_environment(env: object) -> BodyEnvironment | None:
+    """``_environment_from(env)`` for an environment of the dynamics (``Environment``: float64
+    3-vectors, ``*_angular_radius_rad``) that passes every check, the same normalisation
+    (``v / sqrt(v . v)``, NumPy's dot and division) without the checks' NumPy calls and the frozen
+    ``__init__``'s: its ``__dict__`` filled at once. None (the general constructor, which names
+    what is wrong) for anything else."""
+    kind = type(env)
+    ok = _FAST_KINDS.get(kind)
+    if ok is None:
+        ok = _FAST_KINDS[kind] = _fast_kind(kind)
+    if not ok:
+        return None
+    vectors = (env.sun_icrf, env.moon_icrf, env.earth_icrf)
+    radii = (env.sun_angular_radius_rad, env.moon_angular_radius_rad, env.earth_angular_radius_rad)
+    lit = env.sunlit_fraction
+    values = []
+    for v in vectors:
+        if type(v) is not np.ndarray or v.dtype != _F8 or v.shape != (3,):
+            return None
+        x, y, z = v.tolist()
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return None
+        n = math.sqrt(float(v.dot(v)))
+        if n < 1e-12:
+            return None
+        values.append(v / n)
+    for r in radii:
+        if type(r) is not float or not (math.isfinite(r) and 0.0 <= r < math.pi / 2):
+            return None
+    if type(lit) is not float or not (math.isfinite(lit) and 0.0 <= lit <= 1.0):
+        return None
+    out = object.__new__(BodyEnvironment)
+    out.__dict__.update(zip(_BODY_ENV_FIELDS, (*values, *radii, lit), strict=True))
+    return out
+
+
+_F8 = np.dtype(np.float64)
 _MISSING = object()
 _RADIUS_NAMES = tuple((f"{b}_radius_rad", f"{b}_angular_radius_rad") for b in ("sun", "moon", "earth"))
+_VECTOR_NAMES = ("sun_icrf", "moon_icrf", "earth_icrf")
+_ANGULAR_NAMES = tuple(r[1] for r in _RADIUS_NAMES)
+_FAST_KINDS: dict[type, bool] = {}  # environment type -> may take _fast_environment
 
 
 @dataclass(frozen=True)
@@ -368,28 +439,104 @@ def bright_body_check(
     ``Environment``); ``exclusion`` defaults to :class:`Exclusion()`.
     """
     m = _matrix(sensor_from_icrf)
-    if not isinstance(env, BodyEnvironment):
-        env = _environment_from(env)
     exclusion = _DEFAULT_EXCLUSION if exclusion is None else exclusion
     half_diag = camera.half_diagonal_rad
+    fast = _fast_views(m, env)
+    if fast is not None:  # the vectors in one compiled call (sky_kernels.body_vectors, the same bits)
+        vectors, radii, lit = fast
+        return _status(vectors[0], vectors[1], vectors[2], *radii, lit, exclusion, half_diag)
+    if not isinstance(env, BodyEnvironment):
+        env = _environment_from(env)
 
-    def view(v_icrf: np.ndarray, radius: float, limit: float, limb_aware: bool) -> BodyView:
+    def view(v_icrf: np.ndarray, radius: float, limit: float, limb_aware: bool, lit: bool = True) -> BodyView:
         v = m @ v_icrf
         x, y, z = v.tolist()
         theta = math.atan2(math.hypot(x, y), z)
         limb = theta - radius
-        return BodyView(v, float(radius), theta, limb, bool((limb if limb_aware else theta) < limit),
-                        bool(limb < half_diag))
+        # BodyView(...) of these values (its __dict__ at once: no __post_init__, no checks to skip)
+        out = object.__new__(BodyView)
+        out.__dict__.update(zip(_VIEW_FIELDS, (v, float(radius), theta, limb,
+                                               lit and bool((limb if limb_aware else theta) < limit),
+                                               lit and bool(limb < half_diag)), strict=True))
+        return out
 
-    sun = view(env.sun_icrf, env.sun_radius_rad, exclusion.sun_rad, False)
-    if env.sunlit_fraction <= 0.0:  # eclipsed: the Sun cannot blind the sensor
-        sun = BodyView(sun.v_sensor, sun.radius_rad, sun.boresight_angle_rad, sun.limb_angle_rad, False, False)
-    return BodyStatus(
-        sun=sun,
-        sunlit_fraction=float(env.sunlit_fraction),
-        earth=view(env.earth_icrf, env.earth_radius_rad, exclusion.earth_limb_rad, True),
-        moon=view(env.moon_icrf, env.moon_radius_rad, exclusion.moon_limb_rad, True),
-    )
+    # eclipsed (sunlit fraction 0): the Sun cannot blind the sensor
+    sun = view(env.sun_icrf, env.sun_radius_rad, exclusion.sun_rad, False, env.sunlit_fraction > 0.0)
+    status = object.__new__(BodyStatus)  # BodyStatus(sun, earth, moon, sunlit_fraction), its __dict__ at once
+    status.__dict__.update(sun=sun,
+                           earth=view(env.earth_icrf, env.earth_radius_rad, exclusion.earth_limb_rad, True),
+                           moon=view(env.moon_icrf, env.moon_radius_rad, exclusion.moon_limb_rad, True),
+                           sunlit_fraction=float(env.sunlit_fraction))
+    return status
+
+
+def _fast_views(m: np.ndarray, env: object) -> tuple | None:
+    """The bright-body check's sensor-frame vectors (Sun, Earth, Moon), their angular radii and the
+    sunlit fraction, by :func:`~emulator.sensor.sky_kernels.body_vectors` (NumPy's own BLAS calls:
+    the same bits as ``m @ v`` after ``_environment_from``'s normalisation), for a C-contiguous
+    float64 matrix and a :class:`BodyEnvironment` or an environment of the dynamics that passes
+    the checks; None (the NumPy path) otherwise."""
+    if BLAS_ADDRESSES is None or m.dtype != _F8 or not m.flags.c_contiguous:
+        return None
+    if isinstance(env, BodyEnvironment):
+        normalise = False
+        radii = (env.sun_radius_rad, env.earth_radius_rad, env.moon_radius_rad)
+    else:
+        kind = type(env)
+        ok = _FAST_KINDS.get(kind)
+        if ok is None:
+            ok = _FAST_KINDS[kind] = _fast_kind(kind)
+        if not ok:
+            return None
+        normalise = True
+        radii = (env.sun_angular_radius_rad, env.earth_angular_radius_rad, env.moon_angular_radius_rad)
+        for r in radii:
+            if type(r) is not float or not (math.isfinite(r) and 0.0 <= r < math.pi / 2):
+                return None
+    lit = env.sunlit_fraction
+    if type(lit) is not float or not (math.isfinite(lit) and 0.0 <= lit <= 1.0):
+        return None
+    bodies = (env.sun_icrf, env.earth_icrf, env.moon_icrf)
+    for v in bodies:
+        if type(v) is not np.ndarray or v.dtype != _F8 or v.shape != (3,) or not v.flags.c_contiguous:
+            return None
+    vectors, ok = body_vectors(BLAS_ADDRESSES[0], BLAS_ADDRESSES[1], m, bodies, normalise)
+    return (vectors, radii, lit) if ok else None
+
+
+def _status(sun_v: np.ndarray, earth_v: np.ndarray, moon_v: np.ndarray, sun_r: float, earth_r: float,
+            moon_r: float, lit: float, exclusion: Exclusion, half_diag: float) -> BodyStatus:
+    """:func:`bright_body_check`'s BodyStatus of the sensor-frame vectors and angular radii (the
+    objects' ``__dict__`` filled at once)."""
+    views = []
+    for v, radius, limit, limb_aware in ((sun_v, sun_r, exclusion.sun_rad, False),
+                                         (earth_v, earth_r, exclusion.earth_limb_rad, True),
+                                         (moon_v, moon_r, exclusion.moon_limb_rad, True)):
+        x, y, z = v.tolist()
+        theta = math.atan2(math.hypot(x, y), z)
+        limb = theta - radius
+        on = lit > 0.0 or limb_aware  # eclipsed (sunlit fraction 0): the Sun cannot blind the sensor
+        out = object.__new__(BodyView)
+        out.__dict__.update(zip(_VIEW_FIELDS, (v, float(radius), theta, limb,
+                                               on and bool((limb if limb_aware else theta) < limit),
+                                               on and bool(limb < half_diag)), strict=True))
+        views.append(out)
+    status = object.__new__(BodyStatus)
+    status.__dict__.update(sun=views[0], earth=views[1], moon=views[2], sunlit_fraction=float(lit))
+    return status
+
+
+def _fast_kind(kind: type) -> bool:
+    """Whether an environment type may take the fast paths: a dataclass with the angular radii
+    and not the plain ones (which the general path would take first)."""
+    names = set(getattr(kind, "__dataclass_fields__", ()))
+    return (names >= {*_VECTOR_NAMES, *_ANGULAR_NAMES, "sunlit_fraction"}
+            and not any(hasattr(kind, r[0]) or r[0] in names for r in _RADIUS_NAMES))
+
+
+_VIEW_FIELDS = ("v_sensor", "radius_rad", "boresight_angle_rad", "limb_angle_rad", "excluded", "in_fov")
+_BODY_ENV_FIELDS = ("sun_icrf", "moon_icrf", "earth_icrf", "sun_radius_rad", "moon_radius_rad", "earth_radius_rad",
+                    "sunlit_fraction")
 
 
 # -- self-occlusion -----------------------------------------------------------------------

@@ -25,6 +25,8 @@ from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment
 from emulator.world.ephemeris import sun_position_icrf_m
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
 from emulator.world.orbit import KeplerPropagator, make_propagator
+from emulator.world.ray_kernel import RAY_ADDRESSES, cast
+from emulator.world.step_kernel import MJ_STEP_ADDRESS, substeps
 from emulator.world.substep_kernel import MODE_CODES, substep_inputs
 from emulator.world.timescale import check_in_range
 from emulator.world.wheels import WheelBank, WheelControllerState, WheelMode, limit_motor_torque
@@ -77,11 +79,14 @@ class Spacecraft:
             self.model = mujoco.MjModel.from_xml_path(str(mjcf_path))
             self.model.opt.timestep = config.timestep_s
         self.data = mujoco.MjData(self.model)
+        self._qpos, self._qvel = self.data.qpos, self.data.qvel  # (views of its buffers, held)
         self._scratch = mujoco.MjData(self.model)
         self._wheel_par: tuple | None = None  # (wheel bank, its parameter rows): _pack_wheels
         self._ray_data: mujoco.MjData | None = None  # the ray casts' own (``_cast``)
         self._rays_rigid = False
         self._bind_names()
+        # the model's arrays read per frame, held (each attribute access builds a new view)
+        self._site_quat, self._site_pos, self._ngeom = self.model.site_quat, self.model.site_pos, self.model.ngeom
         self._dt_ns = config.timestep_ns
         self.t_ns = 0
         self.wheel_bank = WheelBank(config.wheels)
@@ -112,8 +117,28 @@ class Spacecraft:
                               self._wheel_act.astype(np.int64))
         self._gg_kernel_args = (self._gg_args[0], d.qpos, int(self._qpos_bus + 3), self._gg_args[3], kep)
         self._apply_inputs(self.config.timestep_s, dry=True)  # load the compiled kernel now, not in the first frame
+        # the compiled substep loop (step_kernel.py) for the compiled gravity gradient's path
+        self._compiled_steps = self._gg_fast and MJ_STEP_ADDRESS is not None
+        self._model_address, self._data_address = self.model._address, self.data._address
+        self._no_constraints()
+        if self._compiled_steps:  # load it now, not in the first frame: zero substeps
+            substeps(MJ_STEP_ADDRESS, self._model_address, self._data_address, 0, *self._substep_args,
+                     *self._pack_wheels(), self._motor, self._friction, config.timestep_s, *self._gg_kernel_args,
+                     self._epoch_unix_s, 0, self._dt_ns, dist.EARTH_MU_M3_S2)
 
     # ----------------------------------------------------------------- setup
+    def _no_constraints(self) -> None:
+        """Skip MuJoCo's constraint stage (``mjDSBL_CONSTRAINT``, ~1 us of a ~18 us step) when the
+        model can have no constraint at all: contacts disabled, no equality, no joint or tendon
+        limits, no friction loss (the built spacecraft's model). With no constraint rows the stage
+        computes nothing: the same bits (tests/emulator/world/test_step_kernel.py)."""
+        m = self.model
+        flags = m.opt.disableflags
+        if (flags & mujoco.mjtDisableBit.mjDSBL_CONTACT and m.neq == 0 and m.nflex == 0 and not m.jnt_limited.any()
+                and not m.tendon_limited.any() and not m.dof_frictionloss.any()
+                and not m.tendon_frictionloss.any()):
+            m.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+
     def _bind_names(self) -> None:
         m = self.model
         self._bus = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, BUS_BODY)
@@ -199,6 +224,13 @@ class Spacecraft:
         python_torque = not self._gg_fast
         t = self.t_ns  # a local, written back after every step (the Python torque path reads the attribute)
         try:
+            whole = (t_ns - t) // dt_nominal
+            if self._compiled_steps and whole:
+                # the whole nominal substeps in one compiled call (step_kernel.py: the same
+                # substep inputs and the same C mj_step, the same bits)
+                t = self.t_ns = substeps(MJ_STEP_ADDRESS, self._model_address, self._data_address, whole,
+                                         qvel, ctrl, qfrc, dof, act, par, state, motor, friction, nominal,
+                                         gg_out, qpos, q0, inertia, kep, epoch, t, dt_nominal, mu)
             while t < t_ns:
                 dt_ns = t_ns - t
                 if dt_ns >= dt_nominal:
@@ -232,7 +264,8 @@ class Spacecraft:
                 rows.append((c.kp, c.ki, cw.max_torque_nm, cw.max_speed_rad_s, cw.inertia_kg_m2,
                              w.viscous_nm_s, w.coulomb_nm, w.inertia_kg_m2))
             cached = self._wheel_par = (self.wheel_bank, np.array(rows, dtype=float).reshape(len(rows), 8))
-        state = [(_MODE_CODE[c.mode], c.setpoint, c.integrator) for c in controllers]
+        codes = MODE_CODES  # keyed by the mode's value (an Enum member's hash is a Python call)
+        state = [(codes[c.mode._value_], c.setpoint, c.integrator) for c in controllers]
         return cached[1], np.array(state, dtype=float).reshape(len(state), 3)
 
     def _unpack_wheels(self, state: np.ndarray) -> None:
@@ -340,13 +373,13 @@ class Spacecraft:
     def attitude_xyzw(self) -> tuple[float, float, float, float]:
         """``body_from_icrf`` as a scalar-last quaternion of plain floats (the frame loop's hot path:
         no scipy ``Rotation``; :meth:`attitude` is the same rotation)."""
-        w, x, y, z = self.data.qpos[self._qpos_bus + 3: self._qpos_bus + 7].tolist()  # icrf_from_body
+        w, x, y, z = self._qpos[self._qpos_bus + 3: self._qpos_bus + 7].tolist()  # icrf_from_body
         return (-x, -y, -z, w)
 
     def sensor_from_body_xyzw(self, name: str = "tracker") -> tuple[float, float, float, float]:
         """The inverse of the fixed mount :meth:`body_from_sensor` as a scalar-last quaternion."""
         sid = self._site(name)
-        q = self.model.site_quat[sid]
+        q = self._site_quat[sid]  # (the model's array, held: each attribute access builds a view)
         key = (sid, q.tobytes())
         cached = self._inv_mounts.get(sid)
         if cached is None or cached[0] != key:
@@ -360,7 +393,11 @@ class Spacecraft:
 
     def rate_body_tuple(self) -> tuple[float, float, float]:
         """:meth:`rate_body` as three floats."""
-        return tuple(self.data.qvel[self._qvel_bus + 3 : self._qvel_bus + 6].tolist())
+        return tuple(self._qvel[self._qvel_bus + 3 : self._qvel_bus + 6].tolist())
+
+    def wheel_speeds_tuple(self) -> tuple[float, ...]:
+        """:meth:`wheel_speeds` as floats."""
+        return tuple(self._qvel[self._wheel_dof].tolist())
 
     def rate_body(self) -> np.ndarray:
         """Bus angular velocity w.r.t. the ICRF, body axes (rad/s)."""
@@ -422,8 +459,8 @@ class Spacecraft:
     def environment(self) -> Environment:
         unix_s = self._epoch_unix_s + self.t_ns * 1e-9
         check_in_range(unix_s, "epoch_utc + t_ns")
-        pos, vel = self._propagator.state(unix_s)
-        return environment_at(self.t_ns, unix_s, pos, vel)
+        pos, vel = self._propagator.state(unix_s)  # (fresh arrays: kept, not copied)
+        return environment_at(self.t_ns, unix_s, pos, vel, copy=False)
 
     # -------------------------------------------------------------- occlusion
     def _site(self, name: str) -> int:
@@ -437,8 +474,15 @@ class Spacecraft:
 
     def occluded(self, directions_sensor: np.ndarray, sensor: str = "tracker") -> np.ndarray:
         """For (N, 3) directions in the sensor frame: is the line of sight blocked by the spacecraft's own geometry?"""
+        return self.ray_distances(directions_sensor, sensor) >= 0.0
+
+    def ray_distances(self, directions_sensor: np.ndarray, sensor: str = "tracker") -> np.ndarray:
+        """:meth:`occluded`'s ray casts: the distance (m) to the first occluder along each of the (N, 3)
+        sensor-frame directions, -1 where nothing is hit (``occluded`` is ``>= 0``)."""
         sid = self._site(sensor)
-        dirs = np.atleast_2d(np.asarray(directions_sensor, float))
+        dirs = directions_sensor
+        if type(dirs) is not np.ndarray or dirs.dtype != _F8 or dirs.ndim != 2:  # (an (N, 3) float array as is)
+            dirs = np.atleast_2d(np.asarray(directions_sensor, float))
         if dirs.ndim != 2 or dirs.shape[1] != 3:
             raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs.shape}")
         x, y, z, w = q = self.sensor_from_body_xyzw(sensor)
@@ -446,32 +490,47 @@ class Spacecraft:
         if cached is None or cached[0] is not q:  # the fixed mount's matrix, built once per mount
             # (a matrix product: Rotation.apply costs ~60 us)
             cached = self._ray_mounts[sid] = (q, matrix_from_xyzw((-x, -y, -z, w)).T)
-        return self._cast(self.model.site_pos[sid].copy(), dirs @ cached[1])
+        origin = self._site_pos[sid]  # the site's position as the model holds it (mj_multiRay only reads it)
+        if (RAY_ADDRESSES is not None and self._rays_rigid and self._ngeom and len(dirs)
+                and dirs.dtype == _F8 and dirs.flags.c_contiguous):
+            # the product and the casts in one compiled call (ray_kernel.py: the same bits and hits)
+            dist, _, finite = cast(RAY_ADDRESSES, self._model_address, self._ray_data_address, dirs,
+                                   cached[1].T, origin, _OCCLUDER_MASK)
+            if finite:
+                return dist
+        return self._cast(origin, dirs @ cached[1], distances=True)
 
-    def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray) -> np.ndarray:
-        """Ray casts in the bus frame (the ray data places the bus at the identity pose)."""
+    def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray, distances: bool = False) -> np.ndarray:
+        """Ray casts in the bus frame (the ray data places the bus at the identity pose): hit or not
+        per ray (``distances``: the distance to the hit, -1 for none)."""
         m = self.model
-        if dirs_body.ndim != 2 or dirs_body.shape[1] != 3 or not np.isfinite(dirs_body).all():
+        # a finite sum means every entry is finite (an inf or NaN makes the sum one): one NumPy call
+        if dirs_body.ndim != 2 or dirs_body.shape[1] != 3 or not (
+                math.isfinite(float(dirs_body.sum())) or np.isfinite(dirs_body).all()):
             raise ValueError(f"directions must be an (N, 3) finite array, got shape {dirs_body.shape}")
         n = len(dirs_body)
-        if n == 0 or m.ngeom == 0:
-            return np.zeros(n, dtype=bool)
+        if n == 0 or self._ngeom == 0:
+            return np.full(n, -1.0) if distances else np.zeros(n, dtype=bool)
         s = self._ray_data
         if s is None or not self._rays_rigid:
             # the kinematics of the bus at the identity pose; when every occluder is fixed to the
             # bus (or the world), their poses never change: computed once, on data of the rays' own
             if s is None:
                 s = self._ray_data = mujoco.MjData(m)
+                self._ray_data_address = s._address
                 self._rays_rigid = _occluders_rigid(m, self._bus)
             s.qpos[:] = self.data.qpos
             s.qpos[self._qpos_bus : self._qpos_bus + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
             mujoco.mj_kinematics(m, s)
         group = _OCCLUDER_MASK
-        geomid = np.zeros(n, dtype=np.int32)
-        dist_out = np.zeros(n)
-        vec = np.ascontiguousarray(dirs_body, dtype=float).ravel()
-        mujoco.mj_multiRay(m, s, origin_body.astype(float), vec, group, 1, -1, geomid, dist_out, None, n, 1e9)
-        return dist_out >= 0.0
+        geomid = np.empty(n, dtype=np.int32)  # (mj_multiRay writes every entry of both)
+        dist_out = np.empty(n)
+        vec = (dirs_body if dirs_body.dtype == _F8 and dirs_body.flags.c_contiguous
+               else np.ascontiguousarray(dirs_body, dtype=float)).ravel()
+        if origin_body.dtype != _F8:
+            origin_body = origin_body.astype(float)
+        mujoco.mj_multiRay(m, s, origin_body, vec, group, 1, -1, geomid, dist_out, None, n, 1e9)
+        return dist_out if distances else dist_out >= 0.0
 
     # ----------------------------------------------------------- save/restore
     def state(self) -> SpacecraftState:
@@ -498,8 +557,7 @@ class Spacecraft:
         self._clipped[:] = state.clipped_nm
 
 
-_MODE_CODE = {mode: MODE_CODES[mode.value] for mode in WheelMode}
-
+_F8 = np.dtype(np.float64)
 _OCCLUDER_MASK = np.zeros(6, dtype=np.uint8)
 _OCCLUDER_MASK[OCCLUDER_GROUP] = 1
 _OCCLUDER_MASK.setflags(write=False)
