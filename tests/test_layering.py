@@ -5,11 +5,12 @@ Layers, bottom up; each may import only the layers listed for it (and itself):
     protocol           byte layouts, device state machines (nothing of the project)
     catalog            the star catalogue and pattern databases (nothing of the project)
     emulator.frames    the conventions (nothing of the project)
-    emulator.world     frames
-    emulator.sensor    frames, catalog
-    emulator.firmware  frames, catalog, emulator.sensor.camera and emulator.sensor.sky (its optics model
-                       and sky geometry; never the renderer, never the world)
-    emulator.sim       frames, catalog, world, sensor, firmware
+    emulator.native    C functions for compiled kernels, by address (nothing of the project)
+    emulator.world     frames, native
+    emulator.sensor    frames, native, catalog
+    emulator.firmware  frames, native, catalog, emulator.sensor.camera and emulator.sensor.sky (its optics
+                       model and sky geometry; never the renderer, never the world)
+    emulator.sim       frames, native, catalog, world, sensor, firmware
     firmware_bridge    protocol, frames, sim (the scenario's definitions), world (wheel configuration)
     emulator.app       everything
 
@@ -30,6 +31,7 @@ LAYERS = (
     "protocol",
     "catalog",
     "emulator.frames",
+    "emulator.native",
     "emulator.world",
     "emulator.sensor",
     "emulator.firmware",
@@ -41,10 +43,13 @@ ALLOWED: dict[str, set[str]] = {
     "protocol": set(),
     "catalog": set(),
     "emulator.frames": set(),
-    "emulator.world": {"emulator.frames"},
-    "emulator.sensor": {"emulator.frames", "catalog"},
-    "emulator.firmware": {"emulator.frames", "catalog", "emulator.sensor.camera", "emulator.sensor.sky"},
-    "emulator.sim": {"emulator.frames", "catalog", "emulator.world", "emulator.sensor", "emulator.firmware"},
+    "emulator.native": set(),
+    "emulator.world": {"emulator.frames", "emulator.native"},
+    "emulator.sensor": {"emulator.frames", "emulator.native", "catalog"},
+    "emulator.firmware": {"emulator.frames", "emulator.native", "catalog", "emulator.sensor.camera",
+                          "emulator.sensor.sky"},
+    "emulator.sim": {"emulator.frames", "emulator.native", "catalog", "emulator.world", "emulator.sensor",
+                     "emulator.firmware"},
     "firmware_bridge": {"protocol", "emulator.frames", "emulator.sim", "emulator.world"},
     "emulator.app": set(LAYERS),
 }

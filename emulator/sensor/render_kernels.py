@@ -225,6 +225,17 @@ def compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, mean: np.
             n += w
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _lit_compose_row(o, light, prnu, dark, offset, raw, t, fw, ig, ig2, r2, c) -> None:
+    """One box row of :func:`lit_compose_boxes` (contiguous slices, float32): ``o[j] = min(mean +
+    sigma * raw[j], clip)`` for the electrons ``min(light * prnu * t + dark, full well)``."""
+    for j in range(o.shape[0]):
+        e = min(light[j] * prnu[j] * t + dark[j], fw)
+        mean = np.float32(e * ig + offset[j])
+        sigma = np.float32(np.sqrt(e * ig2 + r2))
+        o[j] = min(mean + sigma * raw[j], c)
+
+
 @numba.njit(cache=True, nogil=True)
 def lit_compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, light: np.ndarray, prnu: np.ndarray,
                       dark: np.ndarray, offset: np.ndarray, exposure_s: float, gain_e_per_adu: float,
@@ -243,12 +254,7 @@ def lit_compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, light
         w = x1 - x0
         for i in range(boxes[b, 1], boxes[b, 3]):
             pr, dk, of, o = prnu[i, x0:x1], dark[i, x0:x1], offset[i, x0:x1], out[i, x0:x1]  # (vectorised)
-            lt, rw = light[n:n + w], raw[n:n + w]
-            for j in range(w):
-                e = min(lt[j] * pr[j] * t + dk[j], fw)
-                mean = np.float32(e * ig + of[j])
-                sigma = np.float32(np.sqrt(e * ig2 + r2))
-                o[j] = min(mean + sigma * rw[j], c)
+            _lit_compose_row(o, light[n:n + w], pr, dk, of, raw[n:n + w], t, fw, ig, ig2, r2, c)
             n += w
 
 
@@ -293,12 +299,8 @@ def glare_compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, coa
                 last_i0 = i0
             for j in range(w):
                 light[j] = np.float32(top[j] * (1.0 - tv) + bottom[j] * tv)
-            pr, dk, of, o, rw = prnu[i, x0:x1], dark[i, x0:x1], offset[i, x0:x1], out[i, x0:x1], raw[n:n + w]
-            for j in range(w):
-                e = min(light[j] * pr[j] * t + dk[j], fw)
-                mean = np.float32(e * ig + of[j])
-                sigma = np.float32(np.sqrt(e * ig2 + r2))
-                o[j] = min(mean + sigma * rw[j], c)
+            _lit_compose_row(out[i, x0:x1], light, prnu[i, x0:x1], dark[i, x0:x1], offset[i, x0:x1], raw[n:n + w], t,
+                             fw, ig, ig2, r2, c)
             n += w
 
 

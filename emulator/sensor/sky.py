@@ -327,11 +327,7 @@ def _fast_environment(env: object) -> BodyEnvironment | None:
     (``v / sqrt(v . v)``, NumPy's dot and division) without the checks' NumPy calls and the frozen
     ``__init__``'s: its ``__dict__`` filled at once. None (the general constructor, which names
     what is wrong) for anything else."""
-    kind = type(env)
-    ok = _FAST_KINDS.get(kind)
-    if ok is None:
-        ok = _FAST_KINDS[kind] = _fast_kind(kind)
-    if not ok:
+    if not _fast_kind_cached(type(env)):
         return None
     vectors = (env.sun_icrf, env.moon_icrf, env.earth_icrf)
     radii = (env.sun_angular_radius_rad, env.moon_angular_radius_rad, env.earth_angular_radius_rad)
@@ -482,11 +478,7 @@ def _fast_views(m: np.ndarray, env: object) -> tuple | None:
         normalise = False
         radii = (env.sun_radius_rad, env.earth_radius_rad, env.moon_radius_rad)
     else:
-        kind = type(env)
-        ok = _FAST_KINDS.get(kind)
-        if ok is None:
-            ok = _FAST_KINDS[kind] = _fast_kind(kind)
-        if not ok:
+        if not _fast_kind_cached(type(env)):
             return None
         normalise = True
         radii = (env.sun_angular_radius_rad, env.earth_angular_radius_rad, env.moon_angular_radius_rad)
@@ -532,6 +524,15 @@ def _fast_kind(kind: type) -> bool:
     names = set(getattr(kind, "__dataclass_fields__", ()))
     return (names >= {*_VECTOR_NAMES, *_ANGULAR_NAMES, "sunlit_fraction"}
             and not any(hasattr(kind, r[0]) or r[0] in names for r in _RADIUS_NAMES))
+
+
+
+def _fast_kind_cached(kind: type) -> bool:
+    """:func:`_fast_kind`, decided once per type."""
+    ok = _FAST_KINDS.get(kind)
+    if ok is None:
+        ok = _FAST_KINDS[kind] = _fast_kind(kind)
+    return ok
 
 
 _VIEW_FIELDS = ("v_sensor", "radius_rad", "boresight_angle_rad", "limb_angle_rad", "excluded", "in_fov")

@@ -10,100 +10,21 @@ products stay in NumPy (its BLAS fuses multiply-adds).
 
 from __future__ import annotations
 
-import ctypes
-import glob
 import math
-import os
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
+
+from emulator.native import BLAS, gemv_rows, times_transpose
+from emulator.native import ddot as _ddot
+from emulator.sensor.camera_kernels import aberrate_rows
 
 __all__ = ["BLAS_ADDRESSES", "aberrate_blas", "body_vectors", "pinhole_select", "pinhole_view_select", "rows_within",
            "rows_within_gather", "select_in_view"]
 
 
-def _blas_addresses() -> tuple[int, int, int] | None:
-    """``cblas_ddot``, ``cblas_dgemv`` and ``cblas_dgemm`` of the OpenBLAS NumPy has loaded (``scipy_cblas_*64_``,
-    the symbols NumPy's ``_multiarray_umath`` imports; ``RTLD_NOLOAD``: never a second copy), or None."""
-    noload = getattr(os, "RTLD_NOLOAD", None)
-    if noload is None:
-        return None
-    libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
-    for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so*"))):
-        try:
-            lib = ctypes.CDLL(path, mode=noload | os.RTLD_LAZY)
-            return tuple(ctypes.cast(getattr(lib, f"scipy_cblas_{name}64_"), ctypes.c_void_p).value
-                         for name in ("ddot", "dgemv", "dgemm"))
-        except (OSError, AttributeError):
-            continue
-    return None
-
-
-BLAS_ADDRESSES: tuple[int, int, int] | None = _blas_addresses()
+BLAS_ADDRESSES: tuple[int, int, int] | None = BLAS
 """(ddot, dgemv, dgemm) of NumPy's BLAS (None: :func:`emulator.sensor.sky.bright_body_check` stays in NumPy)."""
-
-_ROW_MAJOR, _COL_MAJOR, _NO_TRANS, _TRANS = 101, 102, 111, 112  # CBLAS_ORDER, CBLAS_TRANSPOSE
-
-
-@intrinsic
-def _ddot(typingctx, fn, x, y):
-    """``((double (*)(int64, double*, int64, double*, int64)) fn)(len(x), x, 1, y, 1)``."""
-    sig = types.float64(types.int64, x, y)
-
-    def codegen(context, builder, signature, args):
-        f64p, i64 = ir.DoubleType().as_pointer(), ir.IntType(64)
-        f = builder.inttoptr(args[0], ir.FunctionType(ir.DoubleType(), [i64, f64p, i64, f64p, i64]).as_pointer())
-        xa = context.make_array(signature.args[1])(context, builder, args[1])
-        ya = context.make_array(signature.args[2])(context, builder, args[2])
-        one = ir.Constant(i64, 1)
-        return builder.call(f, [builder.extract_value(xa.shape, 0), xa.data, one, ya.data, one])
-
-    return sig, codegen
-
-
-@intrinsic
-def _matvec3(typingctx, fn, a, x, y):
-    """``y = a @ x`` for a C-contiguous (3, 3) ``a`` as NumPy's matmul calls BLAS for it:
-    ``cblas_dgemv(ColMajor, Trans, 3, 3, 1.0, a, 3, x, 1, 0.0, y, 1)``."""
-    sig = types.void(types.int64, a, x, y)
-
-    def codegen(context, builder, signature, args):
-        f64p, i64, i32, f64 = ir.DoubleType().as_pointer(), ir.IntType(64), ir.IntType(32), ir.DoubleType()
-        fnty = ir.FunctionType(ir.VoidType(), [i32, i32, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p, i64])
-        f = builder.inttoptr(args[0], fnty.as_pointer())
-        aa, xa, ya = (context.make_array(t)(context, builder, v)
-                      for t, v in zip(signature.args[1:], args[1:], strict=True))
-        three, one = ir.Constant(i64, 3), ir.Constant(i64, 1)
-        builder.call(f, [ir.Constant(i32, _COL_MAJOR), ir.Constant(i32, _TRANS), three, three, ir.Constant(f64, 1.0),
-                         aa.data, three, xa.data, one, ir.Constant(f64, 0.0), ya.data, one])
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-@intrinsic
-def _matvec_t(typingctx, fn, a, x, y):
-    """``y = a @ x`` for a C-contiguous (N, 3) ``a`` (N >= 2) as NumPy's matmul calls BLAS for it:
-    ``cblas_dgemv(ColMajor, Trans, 3, N, 1.0, a, 3, x, 1, 0.0, y, 1)``."""
-    sig = types.void(types.int64, a, x, y)
-
-    def codegen(context, builder, signature, args):
-        f64p, i64, i32, f64 = ir.DoubleType().as_pointer(), ir.IntType(64), ir.IntType(32), ir.DoubleType()
-        fnty = ir.FunctionType(ir.VoidType(), [i32, i32, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p, i64])
-        f = builder.inttoptr(args[0], fnty.as_pointer())
-        aa, xa, ya = (context.make_array(t)(context, builder, v)
-                      for t, v in zip(signature.args[1:], args[1:], strict=True))
-        rows = builder.extract_value(aa.shape, 0)
-        three, one = ir.Constant(i64, 3), ir.Constant(i64, 1)
-        builder.call(f, [ir.Constant(i32, _COL_MAJOR), ir.Constant(i32, _TRANS), three, rows, ir.Constant(f64, 1.0),
-                         aa.data, three, xa.data, one, ir.Constant(f64, 0.0), ya.data, one])
-        return context.get_dummy_value()
-
-    return sig, codegen
-
 
 @numba.njit(cache=True, nogil=True)
 def aberrate_blas(ddot: int, dgemv: int, u: np.ndarray, velocity: np.ndarray, c: float) -> np.ndarray:
@@ -120,18 +41,8 @@ def aberrate_blas(ddot: int, dgemv: int, u: np.ndarray, velocity: np.ndarray, c:
     if n == 1:
         ub[0] = 0.0 + _ddot(ddot, u[0], beta)
     else:
-        _matvec_t(dgemv, u, beta, ub)
-    out = np.empty((n, 3))
-    k = gamma / (1.0 + gamma)
-    for s in range(n):
-        kb = k * ub[s]
-        d = 1.0 + ub[s]
-        a0 = (u[s, 0] / gamma + beta[0] + kb * beta[0]) / d
-        a1 = (u[s, 1] / gamma + beta[1] + kb * beta[1]) / d
-        a2 = (u[s, 2] / gamma + beta[2] + kb * beta[2]) / d
-        norm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-        out[s, 0], out[s, 1], out[s, 2] = a0 / norm, a1 / norm, a2 / norm
-    return out
+        gemv_rows(dgemv, u, beta, ub)
+    return aberrate_rows(u, beta, gamma, ub)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -156,7 +67,7 @@ def body_vectors(ddot: int, dgemv: int, m: np.ndarray, bodies: tuple, normalise:
             unit[0], unit[1], unit[2] = v[0] / n, v[1] / n, v[2] / n
         else:
             unit[0], unit[1], unit[2] = v[0], v[1], v[2]
-        _matvec3(dgemv, m, unit, y)
+        gemv_rows(dgemv, m, unit, y)
         out[k, 0], out[k, 1], out[k, 2] = y[0], y[1], y[2]
     return out, True
 
@@ -242,38 +153,6 @@ def pinhole_select(rows: np.ndarray, ids: np.ndarray, mag: np.ndarray, v: np.nda
     return select_in_view(rows, keep, ids, mag, v, xy)
 
 
-@intrinsic
-def _times_transpose(typingctx, gemm, gemv, a, c, out):
-    """``out = a @ c.T`` for C-contiguous (N, 3) ``a`` (N >= 1) and (3, 3) ``c``, as NumPy's matmul
-    calls BLAS: ``dgemm(RowMajor, NoTrans, Trans, N, 3, 3, 1, a, 3, c, 3, 0, out, 3)`` for N >= 2
-    rows; for one row (its vector-matrix case) ``dgemv(ColMajor, Trans, 3, 3, 1, c, 3, a, 1, 0, out, 1)``
-    (the same as emulator/world/ray_kernel.py's: the layers share no module)."""
-    sig = types.void(types.int64, types.int64, a, c, out)
-
-    def codegen(context, builder, signature, args):
-        f64p, i64, i32, f64 = ir.DoubleType().as_pointer(), ir.IntType(64), ir.IntType(32), ir.DoubleType()
-        aa, ca, oa = (context.make_array(t)(context, builder, v)
-                      for t, v in zip(signature.args[2:], args[2:], strict=True))
-        rows = builder.extract_value(aa.shape, 0)
-        three, one = ir.Constant(i64, 3), ir.Constant(i64, 1)
-        alpha, beta = ir.Constant(f64, 1.0), ir.Constant(f64, 0.0)
-        gemm_t = ir.FunctionType(ir.VoidType(), [i32, i32, i32, i64, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p,
-                                                 i64])
-        gemv_t = ir.FunctionType(ir.VoidType(), [i32, i32, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p, i64])
-        with builder.if_else(builder.icmp_signed(">", rows, one)) as (many, single):
-            with many:
-                f = builder.inttoptr(args[0], gemm_t.as_pointer())
-                builder.call(f, [ir.Constant(i32, _ROW_MAJOR), ir.Constant(i32, _NO_TRANS), ir.Constant(i32, _TRANS),
-                                 rows, three, three, alpha, aa.data, three, ca.data, three, beta, oa.data, three])
-            with single:
-                f = builder.inttoptr(args[1], gemv_t.as_pointer())
-                builder.call(f, [ir.Constant(i32, _COL_MAJOR), ir.Constant(i32, _TRANS), three, three, alpha, ca.data,
-                                 three, aa.data, one, beta, oa.data, one])
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
 @numba.njit(cache=True, nogil=True)
 def pinhole_view_select(dgemv: int, dgemm: int, rows: np.ndarray, ids: np.ndarray, mag: np.ndarray, u: np.ndarray,
                         m: np.ndarray, focal_px: float, cx: float, cy: float, x_lo: float, x_hi: float, y_lo: float,
@@ -281,5 +160,5 @@ def pinhole_view_select(dgemv: int, dgemm: int, rows: np.ndarray, ids: np.ndarra
     """:func:`pinhole_select` of ``v = u @ m.T`` (the sky query's sensor-frame directions, NumPy's
     own BLAS call as its matmul makes it) for C-contiguous (N, 3) ``u``, N >= 1, and (3, 3) ``m``."""
     v = np.empty((u.shape[0], 3))
-    _times_transpose(dgemm, dgemv, u, m, v)
+    times_transpose(dgemm, dgemv, u, m, v)
     return pinhole_select(rows, ids, mag, v, focal_px, cx, cy, x_lo, x_hi, y_lo, y_hi)

@@ -13,61 +13,21 @@ OpenBLAS choose. Without that library (another BLAS, another platform) the Pytho
 
 from __future__ import annotations
 
-import ctypes
-import glob
 import math
-import os
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
 
+from emulator.native import blas_symbol
+from emulator.native import ddot as _ddot
 from emulator.world.ephemeris_kernel import moon_xyz, sun_velocity_xyz, sun_xyz
 
-__all__ = ["DDOT_ADDRESS", "blas_dot", "blas_symbol", "environment_values"]
-
-
-def blas_symbol(name: str) -> int | None:
-    """The address of ``name`` (e.g. ``scipy_cblas_ddot64_``, a symbol NumPy's ``_multiarray_umath``
-    imports) in the OpenBLAS NumPy has loaded (``RTLD_NOLOAD``: never a second copy), or None."""
-    noload = getattr(os, "RTLD_NOLOAD", None)
-    if noload is None:
-        return None
-    libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
-    for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so*"))):
-        try:
-            lib = ctypes.CDLL(path, mode=noload | os.RTLD_LAZY)
-            return ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
-        except (OSError, AttributeError):
-            continue
-    return None
+__all__ = ["DDOT_ADDRESS", "blas_dot", "environment_values"]
 
 
 DDOT_ADDRESS: int | None = blas_symbol("scipy_cblas_ddot64_")
 """Where NumPy's ``cblas_ddot(int64 n, const double *x, int64 incx, const double *y, int64 incy)``
 is (None: :func:`emulator.world.environment.environment_at` stays in Python)."""
-
-
-@intrinsic
-def _ddot(typingctx, fn, x, y):
-    """``((double (*)(int64, double*, int64, double*, int64)) fn)(len(x), x, 1, y, 1)`` for two
-    contiguous float64 vectors."""
-    sig = types.float64(types.int64, x, y)
-
-    def codegen(context, builder, signature, args):
-        f64p = ir.DoubleType().as_pointer()
-        i64 = ir.IntType(64)
-        fnty = ir.FunctionType(ir.DoubleType(), [i64, f64p, i64, f64p, i64])
-        f = builder.inttoptr(args[0], fnty.as_pointer())
-        xa = context.make_array(signature.args[1])(context, builder, args[1])
-        ya = context.make_array(signature.args[2])(context, builder, args[2])
-        n = builder.extract_value(xa.shape, 0)
-        one = ir.Constant(i64, 1)
-        return builder.call(f, [n, xa.data, one, ya.data, one])
-
-    return sig, codegen
 
 
 @numba.njit(cache=True, nogil=True)

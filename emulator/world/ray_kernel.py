@@ -20,8 +20,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from emulator.world.environment_kernel import blas_symbol
-from emulator.world.step_kernel import mujoco_symbol
+from emulator.native import blas_symbol, mujoco_symbol, times_transpose
 
 __all__ = ["RAY_ADDRESSES", "cast"]
 
@@ -35,39 +34,7 @@ def _addresses() -> tuple[int, int, int] | None:
 RAY_ADDRESSES: tuple[int, int, int] | None = _addresses()
 """(NumPy's ``cblas_dgemm``, ``cblas_dgemv``, MuJoCo's ``mj_multiRay``), or None."""
 
-_ROW_MAJOR, _COL_MAJOR, _NO_TRANS, _TRANS = 101, 102, 111, 112
 
-
-
-@intrinsic
-def _times_transpose(typingctx, gemm, gemv, a, c, out):
-    """``out = a @ c.T`` for C-contiguous (N, 3) ``a`` (N >= 1) and (3, 3) ``c``, as NumPy's matmul
-    calls BLAS: ``dgemm(RowMajor, NoTrans, Trans, N, 3, 3, 1, a, 3, c, 3, 0, out, 3)`` for N >= 2
-    rows; for one row (its vector-matrix case) ``dgemv(ColMajor, Trans, 3, 3, 1, c, 3, a, 1, 0, out, 1)``."""
-    sig = types.void(types.int64, types.int64, a, c, out)
-
-    def codegen(context, builder, signature, args):
-        f64p, i64, i32, f64 = ir.DoubleType().as_pointer(), ir.IntType(64), ir.IntType(32), ir.DoubleType()
-        aa, ca, oa = (context.make_array(t)(context, builder, v)
-                      for t, v in zip(signature.args[2:], args[2:], strict=True))
-        rows = builder.extract_value(aa.shape, 0)
-        three, one = ir.Constant(i64, 3), ir.Constant(i64, 1)
-        alpha, beta = ir.Constant(f64, 1.0), ir.Constant(f64, 0.0)
-        gemm_t = ir.FunctionType(ir.VoidType(), [i32, i32, i32, i64, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p,
-                                                 i64])
-        gemv_t = ir.FunctionType(ir.VoidType(), [i32, i32, i64, i64, f64, f64p, i64, f64p, i64, f64, f64p, i64])
-        with builder.if_else(builder.icmp_signed(">", rows, one)) as (many, single):
-            with many:
-                f = builder.inttoptr(args[0], gemm_t.as_pointer())
-                builder.call(f, [ir.Constant(i32, _ROW_MAJOR), ir.Constant(i32, _NO_TRANS), ir.Constant(i32, _TRANS),
-                                 rows, three, three, alpha, aa.data, three, ca.data, three, beta, oa.data, three])
-            with single:
-                f = builder.inttoptr(args[1], gemv_t.as_pointer())
-                builder.call(f, [ir.Constant(i32, _COL_MAJOR), ir.Constant(i32, _TRANS), three, three, alpha, ca.data,
-                                 three, aa.data, one, beta, oa.data, one])
-        return context.get_dummy_value()
-
-    return sig, codegen
 
 
 @intrinsic
@@ -100,7 +67,7 @@ def cast(addresses: tuple, model: int, data: int, dirs_sensor: np.ndarray, mount
     — if not, nothing was cast)."""
     n = dirs_sensor.shape[0]
     body = np.empty((n, 3))
-    _times_transpose(addresses[0], addresses[1], dirs_sensor, mount, body)
+    times_transpose(addresses[0], addresses[1], dirs_sensor, mount, body)
     dist = np.empty(n)
     for i in range(n):
         for j in range(3):

@@ -21,55 +21,17 @@ otherwise (a shortened last step, the Python disturbance torques, no library fou
 
 from __future__ import annotations
 
-import ctypes
-import glob
-import os
-
-import mujoco
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
 
+from emulator.native import call_void2, mujoco_symbol
 from emulator.world.substep_kernel import substep_inputs
 
-__all__ = ["MJ_STEP_ADDRESS", "mujoco_symbol", "substeps"]
-
-
-def mujoco_symbol(name: str) -> int | None:
-    """The address of ``name`` (e.g. ``mj_step``) in the ``libmujoco`` already loaded by the
-    ``mujoco`` package (``RTLD_NOLOAD``: None rather than a second copy of the library, or on a
-    platform without it)."""
-    noload = getattr(os, "RTLD_NOLOAD", None)
-    if noload is None:
-        return None
-    for path in sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*"))):
-        try:
-            lib = ctypes.CDLL(path, mode=noload | os.RTLD_LAZY)
-            return ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
-        except (OSError, AttributeError):
-            continue
-    return None
+__all__ = ["MJ_STEP_ADDRESS", "substeps"]
 
 
 MJ_STEP_ADDRESS: int | None = mujoco_symbol("mj_step")
 """Where MuJoCo's C ``mj_step(const mjModel*, mjData*)`` is (None: the Python loop only)."""
-
-
-@intrinsic
-def _call_void2(typingctx, fn, a, b):
-    """``((void (*)(void*, void*)) fn)(a, b)`` for three integer addresses."""
-    sig = types.void(types.int64, types.int64, types.int64)
-
-    def codegen(context, builder, signature, args):
-        ptr = ir.IntType(8).as_pointer()
-        fnty = ir.FunctionType(ir.VoidType(), [ptr, ptr])
-        f = builder.inttoptr(args[0], fnty.as_pointer())
-        builder.call(f, [builder.inttoptr(args[1], ptr), builder.inttoptr(args[2], ptr)])
-        return context.get_dummy_value()
-
-    return sig, codegen
 
 
 @numba.njit(cache=True, nogil=True)
@@ -85,6 +47,6 @@ def substeps(mj_step: int, model: int, data: int, n: int, qvel: np.ndarray, ctrl
     for _ in range(n):
         substep_inputs(qvel, ctrl, qfrc, dof, act, par, state, motor, friction, dt,
                        gg_out, qpos, q0, inertia, kep, epoch + t * 1e-9, mu)
-        _call_void2(mj_step, model, data)
+        call_void2(mj_step, model, data)
         t += dt_ns
     return t
