@@ -107,7 +107,12 @@ def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, g
 
     The sums are written out as scalars (the Jacobian row of a pixel is x, y, flux, background,
     sigma: ``f Ey dEx/dc``, ``f dEy/dc Ex``, ``Ey Ex``, ``1``, ``f (dEy/ds Ex + Ey dEx/ds)``),
-    which keeps them in registers: ~9 ns a pixel, a tenth of the same sums over arrays.
+    which keeps them in registers: ~9 ns a pixel, a tenth of the same sums over arrays. The
+    ``sum(ln v)`` term is the logarithm of the variances' running product (flushed to the sum
+    whenever it leaves [1e-150, 1e150]): one ``log`` per evaluation, not one per pixel (the log
+    was ~30 % of a windowed frame's fits). It rounds differently from a sum of logs (~1e-15
+    relative), and the likelihood only decides whether a trial point is kept, so the fitted
+    parameters change only if a trial's likelihood ties the best kept one to that precision.
     """
     n = win.shape[0]
     _axis_profiles(p[0], p[4], n, ex, dxc, dxs)
@@ -116,18 +121,24 @@ def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, g
     fg, noise2 = f / gain, noise * noise
     h00 = h10 = h11 = h20 = h21 = h22 = h30 = h31 = h32 = h33 = h40 = h41 = h42 = h43 = h44 = 0.0
     g0 = g1 = g2 = g3 = g4 = 0.0
-    nll = 0.0
+    chi2 = 0.0
+    log_var = 0.0
+    prod = 1.0  # the variances' product since the last logarithm
     for i in range(n):
         eyi, fey, fdyc, fdys = ey[i], f * ey[i], f * dyc[i], f * dys[i]
         for j in range(n):
             if not unsat[i, j]:
                 continue
             psf = eyi * ex[j]
-            var = psf * fg + noise2  # the model above its background, >= 0
+            var = psf * fg + noise2  # the model above its background, > 0
             r = win[i, j] - (f * psf + bg)
             w = 1.0 / var
             wr = w * r
-            nll += math.log(var) + wr * r
+            chi2 += wr * r
+            prod *= var
+            if not 1e-150 < prod < 1e150:  # (never under- or overflows: each var is in (0, 1e158))
+                log_var += math.log(prod)
+                prod = 1.0
             j0, j1, j4 = fey * dxc[j], fdyc * ex[j], fdys * ex[j] + fey * dxs[j]
             g0 += wr * j0
             g1 += wr * j1
@@ -150,6 +161,7 @@ def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, g
             h42 += w4 * psf
             h43 += w4
             h44 += w4 * j4
+    nll = (log_var + math.log(prod)) + chi2
     lower = ((0, 0, h00), (1, 0, h10), (1, 1, h11), (2, 0, h20), (2, 1, h21), (2, 2, h22), (3, 0, h30),
              (3, 1, h31), (3, 2, h32), (3, 3, h33), (4, 0, h40), (4, 1, h41), (4, 2, h42), (4, 3, h43),
              (4, 4, h44))
