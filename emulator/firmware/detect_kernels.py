@@ -64,7 +64,9 @@ def window_background(img: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, f
     of all the boxes' pixels from their box's median.
 
     Integer images with values in [0, 65535] are counted in histograms (an order statistic
-    by a cumulative count: exact, and linear in the pixels); other images use quickselect."""
+    by a cumulative count: exact, and linear in the pixels); other images use quickselect. The
+    deviations' histogram is filled from each window's value histogram where the window spans
+    fewer values than it has pixels (background), from its pixels otherwise (a bright star)."""
     k = boxes.shape[0]
     total = 0
     for i in range(k):
@@ -72,25 +74,30 @@ def window_background(img: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, f
     medians = np.empty(k, np.float32)
     vmax = 0
     counted = img.dtype.kind in "ui"  # noqa: SIM108 - compile-time constant for numba
+    box_lo = np.empty(k, np.int64)
+    box_hi = np.empty(k, np.int64)
     if counted:
         for i in range(k):
+            lo, hi = 1 << 62, -(1 << 62)
             for y in range(boxes[i, 1], boxes[i, 3]):
+                row = img[y]
                 for x in range(boxes[i, 0], boxes[i, 2]):
-                    v = int(img[y, x])
-                    if v < 0 or v > 65535:
-                        counted = False
-                    vmax = max(vmax, v)
+                    v = int(row[x])
+                    lo, hi = min(lo, v), max(hi, v)
+            box_lo[i], box_hi[i] = lo, hi
+            if lo < 0 or hi > 65535:
+                counted = False
+            vmax = max(vmax, hi)
     if counted:
-        hist = np.zeros(vmax + 1, np.int64)
-        dev_hist = np.zeros(vmax + 1, np.int64)
+        hist = np.zeros(vmax + 1, np.int32)
+        dev_hist = np.zeros(vmax + 1, np.int32)
         for i in range(k):
             n = (boxes[i, 2] - boxes[i, 0]) * (boxes[i, 3] - boxes[i, 1])
-            lo, hi = vmax, 0
+            lo, hi = (box_lo[i], box_hi[i]) if n > 0 else (vmax, 0)
             for y in range(boxes[i, 1], boxes[i, 3]):
+                row = img[y]
                 for x in range(boxes[i, 0], boxes[i, 2]):
-                    v = int(img[y, x])
-                    hist[v] += 1
-                    lo, hi = min(lo, v), max(hi, v)
+                    hist[int(row[x])] += 1
             med, c = lo, 0
             for v in range(lo, hi + 1):
                 c += hist[v]
@@ -98,11 +105,17 @@ def window_background(img: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, f
                     med = v
                     break
             medians[i] = med
-            for y in range(boxes[i, 1], boxes[i, 3]):  # by pixel, not by value: a bright star's
-                for x in range(boxes[i, 0], boxes[i, 2]):  # window spans thousands of values
-                    v = int(img[y, x])
-                    dev_hist[abs(v - med)] += 1
+            if hi - lo < n:  # by value: a window of background spans a few dozen values
+                for v in range(lo, hi + 1):
+                    dev_hist[abs(v - med)] += hist[v]
                     hist[v] = 0
+            else:  # by pixel: a bright star's window spans thousands of values
+                for y in range(boxes[i, 1], boxes[i, 3]):
+                    row = img[y]
+                    for x in range(boxes[i, 0], boxes[i, 2]):
+                        v = int(row[x])
+                        dev_hist[abs(v - med)] += 1
+                        hist[v] = 0
         c = 0
         for d in range(vmax + 1):
             c += dev_hist[d]
@@ -135,6 +148,18 @@ def threshold_windows(img: np.ndarray, boxes: np.ndarray, levels: np.ndarray, b:
     ``levels`` (float32). Returns the number of set bins."""
     n_on = 0
     inv = np.float32(1.0 / (b * b))
+    if b == 2:  # the default binning written out (the same sums in the same order): ~3x faster
+        for i in range(boxes.shape[0]):
+            lev = levels[i]
+            for yb in range(boxes[i, 1] // 2, boxes[i, 3] // 2):
+                row0, row1, out = img[2 * yb], img[2 * yb + 1], mask[yb]
+                for xb in range(boxes[i, 0] // 2, boxes[i, 2] // 2):
+                    s = (((np.float32(0.0) + np.float32(row0[2 * xb])) + np.float32(row0[2 * xb + 1]))
+                         + np.float32(row1[2 * xb])) + np.float32(row1[2 * xb + 1])
+                    on = s * inv > lev
+                    out[xb] = on
+                    n_on += on
+        return n_on
     for i in range(boxes.shape[0]):
         lev = levels[i]
         for yb in range(boxes[i, 1] // b, boxes[i, 3] // b):
