@@ -37,7 +37,7 @@ from emulator.firmware.attitude import quaternion_from_matrix
 from emulator.firmware.detect import detect
 from emulator.firmware.detect_windows import detect_windows, windows_detector
 from emulator.firmware.readout import Readout, _cos_reach, plan_pinhole, plan_windows, project
-from emulator.firmware.tracker_kernels import accept_attitude, accept_matched, propagate
+from emulator.firmware.tracker_kernels import accept_attitude, accept_matched, centroid_table, propagate
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, canonical_xyzw
 from emulator.sensor.camera import Camera
 from emulator.sensor.sky import _MAX_SPEED_M_S, SPEED_OF_LIGHT_M_S
@@ -411,8 +411,8 @@ class Tracker:
         xy = det.xy[: cfg.max_stars]
         flux = det.flux[: cfg.max_stars]
         zp = self._zero_point if self._zero_point is not None else 20.0
-        centroids = tuple(zip(xy[:16, 0].tolist(), xy[:16, 1].tolist(),
-                              [zp - 2.5 * math.log10(max(v, 1e-9)) for v in flux[:16].tolist()], strict=True))
+        table, finite = centroid_table(xy, flux, zp, 16)  # (x, y, zp - 2.5 log10(max(flux, 1e-9))) rows
+        centroids = tuple(map(tuple, table.tolist()))
         if blinded_by is not None:
             return self._fail(t_ns, f"{blinded_by}_in_fov", n_det, centroids)
         if len(xy) < 3:
@@ -421,7 +421,7 @@ class Tracker:
         if st.mode == "TRACKING" and self._tracking is not None and st.last_matrix is not None:
             prior = self._prior(t_ns)
             strategy = "tracking"
-            if self._pinhole and math.isfinite(np.add.reduce(xy, None)):
+            if self._pinhole and finite:
                 # the tracking identifier's attitude as its matrix: no Solution (nor its scipy Rotation)
                 track = self._tracking.track(xy, prior)
                 if track is not None:

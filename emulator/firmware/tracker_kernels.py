@@ -14,7 +14,8 @@ aberrate``, ``emulator.firmware.readout.project``), so the results agree to floa
   the locked history with the new attitude; the magnitude zero point; the predicted pixels of the
   first 16 matched stars;
 * :func:`rate_fit`: the least-squares slope of the rotation vectors of the history;
-* :func:`propagate`: the lock carried to the frame's time at the estimated rate (the prior).
+* :func:`propagate`: the lock carried to the frame's time at the estimated rate (the prior);
+* :func:`centroid_table`: the reported centroids (x, y, magnitude) of a frame's detections.
 
 Pinhole cameras only (``Camera.has_distortion`` False); the tracker keeps the general NumPy path
 for a camera with distortion.
@@ -22,11 +23,13 @@ for a camera with distortion.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
-__all__ = ["accept_attitude", "accept_matched", "propagate", "quaternion_from_matrix_nb", "rate_fit",
-           "rotvec_matrix_nb"]
+__all__ = ["accept_attitude", "accept_matched", "centroid_table", "propagate", "quaternion_from_matrix_nb",
+           "rate_fit", "rotvec_matrix_nb"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -102,7 +105,10 @@ def wahba_nb(b: np.ndarray, r: np.ndarray) -> np.ndarray:
                 prof[i, j] += b[k, i] * r[k, j]
     u, _, vt = np.linalg.svd(prof)
     a = u @ vt
-    if np.linalg.det(a) < 0.0:  # a reflection: flip the weakest axis
+    # (the determinant of an orthogonal matrix is +-1: its sign by cofactors, not an LU through LAPACK)
+    det = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+           + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+    if det < 0.0:  # a reflection: flip the weakest axis
         for i in range(3):
             u[i, 2] = -u[i, 2]
         a = u @ vt
@@ -253,3 +259,20 @@ def accept_matched(xy: np.ndarray, flux: np.ndarray, matches: np.ndarray, rows: 
         out[i, 0], out[i, 1] = mxy[i, 0], mxy[i, 1]
         out[i, 2], out[i, 3] = mxy[i, 0] - pred[i, 0], mxy[i, 1] - pred[i, 1]
     return m, q, rate, zp, out
+
+
+@numba.njit(cache=True, nogil=True)
+def centroid_table(xy: np.ndarray, flux: np.ndarray, zero_point: float, n: int) -> tuple[np.ndarray, bool]:
+    """The first ``n`` detections' rows (x, y, ``zero_point - 2.5 log10(max(flux, 1e-9))``) --
+    ``TrackerOutput.centroids`` -- and whether every centre of ``xy`` (N, 2) is finite. The same
+    operations as the Python expression it replaces (libm's ``log10``, Python's ``max``)."""
+    m = min(n, xy.shape[0])
+    out = np.empty((m, 3))
+    for i in range(m):
+        v = flux[i]
+        out[i, 0], out[i, 1] = xy[i, 0], xy[i, 1]
+        out[i, 2] = zero_point - 2.5 * math.log10(1e-9 if 1e-9 > v else v)
+    finite = True
+    for i in range(xy.shape[0]):
+        finite = finite and np.isfinite(xy[i, 0]) and np.isfinite(xy[i, 1])
+    return out, finite
