@@ -23,7 +23,7 @@ the full render in those windows:
 
 The window statistics, the threshold and the labelling are compiled passes over the window
 pixels (``emulator.firmware.detect_kernels``), and so is the rest of a tracking frame's
-detection, in two calls (``emulator.firmware.window_kernels``: the same rules and arithmetic as
+detection, in one call (``emulator.firmware.window_kernels.windows_detect``: the same rules and arithmetic as
 the full frame's ``_from_components``, which still takes frames holding a streak, and float
 images with a large component).
 """
@@ -44,12 +44,14 @@ from emulator.firmware.detect import (
     _no_detections,
     _options,
     _scratch,
-    snr_for_false_alarms,
 )
 from emulator.firmware.psf_fit import _ABS_TOL, _LOWER, _REL_TOL, _UPPER
-from emulator.firmware.window_kernels import windows_fit, windows_front
+from emulator.firmware.window_kernels import NDTRI_ADDRESS, windows_detect
 
 __all__ = ["detect_windows", "windows_detector"]
+
+# the PSF fit's step tolerances and bounds as one (4, 5) array (one argument of the compiled call)
+_FIT_TOL = np.ascontiguousarray(np.stack([_ABS_TOL, _REL_TOL, _LOWER, _UPPER]), dtype=np.float64)
 
 
 def detect_windows(
@@ -120,28 +122,22 @@ def _detect(img: np.ndarray, arr: np.ndarray, opts: dict) -> Detections:
     labels = _scratch("wlabels", (hb, wb), np.int32)
     dtype_max = _dtype_max(img.dtype)
     saturation_adu, psf_sigma_px = opts["saturation_adu"], opts["psf_sigma_px"]
-    max_stars = opts["max_stars"]
     sat_in = math.nan if saturation_adu is None else float(saturation_adu)
     psf_in = math.nan if psf_sigma_px is None else float(psf_sigma_px)
-    (status, box_arr, medians, noise, bg_med, stats, cents, box_of, peak, bounds, bg0, s_est, sat_adu,
-     n_rejected, major) = windows_front(img, arr, b, float(opts["threshold_sigma"]), mask, labels,
-                                        int(opts["min_pixels"]), float(opts["streak_min_px"]),
-                                        float(opts["max_sigma_px"]), sat_in, dtype_max,
-                                        float(opts["max_peak_fraction"]), psf_in, int(max_stars))
+    fa = opts["false_alarms"]
+    (status, xy, flux, snr, sig, sat, n_rejected, noise, bg_med, comps) = windows_detect(
+        img, arr, b, float(opts["threshold_sigma"]), mask, labels, int(opts["min_pixels"]),
+        float(opts["streak_min_px"]), float(opts["max_sigma_px"]), sat_in, dtype_max, float(opts["max_peak_fraction"]),
+        psf_in, int(opts["max_stars"]), psf_sigma_px is None, float(opts["min_sigma_px"]),
+        float(opts["min_sigma_fraction"]), math.nan if fa is None else float(fa), float(opts["gain"]),
+        int(opts["iterations"]), _FIT_TOL, float(opts["merge_radius_sigma"]), NDTRI_ADDRESS, 2.0)
+    if status == 1:
+        return _detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected)
     if status == 0:
         return _no_detections(bg_med, noise, n_rejected)
-    if status == 2:  # a streak (or a float image's large component): the general path on the same components
-        return _from_components(img, stats, cents, labels, opts, None, bg_med, noise,
-                                bounds=box_arr[box_of], cand_bg=medians[box_of].astype(np.float64))
-    fit_sigma = psf_sigma_px is None
-    min_sigma_px = opts["min_sigma_px"]
-    min_sig = max(min_sigma_px, opts["min_sigma_fraction"] * s_est) if fit_sigma else min_sigma_px
-    min_snr = _min_snr(opts["false_alarms"], img.size, s_est)
-    xy, flux, snr, sig, sat, n_bad = windows_fit(
-        img, peak, bounds, bg0, major, s_est, fit_sigma, sat_adu, float(noise), float(opts["gain"]),
-        int(opts["iterations"]), _ABS_TOL, _REL_TOL, _LOWER, _UPPER, float(min_sig), float(opts["max_sigma_px"]),
-        min_snr, int(max_stars), float(opts["merge_radius_sigma"]))
-    return _detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected + n_bad)
+    # a streak (or a float image's large component): the general path on the same components
+    return _from_components(img, comps[:, :5].astype(np.int32), np.ascontiguousarray(comps[:, 5:7]), labels, opts,
+                            None, bg_med, noise, bounds=comps[:, 7:11].astype(np.int64), cand_bg=comps[:, 11].copy())
 
 
 _DETECTIONS_FIELDS = tuple(f.name for f in dataclasses.fields(Detections))
@@ -170,8 +166,3 @@ def _dtype_max(dtype: np.dtype) -> float:
 def _options_cached(*args) -> dict:
     """``detect._options`` (the checks, ValueError on a bad option) once per set of options."""
     return _options(*args)
-
-
-@functools.lru_cache(maxsize=256)
-def _min_snr(false_alarms_per_frame: float | None, n_pixels: int, psf_sigma_px: float) -> float:
-    return snr_for_false_alarms(false_alarms_per_frame, n_pixels, psf_sigma_px)

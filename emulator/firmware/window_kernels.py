@@ -1,4 +1,4 @@
-"""The windowed detector (``emulator.firmware.detect_windows``) in two compiled calls.
+"""The windowed detector (``emulator.firmware.detect_windows``) in one compiled call, :func:`windows_detect`.
 
 :func:`windows_front` takes the readout windows to the fit candidates: the windows shrunk to
 whole bins and merged (``readout._merge``), each window's median and the pixels' MAD
@@ -15,9 +15,11 @@ sized to their extent) in the same batches as ``detect._fit_brightest``, applies
 (``decide_fits``) and the split-detection rule (``unique_positions``) and orders the detections
 brightest first.
 
-Between the two the caller computes the SNR threshold (``detect.snr_for_false_alarms``, which
-needs scipy's normal quantile). The compiled path covers every windowed frame of an integer
-image but one holding a streak (a narrow component longer than ``streak_min_px``: its centroid
+Between the two :func:`windows_detect` computes the SNR threshold (``detect.snr_for_false_alarms``
+with scipy's normal quantile, the C function ``scipy.special.ndtri`` runs, called by its address),
+so that a frame is one call (two calls, their arguments, the 14 arrays they returned and the
+Python between them cost ~20 us more). The compiled path covers every windowed frame of an
+integer image but one holding a streak (a narrow component longer than ``streak_min_px``: its centroid
 is the trail's mean position), and of a float image one with a large component: for those
 :func:`windows_front` says so (status 2) and the caller runs the general NumPy path
 (``detect._from_components``) on its labelled components, so every frame follows the same rules.
@@ -32,6 +34,9 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import get_cython_function_address, intrinsic
 
 from emulator.firmware.detect_kernels import (
     decide_fits,
@@ -45,9 +50,26 @@ from emulator.firmware.detect_kernels import (
 )
 from emulator.firmware.readout import _merge
 
-__all__ = ["moment_shape", "windows_candidates", "windows_fit", "windows_front"]
+__all__ = ["NDTRI_ADDRESS", "moment_shape", "windows_candidates", "windows_detect", "windows_fit", "windows_front"]
 
 _FULL_SCALES = (255, 1023, 4095, 16383, 65535)
+
+# scipy's normal quantile (``scipy.special.ndtri``, the C function its ufunc runs), called from
+# compiled code by its address, a run-time argument (an address compiled in would stop Numba
+# caching the kernel): the SNR threshold of detect.snr_for_false_alarms, bit for bit
+NDTRI_ADDRESS = get_cython_function_address("scipy.special.cython_special", "ndtri")
+
+
+@intrinsic
+def _call_at(typingctx, address, x):
+    """``double f(double)`` at ``address`` (an int64) applied to ``x``."""
+    sig = types.float64(types.int64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fn = builder.inttoptr(args[0], ir.FunctionType(ir.DoubleType(), [ir.DoubleType()]).as_pointer())
+        return builder.call(fn, [args[1]])
+
+    return sig, codegen
 
 
 @numba.njit(cache=True, nogil=True)
@@ -384,3 +406,51 @@ def windows_fit(img: np.ndarray, peak: np.ndarray, bounds: np.ndarray, bg0: np.n
             out_f[q], out_snr[q], out_sig[q], out_sat[q] = flux_all[i], snr_all[i], sig_all[i], sat_all[i]
             q += 1
     return out_xy, out_f, out_snr, out_sig, out_sat, n_bad
+
+
+@numba.njit(cache=True, nogil=True)
+def windows_detect(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma: float, mask: np.ndarray,
+                   labels: np.ndarray, min_pixels: int, streak_min_px: float, max_sigma_px: float, sat_adu: float,
+                   dtype_max: float, max_peak_fraction: float, psf_sigma: float, max_stars: int, fit_sigma: bool,
+                   min_sigma_px: float, min_sigma_fraction: float, false_alarms: float, gain: float, iterations: int,
+                   tol: np.ndarray, merge_radius_sigma: float, ndtri_address: int, two: float):
+    """:func:`windows_front`, the SNR threshold (``detect.snr_for_false_alarms`` for ``false_alarms``
+    per full frame of ``img``'s size, NaN for none; ``ndtri_address``: :data:`NDTRI_ADDRESS`; ``two``:
+    2.0, the exponent of the PSF sigma there, a run-time value so that ``math.pow`` stays libm's
+    ``pow`` as CPython's ``float ** 2`` is: LLVM folds a constant 2.0 into ``x * x``, which differs
+    from it in ~1 of 1000 values) and
+    :func:`windows_fit` in one call; ``tol`` (4, 5) the fit's absolute and relative step tolerances
+    and its lower and upper bounds (``psf_fit._ABS_TOL``, ``_REL_TOL``, ``_LOWER``, ``_UPPER``).
+
+    Returns (status, xy, flux, snr, sigma, saturated, n_rejected, noise, bg_med, components):
+    status as :func:`windows_front`'s; with status 1 the detections, brightest first
+    (``n_rejected`` counts the rejected components and fits); with status 2 ``components`` (K, 12)
+    holds what the general path takes, per labelled component: its statistics (5, as
+    ``label_boxes`` gives them), centroid (2), readout window (4) and that window's median."""
+    (status, boxes, medians, noise, bg_med, stats, cents, box_of, peak, bnd, bg0, s_est, sat_level, n_rejected,
+     major) = windows_front(img, windows, b, threshold_sigma, mask, labels, min_pixels, streak_min_px, max_sigma_px,
+                            sat_adu, dtype_max, max_peak_fraction, psf_sigma, max_stars)
+    e2 = np.empty((0, 2))
+    e1 = np.empty(0)
+    if status != 1:
+        k = stats.shape[0] if status == 2 else 0
+        comps = np.empty((k, 12))
+        for i in range(k):
+            j = box_of[i]
+            for a in range(5):
+                comps[i, a] = stats[i, a]
+            comps[i, 5], comps[i, 6] = cents[i, 0], cents[i, 1]
+            for a in range(4):
+                comps[i, 7 + a] = boxes[j, a]
+            comps[i, 11] = medians[j]
+        return status, e2, e1, e1, e1, np.empty(0, np.bool_), n_rejected, noise, bg_med, comps
+    min_sig = max(min_sigma_px, min_sigma_fraction * s_est) if fit_sigma else min_sigma_px
+    min_snr = 0.0
+    if not np.isnan(false_alarms):  # detect.snr_for_false_alarms, the same operations
+        h, w = img.shape
+        cells = max((h * w) / (4.0 * math.pi * math.pow(s_est, two)), 1.0)
+        min_snr = -_call_at(ndtri_address, min(false_alarms / cells, 0.5))
+    xy, flux, snr, sig, sat, n_bad = windows_fit(img, peak, bnd, bg0, major, s_est, fit_sigma, sat_level, noise, gain,
+                                                 iterations, tol[0], tol[1], tol[2], tol[3], min_sig, max_sigma_px,
+                                                 min_snr, max_stars, merge_radius_sigma)
+    return 1, xy, flux, snr, sig, sat, n_rejected + n_bad, noise, bg_med, np.empty((0, 12))

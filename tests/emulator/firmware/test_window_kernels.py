@@ -14,7 +14,7 @@ from scipy.special import erf
 
 from emulator.firmware import detect as det
 from emulator.firmware.detect_windows import detect_windows
-from emulator.firmware.window_kernels import moment_shape, windows_front
+from emulator.firmware.window_kernels import NDTRI_ADDRESS, _call_at, moment_shape, windows_front
 
 SIGMA = 1.0
 
@@ -224,3 +224,28 @@ def test_windowed_detections_are_the_dataclass_instance():
     assert all(np.array_equal(vars(fast)[k], vars(ref)[k]) for k in vars(ref)) and len(fast) == 2
     with pytest.raises(dataclasses.FrozenInstanceError):
         fast.noise = 1.0
+
+
+def test_the_compiled_snr_threshold_is_scipys_quantile_and_pythons_power_bit_for_bit():
+    """windows_detect's SNR threshold: scipy's ndtri called by its address, and ``math.pow`` with a
+    run-time exponent (libm's pow, as CPython's ``x ** 2``; a constant exponent is folded to x * x,
+    which differs from it for ~0.1 % of values), equal to the Python expressions bit for bit."""
+    import numba
+    from scipy.special import ndtri
+
+    @numba.njit
+    def threshold(p, s, two):
+        q = np.empty(p.size)
+        w = np.empty(s.size)
+        for i in range(p.size):
+            q[i] = -_call_at(NDTRI_ADDRESS, p[i])
+        for i in range(s.size):
+            w[i] = math.pow(s[i], two)
+        return q, w
+
+    rng = np.random.default_rng(8)
+    p = np.concatenate([10 ** rng.uniform(-14, math.log10(0.5), 20000), [0.5, 0.25, 1e-300]])
+    s = rng.uniform(0.4, 8.0, 20000)
+    q, w = threshold(p, s, 2.0)
+    assert np.array_equal(q, -ndtri(p))
+    assert w.tolist() == [v ** 2 for v in s.tolist()]
