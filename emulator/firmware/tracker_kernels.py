@@ -95,6 +95,54 @@ def quaternion_from_matrix_nb(m: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
+def polar_rotation(b: np.ndarray) -> tuple[bool, np.ndarray]:
+    """The rotation U V^T of the SVD B = U S V^T of a 3x3 matrix (its orthogonal polar factor, the
+    Wahba solution when it is a rotation) by one-sided Jacobi: plane rotations of B's columns until
+    they are orthogonal (V the product of the rotations), U = B V with unit columns. False (and
+    the identity) when B is degenerate (a singular value below 1e-12 of the largest) or U V^T is a
+    reflection: the caller then takes LAPACK's SVD, which handles both. The same rotation as
+    U V^T from ``np.linalg.svd`` to ~1e-15 per element for a tracker's star geometry (a few deg
+    across, condition ~1e2-1e3); no LAPACK call (~5 us warm, several times that cold)."""
+    a = b.copy()
+    v = np.eye(3)
+    for _ in range(60):
+        rotated = False
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            alpha = a[0, p] * a[0, p] + a[1, p] * a[1, p] + a[2, p] * a[2, p]
+            beta = a[0, q] * a[0, q] + a[1, q] * a[1, q] + a[2, q] * a[2, q]
+            gamma = a[0, p] * a[0, q] + a[1, p] * a[1, q] + a[2, p] * a[2, q]
+            if gamma == 0.0 or abs(gamma) <= 1e-16 * np.sqrt(alpha * beta):
+                continue
+            rotated = True
+            zeta = (beta - alpha) / (2.0 * gamma)
+            t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+            c = 1.0 / np.sqrt(1.0 + t * t)
+            s = c * t
+            for i in range(3):
+                ap, aq = a[i, p], a[i, q]
+                a[i, p], a[i, q] = c * ap - s * aq, s * ap + c * aq
+                vp, vq = v[i, p], v[i, q]
+                v[i, p], v[i, q] = c * vp - s * vq, s * vp + c * vq
+        if not rotated:
+            break
+    norms = np.empty(3)
+    for j in range(3):
+        norms[j] = np.sqrt(a[0, j] * a[0, j] + a[1, j] * a[1, j] + a[2, j] * a[2, j])
+    out = np.eye(3)
+    if not norms.min() > 1e-12 * norms.max():
+        return False, out
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = (a[i, 0] / norms[0] * v[j, 0] + a[i, 1] / norms[1] * v[j, 1] + a[i, 2] / norms[2] * v[j, 2])
+    det = (out[0, 0] * (out[1, 1] * out[2, 2] - out[1, 2] * out[2, 1])
+           - out[0, 1] * (out[1, 0] * out[2, 2] - out[1, 2] * out[2, 0])
+           + out[0, 2] * (out[1, 0] * out[2, 1] - out[1, 1] * out[2, 0]))
+    if not det > 0.0:
+        return False, np.eye(3)
+    return True, out
+
+
+@numba.njit(cache=True, nogil=True)
 def wahba_nb(b: np.ndarray, r: np.ndarray) -> np.ndarray:
     """The unweighted Wahba solution (sensor_from_icrf) of directions ``b`` (sensor) matched to
     ``r`` (ICRF): ``emulator.firmware.attitude.wahba_matrix`` (SVD of B = sum b r^T)."""
@@ -103,7 +151,10 @@ def wahba_nb(b: np.ndarray, r: np.ndarray) -> np.ndarray:
         for i in range(3):
             for j in range(3):
                 prof[i, j] += b[k, i] * r[k, j]
-    u, _, vt = np.linalg.svd(prof)
+    ok, a = polar_rotation(prof)
+    if ok:
+        return a
+    u, _, vt = np.linalg.svd(prof)  # a reflection or a degenerate geometry: LAPACK's SVD
     a = u @ vt
     # (the determinant of an orthogonal matrix is +-1: its sign by cofactors, not an LU through LAPACK)
     det = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])

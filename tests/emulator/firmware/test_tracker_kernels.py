@@ -118,3 +118,30 @@ def test_a_camera_with_distortion_tracks_through_the_numpy_path():
     err = Rotation.from_quat(out.quaternion_xyzw) * truth.inv()
     assert err.magnitude() < 2e-9  # noiseless centroids: one Gauss-Newton step leaves ~|step|^2 / 2 = 7e-10 rad
     assert np.abs(np.array(out.matched)[:, 3:]).max() < 1e-5  # predicted pixels: the distorted projection
+
+
+def test_polar_rotation_is_the_wahba_rotation_and_leaves_reflections_and_degenerate_fields_to_lapack():
+    """The Jacobi polar factor of the attitude profile matrix recovers the true attitude of a
+    noise-free star field (2-20 deg across, 4-16 stars) to ~1e-13 rad, and reports False for a
+    reflection or a rank-deficient matrix (wahba_nb then takes LAPACK's SVD, as before)."""
+    from emulator.firmware.tracker_kernels import polar_rotation, wahba_nb
+
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        k = int(rng.integers(4, 17))
+        fov = np.radians(rng.uniform(2, 20))
+        b = np.column_stack([rng.uniform(-fov, fov, k), rng.uniform(-fov, fov, k), np.ones(k)])
+        b /= np.linalg.norm(b, axis=1)[:, None]
+        truth = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()  # sensor_from_icrf
+        r = b @ truth  # the ICRF directions
+        ok, m = polar_rotation(b.T @ r)
+        assert ok
+        d = m @ truth.T
+        assert 0.5 * np.linalg.norm([d[2, 1] - d[1, 2], d[0, 2] - d[2, 0], d[1, 0] - d[0, 1]]) < 1e-12
+        np.testing.assert_allclose(wahba_nb(b, r), truth, atol=1e-12)
+    flip = np.diag([1.0, 1.0, -1.0])
+    assert not polar_rotation(flip @ np.diag([3.0, 2.0, 1.0]))[0]  # det < 0: a reflection
+    assert not polar_rotation(np.outer([0.0, 0.0, 1.0], [0.6, 0.0, 0.8]))[0]  # one star: rank 1
+    m = wahba_nb(np.array([[0.0, 0.0, 1.0]]), np.array([[0.6, 0.0, 0.8]]))  # LAPACK's: a rotation taking r to b
+    np.testing.assert_allclose(m @ [0.6, 0.0, 0.8], [0.0, 0.0, 1.0], atol=1e-15)
+    assert np.linalg.det(m) == pytest.approx(1.0)
