@@ -14,7 +14,8 @@ aberrate``, ``emulator.firmware.readout.project``), so the results agree to floa
   the locked history with the new attitude; the magnitude zero point; the predicted pixels of the
   first 16 matched stars;
 * :func:`rate_fit`: the least-squares slope of the rotation vectors of the history;
-* :func:`propagate`: the lock carried to the frame's time at the estimated rate (the prior).
+* :func:`propagate`: the lock carried to the frame's time at the estimated rate (the prior);
+* :func:`centroid_table`: the reported centroids (x, y, magnitude) of a frame's detections.
 
 Pinhole cameras only (``Camera.has_distortion`` False); the tracker keeps the general NumPy path
 for a camera with distortion.
@@ -22,11 +23,13 @@ for a camera with distortion.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
-__all__ = ["accept_attitude", "accept_matched", "propagate", "quaternion_from_matrix_nb", "rate_fit",
-           "rotvec_matrix_nb"]
+__all__ = ["accept_attitude", "accept_matched", "centroid_table", "propagate", "quaternion_from_matrix_nb",
+           "rate_fit", "rotvec_matrix_nb"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -92,6 +95,54 @@ def quaternion_from_matrix_nb(m: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
+def polar_rotation(b: np.ndarray) -> tuple[bool, np.ndarray]:
+    """The rotation U V^T of the SVD B = U S V^T of a 3x3 matrix (its orthogonal polar factor, the
+    Wahba solution when it is a rotation) by one-sided Jacobi: plane rotations of B's columns until
+    they are orthogonal (V the product of the rotations), U = B V with unit columns. False (and
+    the identity) when B is degenerate (a singular value below 1e-12 of the largest) or U V^T is a
+    reflection: the caller then takes LAPACK's SVD, which handles both. The same rotation as
+    U V^T from ``np.linalg.svd`` to ~1e-15 per element for a tracker's star geometry (a few deg
+    across, condition ~1e2-1e3); no LAPACK call (~5 us warm, several times that cold)."""
+    a = b.copy()
+    v = np.eye(3)
+    for _ in range(60):
+        rotated = False
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            alpha = a[0, p] * a[0, p] + a[1, p] * a[1, p] + a[2, p] * a[2, p]
+            beta = a[0, q] * a[0, q] + a[1, q] * a[1, q] + a[2, q] * a[2, q]
+            gamma = a[0, p] * a[0, q] + a[1, p] * a[1, q] + a[2, p] * a[2, q]
+            if gamma == 0.0 or abs(gamma) <= 1e-16 * np.sqrt(alpha * beta):
+                continue
+            rotated = True
+            zeta = (beta - alpha) / (2.0 * gamma)
+            t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+            c = 1.0 / np.sqrt(1.0 + t * t)
+            s = c * t
+            for i in range(3):
+                ap, aq = a[i, p], a[i, q]
+                a[i, p], a[i, q] = c * ap - s * aq, s * ap + c * aq
+                vp, vq = v[i, p], v[i, q]
+                v[i, p], v[i, q] = c * vp - s * vq, s * vp + c * vq
+        if not rotated:
+            break
+    norms = np.empty(3)
+    for j in range(3):
+        norms[j] = np.sqrt(a[0, j] * a[0, j] + a[1, j] * a[1, j] + a[2, j] * a[2, j])
+    out = np.eye(3)
+    if not norms.min() > 1e-12 * norms.max():
+        return False, out
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = (a[i, 0] / norms[0] * v[j, 0] + a[i, 1] / norms[1] * v[j, 1] + a[i, 2] / norms[2] * v[j, 2])
+    det = (out[0, 0] * (out[1, 1] * out[2, 2] - out[1, 2] * out[2, 1])
+           - out[0, 1] * (out[1, 0] * out[2, 2] - out[1, 2] * out[2, 0])
+           + out[0, 2] * (out[1, 0] * out[2, 1] - out[1, 1] * out[2, 0]))
+    if not det > 0.0:
+        return False, np.eye(3)
+    return True, out
+
+
+@numba.njit(cache=True, nogil=True)
 def wahba_nb(b: np.ndarray, r: np.ndarray) -> np.ndarray:
     """The unweighted Wahba solution (sensor_from_icrf) of directions ``b`` (sensor) matched to
     ``r`` (ICRF): ``emulator.firmware.attitude.wahba_matrix`` (SVD of B = sum b r^T)."""
@@ -100,9 +151,15 @@ def wahba_nb(b: np.ndarray, r: np.ndarray) -> np.ndarray:
         for i in range(3):
             for j in range(3):
                 prof[i, j] += b[k, i] * r[k, j]
-    u, _, vt = np.linalg.svd(prof)
+    ok, a = polar_rotation(prof)
+    if ok:
+        return a
+    u, _, vt = np.linalg.svd(prof)  # a reflection or a degenerate geometry: LAPACK's SVD
     a = u @ vt
-    if np.linalg.det(a) < 0.0:  # a reflection: flip the weakest axis
+    # (the determinant of an orthogonal matrix is +-1: its sign by cofactors, not an LU through LAPACK)
+    det = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+           + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+    if det < 0.0:  # a reflection: flip the weakest axis
         for i in range(3):
             u[i, 2] = -u[i, 2]
         a = u @ vt
@@ -253,3 +310,20 @@ def accept_matched(xy: np.ndarray, flux: np.ndarray, matches: np.ndarray, rows: 
         out[i, 0], out[i, 1] = mxy[i, 0], mxy[i, 1]
         out[i, 2], out[i, 3] = mxy[i, 0] - pred[i, 0], mxy[i, 1] - pred[i, 1]
     return m, q, rate, zp, out
+
+
+@numba.njit(cache=True, nogil=True)
+def centroid_table(xy: np.ndarray, flux: np.ndarray, zero_point: float, n: int) -> tuple[np.ndarray, bool]:
+    """The first ``n`` detections' rows (x, y, ``zero_point - 2.5 log10(max(flux, 1e-9))``) --
+    ``TrackerOutput.centroids`` -- and whether every centre of ``xy`` (N, 2) is finite. The same
+    operations as the Python expression it replaces (libm's ``log10``, Python's ``max``)."""
+    m = min(n, xy.shape[0])
+    out = np.empty((m, 3))
+    for i in range(m):
+        v = flux[i]
+        out[i, 0], out[i, 1] = xy[i, 0], xy[i, 1]
+        out[i, 2] = zero_point - 2.5 * math.log10(1e-9 if 1e-9 > v else v)
+    finite = True
+    for i in range(xy.shape[0]):
+        finite = finite and np.isfinite(xy[i, 0]) and np.isfinite(xy[i, 1])
+    return out, finite
