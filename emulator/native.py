@@ -15,7 +15,8 @@ Both look only at libraries already in the process (``RTLD_NOLOAD``: never a sec
 None when the library is not there (another BLAS, another platform); every caller then keeps its
 NumPy / binding path, which is what the kernels reproduce.
 
-The intrinsics (:func:`ddot`, :func:`gemv_rows`, :func:`times_transpose`, :func:`call_void2`) are
+The intrinsics (:func:`ddot`, :func:`gemv_rows`, :func:`times_transpose`, :func:`call_void2`,
+:func:`call_double1`) are
 the calls themselves, for ``numba.njit`` code, with the argument lists NumPy's ``dot`` / ``matmul``
 use for C-contiguous float64 operands. What the bindings do beyond the call is skipped: a MuJoCo
 *error* inside a function called this way takes MuJoCo's default handler (print, exit) instead of
@@ -33,7 +34,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["BLAS", "blas_symbol", "call_void2", "ddot", "gemv_rows", "loaded_symbol", "mujoco_symbol",
+__all__ = ["BLAS", "blas_symbol", "call_double1", "call_void2", "ddot", "gemv_rows", "loaded_symbol", "mujoco_symbol",
            "times_transpose"]
 
 _ROW_MAJOR, _COL_MAJOR, _NO_TRANS, _TRANS = 101, 102, 111, 112  # CBLAS_ORDER, CBLAS_TRANSPOSE
@@ -160,5 +161,18 @@ def call_void2(typingctx, fn, a, b):
         f = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [ptr, ptr]).as_pointer())
         builder.call(f, [builder.inttoptr(args[1], ptr), builder.inttoptr(args[2], ptr)])
         return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def call_double1(typingctx, fn, x):
+    """``((double (*)(double)) fn)(x)`` (e.g. scipy's ``ndtri``, from ``numba.extending.get_cython_function_address``;
+    the address a run-time argument: one compiled in would stop Numba caching the kernel)."""
+    sig = types.float64(types.int64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        f = builder.inttoptr(args[0], ir.FunctionType(ir.DoubleType(), [ir.DoubleType()]).as_pointer())
+        return builder.call(f, [args[1]])
 
     return sig, codegen

@@ -34,9 +34,7 @@ import math
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import get_cython_function_address, intrinsic
+from numba.extending import get_cython_function_address
 
 from emulator.firmware.detect_kernels import (
     decide_fits,
@@ -49,6 +47,7 @@ from emulator.firmware.detect_kernels import (
     window_background,
 )
 from emulator.firmware.readout import _merge
+from emulator.native import call_double1
 
 __all__ = ["NDTRI_ADDRESS", "moment_shape", "windows_candidates", "windows_detect", "windows_fit", "windows_front"]
 
@@ -58,18 +57,6 @@ _FULL_SCALES = (255, 1023, 4095, 16383, 65535)
 # compiled code by its address, a run-time argument (an address compiled in would stop Numba
 # caching the kernel): the SNR threshold of detect.snr_for_false_alarms, bit for bit
 NDTRI_ADDRESS = get_cython_function_address("scipy.special.cython_special", "ndtri")
-
-
-@intrinsic
-def _call_at(typingctx, address, x):
-    """``double f(double)`` at ``address`` (an int64) applied to ``x``."""
-    sig = types.float64(types.int64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        fn = builder.inttoptr(args[0], ir.FunctionType(ir.DoubleType(), [ir.DoubleType()]).as_pointer())
-        return builder.call(fn, [args[1]])
-
-    return sig, codegen
 
 
 @numba.njit(cache=True, nogil=True)
@@ -449,7 +436,7 @@ def windows_detect(img: np.ndarray, windows: np.ndarray, b: int, threshold_sigma
     if not np.isnan(false_alarms):  # detect.snr_for_false_alarms, the same operations
         h, w = img.shape
         cells = max((h * w) / (4.0 * math.pi * math.pow(s_est, two)), 1.0)
-        min_snr = -_call_at(ndtri_address, min(false_alarms / cells, 0.5))
+        min_snr = -call_double1(ndtri_address, min(false_alarms / cells, 0.5))
     xy, flux, snr, sig, sat, n_bad = windows_fit(img, peak, bnd, bg0, major, s_est, fit_sigma, sat_level, noise, gain,
                                                  iterations, tol[0], tol[1], tol[2], tol[3], min_sig, max_sigma_px,
                                                  min_snr, max_stars, merge_radius_sigma)

@@ -14,7 +14,8 @@ from scipy.special import erf
 
 from emulator.firmware import detect as det
 from emulator.firmware.detect_windows import detect_windows
-from emulator.firmware.window_kernels import NDTRI_ADDRESS, _call_at, moment_shape, windows_front
+from emulator.firmware.window_kernels import NDTRI_ADDRESS, moment_shape, windows_front
+from emulator.native import call_double1
 
 SIGMA = 1.0
 
@@ -238,7 +239,7 @@ def test_the_compiled_snr_threshold_is_scipys_quantile_and_pythons_power_bit_for
         q = np.empty(p.size)
         w = np.empty(s.size)
         for i in range(p.size):
-            q[i] = -_call_at(NDTRI_ADDRESS, p[i])
+            q[i] = -call_double1(NDTRI_ADDRESS, p[i])
         for i in range(s.size):
             w[i] = math.pow(s[i], two)
         return q, w
