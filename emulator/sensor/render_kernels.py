@@ -226,6 +226,14 @@ def compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, mean: np.
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _lit_constants(exposure_s, gain_e_per_adu, read_noise_e, full_well_e, clip):
+    """The float32 constants of :func:`_lit_compose_row`: exposure, 1 / gain, 1 / gain**2, (read noise /
+    gain)**2 (ADU**2), full well, clip."""
+    return (np.float32(exposure_s), np.float32(1.0 / gain_e_per_adu), np.float32(1.0 / gain_e_per_adu ** 2),
+            np.float32((read_noise_e / gain_e_per_adu) ** 2), np.float32(full_well_e), np.float32(clip))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _lit_compose_row(o, light, prnu, dark, offset, raw, t, fw, ig, ig2, r2, c) -> None:
     """One box row of :func:`lit_compose_boxes` (contiguous slices, float32): ``o[j] = min(mean +
     sigma * raw[j], clip)`` for the electrons ``min(light * prnu * t + dark, full well)``."""
@@ -242,12 +250,7 @@ def lit_compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, light
                       read_noise_e: float, full_well_e: float, clip: float) -> None:
     """:func:`lit_noise_maps` then :func:`compose_boxes`, per pixel of each box, with the same
     float32 arithmetic; ``light`` (e-/s/px) and ``raw`` hold the boxes' pixels one after the other."""
-    t = np.float32(exposure_s)
-    ig = np.float32(1.0 / gain_e_per_adu)
-    ig2 = np.float32(1.0 / gain_e_per_adu ** 2)
-    r2 = np.float32((read_noise_e / gain_e_per_adu) ** 2)
-    fw = np.float32(full_well_e)
-    c = np.float32(clip)
+    t, ig, ig2, r2, fw, c = _lit_constants(exposure_s, gain_e_per_adu, read_noise_e, full_well_e, clip)
     n = 0
     for b in range(boxes.shape[0]):
         x0, x1 = boxes[b, 0], boxes[b, 2]
@@ -269,12 +272,7 @@ def glare_compose_boxes(out: np.ndarray, boxes: np.ndarray, raw: np.ndarray, coa
     per grid cell row (they change every ~60 pixel rows), and each pixel row is one loop over
     contiguous slices (vectorised): 2.4x faster than the two passes' per-pixel gathers."""
     ny, nx = coarse.shape
-    t = np.float32(exposure_s)
-    ig = np.float32(1.0 / gain_e_per_adu)
-    ig2 = np.float32(1.0 / gain_e_per_adu ** 2)
-    r2 = np.float32((read_noise_e / gain_e_per_adu) ** 2)
-    fw = np.float32(full_well_e)
-    c = np.float32(clip)
+    t, ig, ig2, r2, fw, c = _lit_constants(exposure_s, gain_e_per_adu, read_noise_e, full_well_e, clip)
     n = 0
     cols, weights = np.empty(width, np.int64), np.empty(width)  # per column of a box
     top, bottom = np.empty(width), np.empty(width)  # the grid's rows i0 and i0 + 1 at those columns
