@@ -18,14 +18,14 @@ import math
 import numba
 import numpy as np
 
-from emulator.native import blas_symbol
+from emulator.native import BLAS
 from emulator.native import ddot as _ddot
 from emulator.world.ephemeris_kernel import moon_xyz, sun_velocity_xyz, sun_xyz
 
 __all__ = ["DDOT_ADDRESS", "blas_dot", "environment_values"]
 
 
-DDOT_ADDRESS: int | None = blas_symbol("scipy_cblas_ddot64_")
+DDOT_ADDRESS: int | None = None if BLAS is None else BLAS[0]
 """Where NumPy's ``cblas_ddot(int64 n, const double *x, int64 incx, const double *y, int64 incy)``
 is (None: :func:`emulator.world.environment.environment_at` stays in Python)."""
 

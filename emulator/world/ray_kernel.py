@@ -20,15 +20,14 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from emulator.native import blas_symbol, mujoco_symbol, times_transpose
+from emulator.native import BLAS, mujoco_symbol, times_transpose
 
 __all__ = ["RAY_ADDRESSES", "cast"]
 
 
 def _addresses() -> tuple[int, int, int] | None:
-    gemm, gemv, ray = blas_symbol("scipy_cblas_dgemm64_"), blas_symbol("scipy_cblas_dgemv64_"), mujoco_symbol(
-        "mj_multiRay")
-    return None if None in (gemm, gemv, ray) else (gemm, gemv, ray)
+    ray = mujoco_symbol("mj_multiRay")
+    return None if BLAS is None or ray is None else (BLAS[2], BLAS[1], ray)
 
 
 RAY_ADDRESSES: tuple[int, int, int] | None = _addresses()
