@@ -443,27 +443,8 @@ def bright_body_check(
         return _status(vectors[0], vectors[1], vectors[2], *radii, lit, exclusion, half_diag)
     if not isinstance(env, BodyEnvironment):
         env = _environment_from(env)
-
-    def view(v_icrf: np.ndarray, radius: float, limit: float, limb_aware: bool, lit: bool = True) -> BodyView:
-        v = m @ v_icrf
-        x, y, z = v.tolist()
-        theta = math.atan2(math.hypot(x, y), z)
-        limb = theta - radius
-        # BodyView(...) of these values (its __dict__ at once: no __post_init__, no checks to skip)
-        out = object.__new__(BodyView)
-        out.__dict__.update(zip(_VIEW_FIELDS, (v, float(radius), theta, limb,
-                                               lit and bool((limb if limb_aware else theta) < limit),
-                                               lit and bool(limb < half_diag)), strict=True))
-        return out
-
-    # eclipsed (sunlit fraction 0): the Sun cannot blind the sensor
-    sun = view(env.sun_icrf, env.sun_radius_rad, exclusion.sun_rad, False, env.sunlit_fraction > 0.0)
-    status = object.__new__(BodyStatus)  # BodyStatus(sun, earth, moon, sunlit_fraction), its __dict__ at once
-    status.__dict__.update(sun=sun,
-                           earth=view(env.earth_icrf, env.earth_radius_rad, exclusion.earth_limb_rad, True),
-                           moon=view(env.moon_icrf, env.moon_radius_rad, exclusion.moon_limb_rad, True),
-                           sunlit_fraction=float(env.sunlit_fraction))
-    return status
+    return _status(m @ env.sun_icrf, m @ env.earth_icrf, m @ env.moon_icrf, env.sun_radius_rad, env.earth_radius_rad,
+                   env.moon_radius_rad, env.sunlit_fraction, exclusion, half_diag)
 
 
 def _fast_views(m: np.ndarray, env: object) -> tuple | None:
@@ -524,7 +505,6 @@ def _fast_kind(kind: type) -> bool:
     names = set(getattr(kind, "__dataclass_fields__", ()))
     return (names >= {*_VECTOR_NAMES, *_ANGULAR_NAMES, "sunlit_fraction"}
             and not any(hasattr(kind, r[0]) or r[0] in names for r in _RADIUS_NAMES))
-
 
 
 def _fast_kind_cached(kind: type) -> bool:
