@@ -94,6 +94,13 @@ def quaternion_from_matrix_nb(m: np.ndarray) -> np.ndarray:
     return q
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _det3(a: np.ndarray) -> float:
+    """The determinant of a 3x3 matrix by cofactors along the first row."""
+    return (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+            + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+
+
 @numba.njit(cache=True, nogil=True)
 def polar_rotation(b: np.ndarray) -> tuple[bool, np.ndarray]:
     """The rotation U V^T of the SVD B = U S V^T of a 3x3 matrix (its orthogonal polar factor, the
@@ -134,10 +141,7 @@ def polar_rotation(b: np.ndarray) -> tuple[bool, np.ndarray]:
     for i in range(3):
         for j in range(3):
             out[i, j] = (a[i, 0] / norms[0] * v[j, 0] + a[i, 1] / norms[1] * v[j, 1] + a[i, 2] / norms[2] * v[j, 2])
-    det = (out[0, 0] * (out[1, 1] * out[2, 2] - out[1, 2] * out[2, 1])
-           - out[0, 1] * (out[1, 0] * out[2, 2] - out[1, 2] * out[2, 0])
-           + out[0, 2] * (out[1, 0] * out[2, 1] - out[1, 1] * out[2, 0]))
-    if not det > 0.0:
+    if not _det3(out) > 0.0:
         return False, np.eye(3)
     return True, out
 
@@ -157,9 +161,7 @@ def wahba_nb(b: np.ndarray, r: np.ndarray) -> np.ndarray:
     u, _, vt = np.linalg.svd(prof)  # a reflection or a degenerate geometry: LAPACK's SVD
     a = u @ vt
     # (the determinant of an orthogonal matrix is +-1: its sign by cofactors, not an LU through LAPACK)
-    det = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
-           + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
-    if det < 0.0:  # a reflection: flip the weakest axis
+    if _det3(a) < 0.0:  # a reflection: flip the weakest axis
         for i in range(3):
             u[i, 2] = -u[i, 2]
         a = u @ vt
