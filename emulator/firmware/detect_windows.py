@@ -103,39 +103,47 @@ def windows_detector(**options) -> Callable[[np.ndarray, np.ndarray], Detections
         raise ValueError(f"unknown detection options {unknown}; accepted: {', '.join(names)}")
     defaults = detect_windows.__kwdefaults__
     opts = _options_cached(*(options.get(k, defaults[k]) for k in names))
+    args = _kernel_args(opts)
 
     def run(image: np.ndarray, boxes: np.ndarray) -> Detections:
         img = _check_image(image)
         if boxes.shape[0] == 0:
             return _no_detections(0.0, 0.3, 0)
-        return _detect(img, boxes, opts)
+        return _detect(img, boxes, opts, args)
 
     return run
 
 
-def _detect(img: np.ndarray, arr: np.ndarray, opts: dict) -> Detections:
-    """The windowed detection of checked image and (M, 4) int64 windows with resolved options."""
+def _kernel_args(opts: dict) -> tuple:
+    """``windows_detect``'s arguments after the image's (from ``b`` on) for resolved options."""
+    saturation_adu, psf_sigma_px, fa = opts["saturation_adu"], opts["psf_sigma_px"], opts["false_alarms"]
+    return (int(opts["bin_factor"]), float(opts["threshold_sigma"]), int(opts["min_pixels"]),
+            float(opts["streak_min_px"]), float(opts["max_sigma_px"]),
+            math.nan if saturation_adu is None else float(saturation_adu), float(opts["max_peak_fraction"]),
+            math.nan if psf_sigma_px is None else float(psf_sigma_px), int(opts["max_stars"]), psf_sigma_px is None,
+            float(opts["min_sigma_px"]), float(opts["min_sigma_fraction"]), math.nan if fa is None else float(fa),
+            float(opts["gain"]), int(opts["iterations"]), _FIT_TOL, float(opts["merge_radius_sigma"]), NDTRI_ADDRESS,
+            2.0)
+
+
+def _detect(img: np.ndarray, arr: np.ndarray, opts: dict, args: tuple | None = None) -> Detections:
+    """The windowed detection of checked image and (M, 4) int64 windows with resolved options
+    (``args``: their :func:`_kernel_args`, made here when not given)."""
     h, w = img.shape
     b = opts["bin_factor"]
     hb, wb = h // b, w // b
     mask = _scratch("wmask", (hb, wb), np.uint8)  # defined inside the windows only
     labels = _scratch("wlabels", (hb, wb), np.int32)
-    dtype_max = _dtype_max(img.dtype)
-    saturation_adu, psf_sigma_px = opts["saturation_adu"], opts["psf_sigma_px"]
-    sat_in = math.nan if saturation_adu is None else float(saturation_adu)
-    psf_in = math.nan if psf_sigma_px is None else float(psf_sigma_px)
-    fa = opts["false_alarms"]
-    (status, xy, flux, snr, sig, sat, n_rejected, noise, bg_med, comps) = windows_detect(
-        img, arr, b, float(opts["threshold_sigma"]), mask, labels, int(opts["min_pixels"]),
-        float(opts["streak_min_px"]), float(opts["max_sigma_px"]), sat_in, dtype_max, float(opts["max_peak_fraction"]),
-        psf_in, int(opts["max_stars"]), psf_sigma_px is None, float(opts["min_sigma_px"]),
-        float(opts["min_sigma_fraction"]), math.nan if fa is None else float(fa), float(opts["gain"]),
-        int(opts["iterations"]), _FIT_TOL, float(opts["merge_radius_sigma"]), NDTRI_ADDRESS, 2.0)
-    if status == 1:
-        return _detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected)
+    status, n_rejected, noise, bg_med, packed = windows_detect(
+        img, arr, mask, labels, _dtype_max(img.dtype), *(_kernel_args(opts) if args is None else args))
+    if status == 1:  # packed: xy (N, 2), flux, snr, sigma, saturated (N each), one after the other
+        n = len(packed) // 6
+        return _detections(packed[:2 * n].reshape(n, 2), packed[2 * n:3 * n], packed[3 * n:4 * n],
+                           packed[4 * n:5 * n], np.zeros(n, bool), packed[5 * n:] != 0.0, bg_med, noise, n_rejected)
     if status == 0:
         return _no_detections(bg_med, noise, n_rejected)
     # a streak (or a float image's large component): the general path on the same components
+    comps = packed.reshape(-1, 12)
     return _from_components(img, comps[:, :5].astype(np.int32), np.ascontiguousarray(comps[:, 5:7]), labels, opts,
                             None, bg_med, noise, bounds=comps[:, 7:11].astype(np.int64), cand_bg=comps[:, 11].copy())
 
