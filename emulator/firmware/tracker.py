@@ -37,7 +37,12 @@ from emulator.firmware.attitude import quaternion_from_matrix
 from emulator.firmware.detect import detect
 from emulator.firmware.detect_windows import detect_windows, windows_detector
 from emulator.firmware.readout import Readout, _cos_reach, plan_pinhole, plan_windows, project
-from emulator.firmware.tracker_kernels import accept_attitude, accept_matched, centroid_table, propagate
+from emulator.firmware.tracker_kernels import (
+    accept_attitude,
+    accept_matched_packed,
+    centroid_table,
+    propagate,
+)
 from emulator.frames import ARCSEC_PER_RAD, NS_PER_S, canonical_xyzw
 from emulator.sensor.camera import Camera
 from emulator.sensor.sky import _MAX_SPEED_M_S, SPEED_OF_LIGHT_M_S
@@ -244,8 +249,9 @@ class Tracker:
             self._tracking.reset()
         accept_attitude(np.zeros((2, 2)), np.eye(3)[:2].copy(), np.zeros(2), np.ones(2), np.zeros(3), m,
                         self._f, self._cx, self._cy, np.zeros(1), m[None].copy(), 0.1, 2)
-        accept_matched(np.zeros((2, 2)), np.ones(2), np.zeros((2, 2), np.int64), np.zeros(2, np.int64), self._unit,
-                       self._mag, np.zeros(3), m, self._f, self._cx, self._cy, np.zeros(1), m[None].copy(), 2)
+        accept_matched_packed(np.zeros((2, 2)), np.ones(2), np.zeros((2, 2), np.int64), np.zeros(2, np.int64),
+                              self._unit, self._mag, np.zeros(3), m, self._f, self._cx, self._cy, np.zeros(1),
+                              m[None].copy(), 2)
 
     # -- mode commands -------------------------------------------------------------------
     @property
@@ -311,7 +317,8 @@ class Tracker:
         # the prediction's 1-sigma: the attitude's (roll at the field's corner), the rate's change
         # over the last update carried over dt (unmodelled acceleration), growing while coasting,
         # and 0.5 px for what the prior leaves out (aberration of the image, distortion residuals)
-        dx, dy, dz = (st.rate - st.prev_rate).tolist()
+        (rx, ry, rz), (px, py, pz) = st.rate.tolist(), st.prev_rate.tolist()
+        dx, dy, dz = rx - px, ry - py, rz - pz
         drift = math.sqrt(dx * dx + dy * dy + dz * dz) * abs(dt) * f
         unc = math.sqrt((sx * f) ** 2 + (sy * f) ** 2 + (sz * self._half_diagonal_rad * f) ** 2
                         + drift ** 2 + 0.25) * (1 + st.misses)
@@ -498,9 +505,11 @@ class Tracker:
                 beta = _NO_BETA
             hist_t = np.array([(ti - t_ns) / NS_PER_S for ti, _ in history])
             hist_m = np.array([mi for _, mi in history]) if history else _NO_HISTORY
-            m, q, rate, zp, resid = accept_matched(xy, flux, np.ascontiguousarray(matches, dtype=np.int64), rows,
-                                                   self._unit, self._mag, beta, matrix, self._f, self._cx, self._cy,
-                                                   hist_t, hist_m, 16)
+            packed = accept_matched_packed(xy, flux, np.ascontiguousarray(matches, dtype=np.int64), rows, self._unit,
+                                           self._mag, beta, matrix, self._f, self._cx, self._cy, hist_t, hist_m, 16)
+            # attitude (9), quaternion (4), rate (3), zero point, (x, y, dx, dy) rows: views of one array
+            m, q, rate, zp = packed[:9].reshape(3, 3), packed[9:13], packed[13:16], packed[16]
+            resid = packed[17:].reshape(-1, 4)
             if self._velocity is None:
                 q = canonical_xyzw(solution.sensor_from_icrf.as_quat() if solution is not None
                                    else quaternion_from_matrix(matrix))

@@ -28,8 +28,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["accept_attitude", "accept_matched", "centroid_table", "propagate", "quaternion_from_matrix_nb",
-           "rate_fit", "rotvec_matrix_nb"]
+__all__ = ["accept_attitude", "accept_matched", "accept_matched_packed", "centroid_table", "propagate",
+           "quaternion_from_matrix_nb", "rate_fit", "rotvec_matrix_nb"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -312,6 +312,30 @@ def accept_matched(xy: np.ndarray, flux: np.ndarray, matches: np.ndarray, rows: 
         out[i, 0], out[i, 1] = mxy[i, 0], mxy[i, 1]
         out[i, 2], out[i, 3] = mxy[i, 0] - pred[i, 0], mxy[i, 1] - pred[i, 1]
     return m, q, rate, zp, out
+
+
+@numba.njit(cache=True, nogil=True)
+def accept_matched_packed(xy: np.ndarray, flux: np.ndarray, matches: np.ndarray, rows: np.ndarray, unit: np.ndarray,
+                          mag: np.ndarray, beta: np.ndarray, matrix: np.ndarray, f: float, cx: float, cy: float,
+                          hist_t: np.ndarray, hist_m: np.ndarray, n_pred: int) -> np.ndarray:
+    """:func:`accept_matched`'s results in one float64 array (one returned array: each array a
+    compiled call returns costs its caller ~1.3 us of boxing): the attitude (9, row by row), the
+    quaternion (4), the rate (3), the zero point (1), then the (x, y, dx, dy) rows (4 each)."""
+    m, q, rate, zp, out = accept_matched(xy, flux, matches, rows, unit, mag, beta, matrix, f, cx, cy, hist_t,
+                                         hist_m, n_pred)
+    k = out.shape[0]
+    packed = np.empty(17 + 4 * k)
+    for i in range(3):
+        for j in range(3):
+            packed[3 * i + j] = m[i, j]
+        packed[13 + i] = rate[i]
+    for i in range(4):
+        packed[9 + i] = q[i]
+    packed[16] = zp
+    for i in range(k):
+        for j in range(4):
+            packed[17 + 4 * i + j] = out[i, j]
+    return packed
 
 
 @numba.njit(cache=True, nogil=True)
