@@ -237,7 +237,11 @@ def _readout(status: int, n_pred: int, boxes: np.ndarray) -> Readout:
     if status:
         return Readout((), ("no_star_predicted", "too_few_predicted", "rate_beyond_tracking_limit")[status - 1],
                        0 if status == 1 else n_pred)
-    return Readout(tuple(map(tuple, boxes.tolist())), "tracking", n_pred)
+    # Readout(windows, "tracking", n_pred) with its __dict__ filled at once (a literal reason:
+    # the frozen __init__'s three object.__setattr__ calls and the check are ~1.5 us a frame)
+    out = object.__new__(Readout)
+    out.__dict__.update(windows=tuple(map(tuple, boxes.tolist())), reason="tracking", predicted=n_pred)
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

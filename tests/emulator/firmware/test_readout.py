@@ -150,3 +150,20 @@ def test_fast_projection_is_the_cameras():
     for name in ("paper", "st16rt2", "sagitta"):
         cam = Camera.preset(name)
         np.testing.assert_array_equal(project(cam, v), cam.project(v))
+
+
+def test_a_tracking_plans_readout_is_the_one_its_constructor_makes():
+    """_readout builds the tracking Readout with its __dict__ filled at once: the same fields in the
+    same order as Readout(windows, "tracking", n), equal to it, and still frozen."""
+    import dataclasses
+
+    from emulator.firmware.readout import _readout
+
+    boxes = np.array([[10, 20, 26, 36], [100, 8, 116, 24]], dtype=np.int64)
+    fast = _readout(0, 3, boxes)
+    ref = Readout(((10, 20, 26, 36), (100, 8, 116, 24)), "tracking", 3)
+    assert fast == ref and list(vars(fast)) == list(vars(ref)) and vars(fast) == vars(ref)
+    assert all(type(v) is int for box in fast.windows for v in box)
+    assert fast.n_pixels == 2 * 16 * 16 and not fast.full_frame
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.reason = "search"
