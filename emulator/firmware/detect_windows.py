@@ -134,16 +134,14 @@ def _detect(img: np.ndarray, arr: np.ndarray, opts: dict, args: tuple | None = N
     hb, wb = h // b, w // b
     mask = _scratch("wmask", (hb, wb), np.uint8)  # defined inside the windows only
     labels = _scratch("wlabels", (hb, wb), np.int32)
-    status, n_rejected, noise, bg_med, packed = windows_detect(
+    status, xy, flux, snr, sig, sat, n_rejected, noise, bg_med = windows_detect(
         img, arr, mask, labels, _dtype_max(img.dtype), *(_kernel_args(opts) if args is None else args))
-    if status == 1:  # packed: xy (N, 2), flux, snr, sigma, saturated (N each), one after the other
-        n = len(packed) // 6
-        return _detections(packed[:2 * n].reshape(n, 2), packed[2 * n:3 * n], packed[3 * n:4 * n],
-                           packed[4 * n:5 * n], np.zeros(n, bool), packed[5 * n:] != 0.0, bg_med, noise, n_rejected)
+    if status == 1:
+        return _detections(xy, flux, snr, sig, np.zeros(len(xy), bool), sat, bg_med, noise, n_rejected)
     if status == 0:
         return _no_detections(bg_med, noise, n_rejected)
     # a streak (or a float image's large component): the general path on the same components
-    comps = packed.reshape(-1, 12)
+    comps = xy  # (K, 12) with status 2
     return _from_components(img, comps[:, :5].astype(np.int32), np.ascontiguousarray(comps[:, 5:7]), labels, opts,
                             None, bg_med, noise, bounds=comps[:, 7:11].astype(np.int64), cand_bg=comps[:, 11].copy())
 

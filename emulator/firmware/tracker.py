@@ -494,7 +494,8 @@ class Tracker:
             m, q, rate, predicted = self._accept_general(solution, rows, obs_idx, xy, flux, history, t_ns)
             mxy = xy[obs_idx[:16]]
             d = mxy - predicted
-            resid = np.column_stack([mxy, d])
+            cols = np.column_stack([mxy, d]).T.tolist()  # x, y, dx, dy of the first 16 matched stars
+            q, (wx, wy, wz) = q.tolist(), rate.tolist()
         else:  # the attitude, rate, zero point and predicted pixels in one compiled call
             if self._velocity is not None:
                 beta = _checked_velocity(self._velocity) / SPEED_OF_LIGHT_M_S
@@ -507,32 +508,34 @@ class Tracker:
             hist_m = np.array([mi for _, mi in history]) if history else _NO_HISTORY
             packed = accept_matched_packed(xy, flux, np.ascontiguousarray(matches, dtype=np.int64), rows, self._unit,
                                            self._mag, beta, matrix, self._f, self._cx, self._cy, hist_t, hist_m, 16)
-            # attitude (9), quaternion (4), rate (3), zero point, (x, y, dx, dy) rows: views of one array
-            m, q, rate, zp = packed[:9].reshape(3, 3), packed[9:13], packed[13:16], packed[16]
-            resid = packed[17:].reshape(-1, 4)
+            # attitude (9), quaternion (4), rate (3), zero point, (x, y, dx, dy) rows in one array:
+            # its values as Python floats at once, the attitude and the rate as views of it
+            vals = packed.tolist()
+            m, rate = packed[:9].reshape(3, 3), packed[13:16]
+            q, (wx, wy, wz), zp = vals[9:13], vals[13:16], vals[16]
+            cols = (vals[17::4], vals[18::4], vals[19::4], vals[20::4])
             if self._velocity is None:
                 q = canonical_xyzw(solution.sensor_from_icrf.as_quat() if solution is not None
-                                   else quaternion_from_matrix(matrix))
+                                   else quaternion_from_matrix(matrix)).tolist()
             if zp == zp:  # not NaN: some matched flux was positive
-                self._zero_point = float(zp)
+                self._zero_point = zp
         st.history = [*history, (t_ns, m)]
         st.prev_rate = st.rate if len(st.history) > 2 else rate
         st.rate = rate
         st.last_matrix, st.last_t_ns = m, t_ns
         st.mode, st.misses = "TRACKING", 0
         st.stable += 1
-        matched = tuple(zip(matches[:16, 1].tolist(), *resid.T.tolist(), strict=True))
+        matched = tuple(zip(matches[:16, 1].tolist(), *cols, strict=True))
         c00, c11, c22 = cov[0, 0], cov[1, 1], cov[2, 2]
         st.sigma_rad = (math.sqrt(max(float(c00), 0.0)), math.sqrt(max(float(c11), 0.0)),
                         math.sqrt(max(float(c22), 0.0)))
-        wx, wy, wz = st.rate.tolist()
         rate_ok = math.degrees(math.sqrt(wx * wx + wy * wy + wz * wz)) <= cfg.max_rate_deg_s
         n_id = len(matches)
         prob = float(prob)
         return _locked_output(
             t_ns=t_ns, frame=st.frame, mode="TRACKING", valid=bool(rate_ok),
             reason="ok" if rate_ok else "rate_too_high",
-            quaternion_xyzw=tuple(q.tolist()), rate_rad_s=(wx, wy, wz),
+            quaternion_xyzw=tuple(q), rate_rad_s=(wx, wy, wz),
             confidence=float(max(0.0, 1.0 - prob)),
             n_detected=n_det, n_identified=n_id,
             n_removed=max(0, len(xy) - n_id), stable_count=st.stable,

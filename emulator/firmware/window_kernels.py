@@ -409,17 +409,16 @@ def windows_detect(img: np.ndarray, windows: np.ndarray, mask: np.ndarray, label
     :func:`windows_fit` in one call; ``tol`` (4, 5) the fit's absolute and relative step tolerances
     and its lower and upper bounds (``psf_fit._ABS_TOL``, ``_REL_TOL``, ``_LOWER``, ``_UPPER``).
 
-    Returns (status, n_rejected, noise, bg_med, packed), ``packed`` one float64 array (one
-    returned array: each array a compiled call returns costs its caller ~1.3 us of boxing):
-    status as :func:`windows_front`'s; with status 1 the N detections, brightest first, as
-    ``packed`` = xy (N, 2) row by row, flux (N), snr (N), sigma (N), saturated (N, 1.0 or 0.0)
-    one after the other (6 N values; ``n_rejected`` counts the rejected components and fits); with
-    status 2 ``packed`` holds, row by row (K, 12), what the general path takes per labelled
-    component: its statistics (5, as ``label_boxes`` gives them), centroid (2), readout window (4)
-    and that window's median; with status 0 it is empty."""
+    Returns (status, xy, flux, snr, sigma, saturated, n_rejected, noise, bg_med): status as
+    :func:`windows_front`'s; with status 1 the detections, brightest first (``n_rejected`` counts
+    the rejected components and fits); with status 2 ``xy`` is instead the (K, 12) array of what
+    the general path takes, per labelled component: its statistics (5, as ``label_boxes`` gives
+    them), centroid (2), readout window (4) and that window's median (one 2-D array in both
+    cases: each array a compiled call returns costs its caller ~1 us of boxing)."""
     (status, boxes, medians, noise, bg_med, stats, cents, box_of, peak, bnd, bg0, s_est, sat_level, n_rejected,
      major) = windows_front(img, windows, b, threshold_sigma, mask, labels, min_pixels, streak_min_px, max_sigma_px,
                             sat_adu, dtype_max, max_peak_fraction, psf_sigma, max_stars)
+    e1 = np.empty(0)
     if status != 1:
         k = stats.shape[0] if status == 2 else 0
         comps = np.empty((k, 12))
@@ -431,7 +430,7 @@ def windows_detect(img: np.ndarray, windows: np.ndarray, mask: np.ndarray, label
             for a in range(4):
                 comps[i, 7 + a] = boxes[j, a]
             comps[i, 11] = medians[j]
-        return status, n_rejected, noise, bg_med, comps.reshape(k * 12)
+        return status, comps, e1, e1, e1, np.empty(0, np.bool_), n_rejected, noise, bg_med
     min_sig = max(min_sigma_px, min_sigma_fraction * s_est) if fit_sigma else min_sigma_px
     min_snr = 0.0
     if not np.isnan(false_alarms):  # detect.snr_for_false_alarms, the same operations
@@ -441,10 +440,4 @@ def windows_detect(img: np.ndarray, windows: np.ndarray, mask: np.ndarray, label
     xy, flux, snr, sig, sat, n_bad = windows_fit(img, peak, bnd, bg0, major, s_est, fit_sigma, sat_level, noise, gain,
                                                  iterations, tol[0], tol[1], tol[2], tol[3], min_sig, max_sigma_px,
                                                  min_snr, max_stars, merge_radius_sigma)
-    n = flux.shape[0]
-    packed = np.empty(6 * n)
-    for i in range(n):
-        packed[2 * i], packed[2 * i + 1] = xy[i, 0], xy[i, 1]
-        packed[2 * n + i], packed[3 * n + i], packed[4 * n + i] = flux[i], snr[i], sig[i]
-        packed[5 * n + i] = 1.0 if sat[i] else 0.0
-    return 1, n_rejected + n_bad, noise, bg_med, packed
+    return 1, xy, flux, snr, sig, sat, n_rejected + n_bad, noise, bg_med

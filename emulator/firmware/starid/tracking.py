@@ -253,17 +253,14 @@ class TrackingIdentifier:
         if len(rows) < self.min_matches:
             return None
         if self._pinhole:  # the association, refinement and the result's arrays in one compiled call
-            ok, floats, ints, m, worst2 = track_frame(
+            ok, a, matches, rows, res, cov, m, worst2 = track_frame(
                 np.ascontiguousarray(xy), self._f, self._c[0], self._c[1], np.ascontiguousarray(a), unit,
                 math.cos(gate * self._inv_f), self._match_rad2, self.min_matches, self._cos_half_diag,
                 self._region_ids, self._region_rows, math.nan if self._sigma_rad is None else self._sigma_rad**2,
                 1e-6 * self._inv_f**2)
             if not ok:
                 return None
-            k = len(ints) // 3  # views of the two packed arrays (see track_frame)
-            a, cov, res = floats[:9].reshape(3, 3), floats[9:18].reshape(3, 3), floats[18:]
-            matches, rows = ints[:2 * k].reshape(k, 2), ints[2 * k:]
-            n = len(xy)
+            n, k = len(xy), len(matches)
             radius = max(math.sqrt(worst2), self._floor_rad)
             p = min(1.0, m * math.pi * radius * radius / self._omega_sr)
             prob = binomial_tail(k - 2, n - 2, p) if k > 2 and n > 2 else 1.0  # P(>= k-2 of n-2)

@@ -189,26 +189,24 @@ def track_frame(xy: np.ndarray, f: float, cx: float, cy: float, a0: np.ndarray, 
     least ``floor2``), the predicted-star count and the largest squared residual; the
     arithmetic of ``TrackingIdentifier._track_core``'s NumPy and float code.
 
-    Returns (ok, floats, ints, predicted count, worst^2), the arrays packed in two (each array a
-    compiled call returns costs its caller ~1.3 us of boxing): ``floats`` the attitude (9, row by
-    row), the covariance (9, row by row) and the residuals (K); ``ints`` the matches (2 K, row by
-    row) and the rows (K)."""
+    Returns (ok, attitude, matches, rows, residuals, covariance, predicted count, worst^2)."""
     ok, a, obs, best, res2, info, m = track_core(xy, np.empty((0, 3)), True, f, cx, cy, a0, unit, cos_gate,
                                                  match_rad2, min_matches, cos_half_diag)
     k = obs.shape[0]
-    floats = np.empty(18 + k)
-    ints = np.empty(3 * k, np.int64)
+    matches = np.empty((k, 2), np.int64)
+    rows = np.empty(k, np.int64)
+    res = np.empty(k)
     worst2 = 0.0
     total = 0.0
     for u in range(k):
-        ints[2 * u], ints[2 * u + 1] = obs[u], region_ids[best[u]]
-        ints[2 * k + u] = region_rows[best[u]]
+        matches[u, 0], matches[u, 1] = obs[u], region_ids[best[u]]
+        rows[u] = region_rows[best[u]]
         worst2 = max(worst2, res2[u])
         total += res2[u]
-        floats[18 + u] = np.sqrt(res2[u])
+        res[u] = np.sqrt(res2[u])
     s2 = sigma2 if not np.isnan(sigma2) else max(total / max(2 * k - 3, 1), floor2)
+    cov = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
-            floats[3 * i + j] = a[i, j]
-            floats[9 + 3 * i + j] = info[i, j] * s2
-    return ok, floats, ints, m, worst2
+            cov[i, j] = info[i, j] * s2
+    return ok, a, matches, rows, res, cov, m, worst2
