@@ -24,11 +24,11 @@ from emulator.sensor.camera_kernels import pinhole_project
 from emulator.sensor.model import SensorModel
 from emulator.sensor.render_kernels import (
     add_stars,
-    add_stars_pooled,
     near_windows,
     pinhole_tracks,
     stamp_boxes,
     window_stamps,
+    window_stars,
 )
 from emulator.sensor.sky import StarsInView
 
@@ -76,11 +76,12 @@ class StarImager:
         self._half_diagonal_rad = camera.half_diagonal_rad  # (computed from the border; the camera is frozen)
         # the per-frame constants of the frozen camera and sensor, resolved once (floats, as each frame made them)
         self._pinhole = (float(camera.focal_length_px), float(camera.cx), float(camera.cy))
-        sx, sy = sensor.psf_sigma_px, sensor.psf_sigma_px * sensor.psf_aspect
+        sx, sy = float(sensor.psf_sigma_px), float(sensor.psf_sigma_px * sensor.psf_aspect)
         self._stamp = (sx, sy, int(np.ceil(4.5 * sx + sensor.psf_defocus_px)) + 1,
                        int(np.ceil(4.5 * sy + sensor.psf_defocus_px)) + 1)
         self._times: tuple = (0, 0.0, None)  # (k, exposure, the last track times): the same array again
         self._last_electrons: tuple | None = None  # ((magnitudes' bytes, exposure), electrons)
+        self._stamps = (np.empty(0), np.empty(0, np.int64))  # window_stamps' output buffers, grown as needed
 
     def _electrons(self, mag: np.ndarray, exposure_s: float) -> np.ndarray:
         """``sensor.electrons_per_s(mag) * exposure_s``, a fresh array; the last one's values again
@@ -174,12 +175,16 @@ class StarImager:
         h, w = frame.shape
         if boxes is not None and not cam.has_distortion and s.psf_defocus_px <= 0:
             # a windowed frame, the common case: selection, tracks and stamps in one compiled pass
-            x0, y0, x_lo, y_lo, wx, wy, e_stamp = window_stamps(
-                truth_xy, v_mid, electrons, boxes, 2.0 * smear + max(pad_x, pad_y) + 4.0, rate,
-                self._track_times(smear, exposure_s), *self._pinhole, pad_x, pad_y, w, h)
-            if len(x_lo):
-                add_stars_pooled(frame, prnu, x0, y0, float(sx), float(sy), x_lo, y_lo, wx, wy, e_stamp,
-                                 float(s.gain_e_per_adu), float(sat_adu), int(rng.integers(0, 2**32)), POOLED_BELOW_E)
+            t = self._track_times(smear, exposure_s)
+            stamps, corners = self._stamps
+            n = len(v)
+            if corners.size < 2 * n or stamps.size < n * (2 * t.size + 1):
+                stamps, corners = self._stamps = (np.empty(n * (2 * t.size + 1)), np.empty(2 * n, np.int64))
+            m, k, wx, wy = window_stamps(truth_xy, v_mid, electrons, boxes, 2.0 * smear + max(pad_x, pad_y) + 4.0,
+                                         rate, t, *self._pinhole, pad_x, pad_y, w, h, stamps, corners)
+            if m:
+                window_stars(frame, prnu, stamps, corners, m, k, wx, wy, sx, sy, float(s.gain_e_per_adu),
+                             float(sat_adu), int(rng.integers(0, 2**32)), POOLED_BELOW_E)
             return truth_xy, electrons
         if boxes is None:
             xy_mid, e_near, boxes = truth_xy, electrons, _NO_BOXES

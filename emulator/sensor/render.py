@@ -167,7 +167,7 @@ class Renderer:
             image = digitise(frame, self.sensor.adc_max)
         else:
             image, clear = self._window_buffer(frame.shape, boxes)
-            image = digitise_boxes(frame, boxes, self.sensor.adc_max, image, clear)
+            digitise_boxes(frame, boxes, self.sensor.adc_max, image, clear)
             if len(cr_xy):
                 cr_xy = cr_xy[_inside(cr_xy, boxes)]
         self.background.prefetch(rng)  # the next frame's field, if it asks alike

@@ -18,7 +18,7 @@ import numpy as np
 __all__ = ["add_stars", "add_stars_pooled", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes",
            "first_empty", "glare_compose_boxes", "glare_in_boxes", "glare_levels", "lit_compose_boxes",
            "lit_noise_maps", "near_windows", "pinhole_tracks", "POISSON_INVERSION_BELOW", "poisson_by_inversion",
-           "stamp_boxes", "window_stamps"]
+           "stamp_boxes", "window_stamps", "window_stars"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -189,10 +189,11 @@ def add_stars_pooled(frame: np.ndarray, prnu: np.ndarray, x0: np.ndarray, y0: np
 
 @numba.njit(cache=True, nogil=True)
 def digitise_boxes(frame: np.ndarray, boxes: np.ndarray, adc_max: int, out: np.ndarray,
-                   clear: np.ndarray) -> np.ndarray:
+                   clear: np.ndarray) -> None:
     """:func:`digitise` of the pixels of each box ``(x0, y0, x1, y1)`` (rows of an int64 array)
     of ``frame`` into the same pixels of ``out`` (uint16, the frame's shape); others untouched,
-    except those of the boxes ``clear`` (a reused image's last windows), set to 0 first."""
+    except those of the boxes ``clear`` (a reused image's last windows), set to 0 first. (Nothing
+    returned: a returned array costs the caller a boxing.)"""
     for b in range(clear.shape[0]):
         for i in range(clear[b, 1], clear[b, 3]):
             for j in range(clear[b, 0], clear[b, 2]):
@@ -204,7 +205,6 @@ def digitise_boxes(frame: np.ndarray, boxes: np.ndarray, adc_max: int, out: np.n
             src, dst = frame[i, x0:x1], out[i, x0:x1]  # (a loop over contiguous slices: vectorised)
             for j in range(x1 - x0):
                 dst[j] = np.uint16(min(max(np.rint(src[j]), np.float32(0.0)), top))
-    return out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -480,15 +480,17 @@ def pinhole_tracks(v: np.ndarray, rate: np.ndarray, t: np.ndarray, focal_px: flo
 @numba.njit(cache=True, nogil=True)
 def window_stamps(xy: np.ndarray, v: np.ndarray, electrons: np.ndarray, windows: np.ndarray, margin: float,
                   rate: np.ndarray, t: np.ndarray, focal_px: float, cx: float, cy: float, pad_x: int, pad_y: int,
-                  width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int,
-                                                    np.ndarray]:
+                  width: int, height: int, out: np.ndarray, corners: np.ndarray) -> tuple[int, int, int, int]:
     """The stamps of a windowed frame's stars seen by a pinhole camera without distortion or
     defocus, in one pass: the stars within ``margin`` px of a window (:func:`near_windows` of
     their mid-exposure pixels ``xy``), their tracks at the times ``t`` (:func:`pinhole_tracks`
     of their directions ``v`` when ``t`` has several times and the sensor turns, else ``xy``),
-    their stamps (:func:`stamp_boxes`). Returns :func:`add_stars`' ``(x0, y0, x_lo, y_lo, wx,
-    wy, electrons)`` of the stars kept (each (M, K) track row-major per star): the same values,
-    gathered by index, the NumPy glue did."""
+    their stamps (:func:`stamp_boxes`). Returns ``(m, k, wx, wy)``: the ``m`` stars kept, the
+    ``k`` points of each track and the common stamp size; :func:`add_stars`' other arguments of
+    those stars are written into the caller's buffers (no array returned: each costs the
+    caller a boxing): ``out`` (float64, >= ``m * (2 k + 1)``) gets ``x0`` (m, k) row-major, then
+    ``y0`` (m, k), then the electrons (m); ``corners`` (int64, >= ``2 m``) gets ``x_lo`` then
+    ``y_lo``. The same values, gathered by index, the NumPy glue did (see :func:`window_stars`)."""
     near = np.flatnonzero(near_windows(xy, windows, margin))
     n = near.size
     moving = rate[0] != 0.0 or rate[1] != 0.0 or rate[2] != 0.0
@@ -503,12 +505,24 @@ def window_stamps(xy: np.ndarray, v: np.ndarray, electrons: np.ndarray, windows:
             xs[0, a], ys[0, a] = xy[near[a], 0], xy[near[a], 1]
     index, x_lo, y_lo, wx, wy = stamp_boxes(xs, ys, pad_x, pad_y, width, height, windows)
     m, k = index.size, xs.shape[0]
-    x0, y0, e = np.empty((m, k)), np.empty((m, k)), np.empty(m)
     for a in range(m):
         for q in range(k):
-            x0[a, q], y0[a, q] = xs[q, index[a]], ys[q, index[a]]
-        e[a] = electrons[near[index[a]]]
-    return x0, y0, x_lo, y_lo, wx, wy, e
+            out[a * k + q], out[(m + a) * k + q] = xs[q, index[a]], ys[q, index[a]]
+        out[2 * m * k + a] = electrons[near[index[a]]]
+        corners[a], corners[m + a] = x_lo[a], y_lo[a]
+    return m, k, wx, wy
+
+
+@numba.njit(cache=True, nogil=True)
+def window_stars(frame: np.ndarray, prnu: np.ndarray, stamps: np.ndarray, corners: np.ndarray, m: int, k: int,
+                 wx: int, wy: int, sigma_x: float, sigma_y: float, gain_e_per_adu: float, sat_adu: float, seed: int,
+                 pooled_below: float) -> None:
+    """:func:`add_stars_pooled` of the ``m`` stars whose stamps :func:`window_stamps` wrote into
+    ``stamps`` and ``corners`` (tracks of ``k`` points, stamps ``wy`` x ``wx``)."""
+    mk = m * k
+    _add_stars(frame, prnu, stamps[:mk].reshape((m, k)), stamps[mk:2 * mk].reshape((m, k)), sigma_x, sigma_y,
+               corners[:m], corners[m:2 * m], wx, wy, stamps[2 * mk:2 * mk + m], gain_e_per_adu, sat_adu, seed,
+               pooled_below)
 
 
 @numba.njit(cache=True, nogil=True)
