@@ -35,7 +35,7 @@ from emulator.sensor.psf import StarImager, pixel_psf
 from emulator.sensor.render_kernels import digitise, digitise_boxes
 from emulator.sensor.sky import BodyStatus, StarsInView
 from emulator.sensor.stray_light import StrayLight
-from emulator.sensor.windows import Window, window_boxes
+from emulator.sensor.windows import Window, merged_boxes
 
 __all__ = ["LIT_CACHE_RAD", "SENSOR_PRESETS", "ZERO_POINT_HP", "RenderResult", "Renderer", "SensorModel",
            "StarTruth", "pixel_psf"]
@@ -151,11 +151,9 @@ class Renderer:
         t_exp, rate = self._check(stars, rng, rate_sensor_rad_s, exposure_s)
         cam = self.camera
         if windows is None:
-            boxes = rows = n_px = None
-        else:
-            boxes = window_boxes(windows, cam.width, cam.height)  # merged, int64 rows
-            rows = boxes.tolist()
-            n_px = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rows)
+            boxes = n_px = merged = None
+        else:  # merged, int64 rows; their pixels; as a tuple of tuples
+            boxes, n_px, merged = merged_boxes(windows, cam.width, cam.height)
         # 1. background: electrons of dark, sky and stray light -> ADU with read noise
         frame, sat_adu = self.background.draw(int(rng.integers(0, SEED_BOUND)), t_exp, bodies, boxes, n_px)
         # 2. stars: photons -> photo-electrons (Poisson) -> ADU, into the frame
@@ -174,7 +172,6 @@ class Renderer:
         truth = _frozen(StarTruth, _TRUTH_FIELDS, np.asarray(stars.ids), truth_xy, electrons,
                         np.asarray(stars.mag, float))
         washed = bool(bodies is not None and bodies.sun.excluded)
-        merged = None if rows is None else tuple(map(tuple, rows))
         return _frozen(RenderResult, _RESULT_FIELDS, image, truth, t_exp, cr_xy, washed, merged)
 
     def prefetch_full(self, rng: np.random.Generator) -> None:

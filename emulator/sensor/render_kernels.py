@@ -17,8 +17,8 @@ import numpy as np
 
 __all__ = ["add_stars", "add_stars_pooled", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes",
            "first_empty", "glare_compose_boxes", "glare_in_boxes", "glare_levels", "lit_compose_boxes",
-           "lit_noise_maps", "near_windows", "pinhole_tracks", "POISSON_INVERSION_BELOW", "poisson_by_inversion",
-           "stamp_boxes", "window_stamps", "window_stars"]
+           "lit_noise_maps", "merge_boxes", "near_windows", "pinhole_tracks", "POISSON_INVERSION_BELOW",
+           "poisson_by_inversion", "stamp_boxes", "window_stamps", "window_stars"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -428,6 +428,27 @@ def clip_and_merge(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
                 out[j, c], out[j - 1, c] = out[j - 1, c], out[j, c]
             j -= 1
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def merge_boxes(boxes: np.ndarray, width: int, height: int) -> tuple[int, np.ndarray, int, bool]:
+    """:func:`first_empty` then :func:`clip_and_merge` in one call: ``(k, merged, n_px, same)``
+    with ``k`` the first empty box's index (-1 if none; then ``merged`` is empty), the merged
+    boxes, their number of pixels and whether they are the input boxes unchanged (in order)."""
+    k = first_empty(boxes)
+    if k >= 0:
+        return k, boxes[:0].copy(), 0, False
+    out = clip_and_merge(boxes, width, height)
+    n_px = 0
+    for i in range(out.shape[0]):
+        n_px += (out[i, 2] - out[i, 0]) * (out[i, 3] - out[i, 1])
+    same = out.shape[0] == boxes.shape[0]
+    if same:
+        for i in range(out.shape[0]):
+            for c in range(4):
+                if out[i, c] != boxes[i, c]:
+                    same = False
+    return -1, out, n_px, same
 
 
 @numba.njit(cache=True, nogil=True)

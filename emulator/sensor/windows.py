@@ -12,9 +12,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from emulator.sensor.render_kernels import clip_and_merge, first_empty
+from emulator.sensor.render_kernels import clip_and_merge, first_empty, merge_boxes
 
-__all__ = ["Window", "merge_windows", "window_boxes"]
+__all__ = ["Window", "merge_windows", "merged_boxes", "window_boxes"]
 
 Window = tuple[int, int, int, int]
 
@@ -24,10 +24,29 @@ def merge_windows(windows: Sequence[Sequence[int]], width: int, height: int) -> 
     return [tuple(b) for b in window_boxes(windows, width, height).tolist()]
 
 
+def merged_boxes(windows: Sequence[Sequence[int]], width: int,
+                 height: int) -> tuple[np.ndarray, int, tuple[Window, ...]]:
+    """``(boxes, n_px, merged)``: :func:`window_boxes`, the boxes' number of pixels and
+    :func:`merge_windows` as a tuple (``windows`` itself when it is a tuple of 4-tuples of
+    ``int`` that clipping and merging leave as they are: a tracker's windows, usually)."""
+    rows = _python_int_rows(windows)
+    if rows is None:
+        boxes = window_boxes(windows, width, height)
+        merged = tuple(map(tuple, boxes.tolist()))
+        return boxes, sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in merged), merged
+    arr, tuples = rows
+    k, boxes, n_px, same = merge_boxes(arr, int(width), int(height))
+    if k >= 0:
+        raise ValueError(f"windows[{k}] = {tuple(arr[k].tolist())} is empty: a window needs x1 > x0 and y1 > y0 "
+                         "(half-open box)")
+    return boxes, n_px, (windows if same and tuples else tuple(map(tuple, boxes.tolist())))
+
+
 def window_boxes(windows: Sequence[Sequence[int]], width: int, height: int) -> np.ndarray:
     """:func:`merge_windows` as an int64 array of ``(x0, y0, x1, y1)`` rows (for the compiled passes)."""
-    arr = _python_int_rows(windows)
-    if arr is not None:  # the firmware's boxes: validated as they are built
+    rows = _python_int_rows(windows)
+    if rows is not None:  # the firmware's boxes: validated as they are built
+        arr = rows[0]
         k = first_empty(arr)
         if k >= 0:
             raise ValueError(f"windows[{k}] = {tuple(arr[k].tolist())} is empty: a window needs x1 > x0 and y1 > y0 "
@@ -51,10 +70,11 @@ def window_boxes(windows: Sequence[Sequence[int]], width: int, height: int) -> n
     return clip_and_merge(arr, int(width), int(height))
 
 
-def _python_int_rows(windows: object) -> np.ndarray | None:
-    """``windows`` as int64 rows when it is a list or tuple of 4-tuples (or lists) of plain ``int``
-    that fit in int64 (what the firmware builds), else None (the general path checks it): ~4x
-    cheaper than ``np.asarray`` on nested tuples."""
+def _python_int_rows(windows: object) -> tuple[np.ndarray, bool] | None:
+    """``(rows, tuples)``: ``windows`` as int64 rows when it is a list or tuple of 4-tuples (or
+    lists) of plain ``int`` that fit in int64 (what the firmware builds), and whether it is a
+    tuple of tuples; else None (the general path checks it): ~4x cheaper than ``np.asarray`` on
+    nested tuples."""
     if type(windows) not in (list, tuple):
         return None
     flat: list = []
@@ -65,6 +85,7 @@ def _python_int_rows(windows: object) -> np.ndarray | None:
     if set(map(type, flat)) - {int}:  # (bool, float, NumPy scalars: the general path)
         return None
     try:
-        return np.array(flat, np.int64).reshape(-1, 4)
+        arr = np.array(flat, np.int64).reshape(-1, 4)
     except OverflowError:
         return None
+    return arr, type(windows) is tuple and set(map(type, windows)) == {tuple}

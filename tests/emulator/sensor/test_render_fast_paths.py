@@ -9,7 +9,7 @@ from emulator.sensor.camera import Camera
 from emulator.sensor.model import SensorModel
 from emulator.sensor.sky import BodyStatus, BodyView
 from emulator.sensor.stray_light import GRID, StrayLight
-from emulator.sensor.windows import window_boxes
+from emulator.sensor.windows import merged_boxes, window_boxes
 
 
 def _view(angle_deg: float, radius_rad: float) -> BodyView:
@@ -44,6 +44,26 @@ def test_firmware_style_windows_take_the_fast_path_with_the_general_paths_result
         got = window_boxes(given, 1024, 1024)
         assert got.dtype == np.int64 and got.tolist() == want
     assert window_boxes([], 10, 10).shape == (0, 4)
+
+
+def test_merged_boxes_count_the_pixels_and_hand_back_windows_already_merged():
+    # disjoint, on the detector, sorted by (y0, x0): nothing to merge, the caller's tuple itself
+    given = ((20, 0, 30, 5), (0, 10, 10, 20))
+    boxes, n_px, merged = merged_boxes(given, 1024, 1024)
+    assert merged is given and n_px == 10 * 5 + 10 * 10 and boxes.tolist() == [list(b) for b in given]
+    # overlapping, clipped, unsorted or lists: merged anew (15 x 15 box, then a 10 x 10 one clipped to 5 x 10)
+    for given in (((0, 0, 10, 10), (5, 5, 15, 15), (-5, 30, 5, 40)), [(0, 0, 10, 10), (5, 5, 15, 15), (-5, 30, 5, 40)],
+                  ((-5, 30, 5, 40), (0, 0, 10, 10), (5, 5, 15, 15)), ((0, 0, 10, 10), [5, 5, 15, 15], (-5, 30, 5, 40))):
+        boxes, n_px, merged = merged_boxes(given, 1024, 1024)
+        assert merged == ((0, 0, 15, 15), (0, 30, 5, 40)) and n_px == 225 + 50
+        assert all(type(v) is int for b in merged for v in b) and boxes.dtype == np.int64
+    # ((0, 30, 5, 40) then (0, 0, 15, 15): sorted by y0 first)
+    assert merged_boxes(((0, 30, 5, 40), (0, 0, 15, 15)), 1024, 1024)[2] == ((0, 0, 15, 15), (0, 30, 5, 40))
+    # the general path (NumPy input) agrees
+    boxes, n_px, merged = merged_boxes(np.array([(5, 5, 15, 15), (0, 0, 10, 10)]), 1024, 1024)
+    assert merged == ((0, 0, 15, 15),) and n_px == 225
+    with pytest.raises(ValueError, match=r"windows\[1\] = \(5, 5, 5, 9\) is empty"):
+        merged_boxes(((0, 0, 4, 4), (5, 5, 5, 9)), 1024, 1024)
 
 
 @pytest.mark.parametrize("windows, message", [
