@@ -33,7 +33,7 @@ import numpy as np
 
 from emulator.sensor.detector import Detector, NoiseMaps
 from emulator.sensor.noise import NoiseField, draw_normals, peek_seed
-from emulator.sensor.render_kernels import compose_boxes, glare_compose_boxes, lit_compose_boxes, prefetch_boxes
+from emulator.sensor.render_kernels import compose_boxes, glare_compose_boxes, lit_compose_boxes
 from emulator.sensor.sky import BodyStatus
 from emulator.sensor.stray_light import StrayLight
 
@@ -252,14 +252,9 @@ class BackgroundField:
         n = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in boxes.tolist()) if n_px is None else n_px
         if self._raw is None or self._raw.size < n + _SKIP:
             self._raw = np.empty(max(n + _SKIP, 1 << 16), np.float32)
+        raw = draw_normals(self._raw[:n + _SKIP], seed)[_SKIP:]
         key_dirs = None if bodies is None else (_lit_key(bodies, exposure_s), _body_dirs_list(bodies))
         maps = det.noise_maps(exposure_s) if bodies is None else self._cached_lit_maps(bodies, exposure_s, key_dirs)
-        # the window pixels of the maps the pass below reads, loaded into the caches during the draw
-        if maps is not None:
-            prefetch_boxes(boxes, maps[0], maps[1], self._work, self._work)
-        else:
-            prefetch_boxes(boxes, det.prnu_map, det.dark_frame(exposure_s), det.offset_adu, self._work)
-        raw = draw_normals(self._raw[:n + _SKIP], seed)[_SKIP:]
         if maps is not None:  # the full frame's maps hold here: read them at the window pixels
             sat = maps[2]
             compose_boxes(self._work, boxes, raw, maps[0], maps[1], float(sat))

@@ -32,7 +32,7 @@ from emulator.sensor.detector import Detector
 from emulator.sensor.model import SENSOR_PRESETS, ZERO_POINT_HP, SensorModel
 from emulator.sensor.noise import SEED_BOUND
 from emulator.sensor.psf import StarImager, pixel_psf
-from emulator.sensor.render_kernels import digitise, digitise_boxes, prefetch_image
+from emulator.sensor.render_kernels import digitise, digitise_boxes
 from emulator.sensor.sky import BodyStatus, StarsInView
 from emulator.sensor.stray_light import StrayLight
 from emulator.sensor.windows import Window, merged_boxes
@@ -154,9 +154,6 @@ class Renderer:
             boxes = n_px = merged = None
         else:  # merged, int64 rows; their pixels; as a tuple of tuples
             boxes, n_px, merged = merged_boxes(windows, cam.width, cam.height)
-        if boxes is not None:  # the image's window rows (the last frame's too), loaded while the frame is drawn
-            image, clear = self._window_buffer((cam.height, cam.width), boxes)
-            prefetch_image(boxes, clear, image)
         # 1. background: electrons of dark, sky and stray light -> ADU with read noise
         frame, sat_adu = self.background.draw(int(rng.integers(0, SEED_BOUND)), t_exp, bodies, boxes, n_px)
         # 2. stars: photons -> photo-electrons (Poisson) -> ADU, into the frame
@@ -167,6 +164,7 @@ class Renderer:
         if boxes is None:
             image = digitise(frame, self.sensor.adc_max)
         else:
+            image, clear = self._window_buffer(frame.shape, boxes)
             digitise_boxes(frame, boxes, self.sensor.adc_max, image, clear)
             if len(cr_xy):
                 cr_xy = cr_xy[_inside(cr_xy, boxes)]

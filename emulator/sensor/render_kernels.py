@@ -14,65 +14,11 @@ import math
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.core import cgutils
-from numba.extending import intrinsic
 
 __all__ = ["add_stars", "add_stars_pooled", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes",
            "first_empty", "glare_compose_boxes", "glare_in_boxes", "glare_levels", "lit_compose_boxes",
            "lit_noise_maps", "merge_boxes", "near_windows", "pinhole_tracks", "POISSON_INVERSION_BELOW",
-           "prefetch_boxes", "prefetch_image", "poisson_by_inversion", "stamp_boxes", "window_stamps", "window_stars"]
-
-
-@intrinsic
-def _prefetch(typingctx, arr_ty, i_ty, j_ty):
-    """A hint to the CPU: start loading the cache line of ``arr[i, j]`` (2-D array, indices in
-    range) into every cache level, and go on (LLVM's ``prefetch``: no fault, no wait, no value)."""
-    def codegen(context, builder, signature, args):
-        arr, i, j = args
-        ary = context.make_array(arr_ty)(context, builder, arr)
-        ptr = cgutils.get_item_pointer(context, builder, arr_ty, ary, [i, j], wraparound=False)
-        byte_ptr = builder.bitcast(ptr, ir.IntType(8).as_pointer())
-        i32 = ir.IntType(32)
-        fnty = ir.FunctionType(ir.VoidType(), [byte_ptr.type, i32, i32, i32])
-        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0")
-        builder.call(fn, [byte_ptr, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])  # read, keep, data
-        return context.get_dummy_value()
-    return types.void(arr_ty, i_ty, j_ty), codegen
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _prefetch_rows(arr: np.ndarray, boxes: np.ndarray) -> None:
-    """:func:`_prefetch` of every cache line of the pixels of each box ``(x0, y0, x1, y1)`` of ``arr``."""
-    step = max(64 // arr.itemsize, 1)
-    for b in range(boxes.shape[0]):
-        x0, x1 = boxes[b, 0], boxes[b, 2]
-        for i in range(boxes[b, 1], boxes[b, 3]):
-            for j in range(x0, x1, step):
-                _prefetch(arr, i, j)
-            _prefetch(arr, i, x1 - 1)  # (the row's last line, when x0 is not on a line's start)
-
-
-@numba.njit(cache=True, nogil=True)
-def prefetch_boxes(boxes: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> None:
-    """Ask the CPU to load the pixels of the boxes ``(x0, y0, x1, y1)`` of the 2-D maps ``a``..``d``
-    into its caches while the caller goes on (the Python and OpenCV work before the pass that
-    reads them): a windowed frame's passes read short row pieces of full-frame maps that the
-    rest of the frame has evicted, and each row's misses then cost a full memory latency; issued
-    ahead they overlap. Only a hint: no value changes."""
-    _prefetch_rows(a, boxes)
-    _prefetch_rows(b, boxes)
-    _prefetch_rows(c, boxes)
-    _prefetch_rows(d, boxes)
-
-
-@numba.njit(cache=True, nogil=True)
-def prefetch_image(boxes: np.ndarray, clear: np.ndarray, image: np.ndarray) -> None:
-    """:func:`prefetch_boxes` of an image's pixels in the boxes ``boxes`` and ``clear`` (those
-    :func:`digitise_boxes` writes)."""
-    _prefetch_rows(image, boxes)
-    _prefetch_rows(image, clear)
+           "poisson_by_inversion", "stamp_boxes", "window_stamps", "window_stars"]
 
 
 @numba.njit(cache=True, nogil=True)
