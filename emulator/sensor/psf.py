@@ -79,6 +79,7 @@ class StarImager:
         sx, sy = float(sensor.psf_sigma_px), float(sensor.psf_sigma_px * sensor.psf_aspect)
         self._stamp = (sx, sy, int(np.ceil(4.5 * sx + sensor.psf_defocus_px)) + 1,
                        int(np.ceil(4.5 * sy + sensor.psf_defocus_px)) + 1)
+        self._gain = float(sensor.gain_e_per_adu)
         self._times: tuple = (0, 0.0, None)  # (k, exposure, the last track times): the same array again
         self._last_electrons: tuple | None = None  # ((magnitudes' bytes, exposure), electrons)
         self._stamps = (np.empty(0), np.empty(0, np.int64))  # window_stamps' output buffers, grown as needed
@@ -167,25 +168,27 @@ class StarImager:
             v_mid = Rotation.from_rotvec(-t_star[:, None] * rate[None, :]).apply(v) if np.any(t_star) else v
         else:  # a global shutter: every star at mid-exposure
             v_mid = v
-        truth_xy = (cam.project(v_mid) if cam.has_distortion
-                    else pinhole_project(np.ascontiguousarray(v_mid), *self._pinhole))  # (what project calls)
         electrons = self._electrons(stars.mag, exposure_s)
         sx, sy, pad_x, pad_y = self._stamp
         smear = self.smear_px(rate, exposure_s)
         h, w = frame.shape
         if boxes is not None and not cam.has_distortion and s.psf_defocus_px <= 0:
-            # a windowed frame, the common case: selection, tracks and stamps in one compiled pass
+            # a windowed frame, the common case: projection, selection, tracks and stamps in one compiled pass
             t = self._track_times(smear, exposure_s)
             stamps, corners = self._stamps
             n = len(v)
             if corners.size < 2 * n or stamps.size < n * (2 * t.size + 1):
                 stamps, corners = self._stamps = (np.empty(n * (2 * t.size + 1)), np.empty(2 * n, np.int64))
-            m, k, wx, wy = window_stamps(truth_xy, v_mid, electrons, boxes, 2.0 * smear + max(pad_x, pad_y) + 4.0,
-                                         rate, t, *self._pinhole, pad_x, pad_y, w, h, stamps, corners)
+            truth_xy = np.empty((n, 2))
+            m, k, wx, wy = window_stamps(truth_xy, np.ascontiguousarray(v_mid), electrons, boxes,
+                                         2.0 * smear + max(pad_x, pad_y) + 4.0, rate, t, *self._pinhole, pad_x, pad_y,
+                                         w, h, stamps, corners)
             if m:
-                window_stars(frame, prnu, stamps, corners, m, k, wx, wy, sx, sy, float(s.gain_e_per_adu),
-                             float(sat_adu), int(rng.integers(0, 2**32)), POOLED_BELOW_E)
+                window_stars(frame, prnu, stamps, corners, m, k, wx, wy, sx, sy, self._gain, float(sat_adu),
+                             int(rng.integers(0, 2**32)), POOLED_BELOW_E)
             return truth_xy, electrons
+        truth_xy = (cam.project(v_mid) if cam.has_distortion
+                    else pinhole_project(np.ascontiguousarray(v_mid), *self._pinhole))  # (what project calls)
         if boxes is None:
             xy_mid, e_near, boxes = truth_xy, electrons, _NO_BOXES
         else:  # a windowed frame: first the stars that may reach a window (a generous margin)

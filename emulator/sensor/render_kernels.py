@@ -15,6 +15,8 @@ import math
 import numba
 import numpy as np
 
+from emulator.sensor.camera_kernels import pinhole_project
+
 __all__ = ["add_stars", "add_stars_pooled", "clip_and_merge", "compose_boxes", "digitise", "digitise_boxes",
            "first_empty", "glare_compose_boxes", "glare_in_boxes", "glare_levels", "lit_compose_boxes",
            "lit_noise_maps", "merge_boxes", "near_windows", "pinhole_tracks", "POISSON_INVERSION_BELOW",
@@ -503,15 +505,19 @@ def window_stamps(xy: np.ndarray, v: np.ndarray, electrons: np.ndarray, windows:
                   rate: np.ndarray, t: np.ndarray, focal_px: float, cx: float, cy: float, pad_x: int, pad_y: int,
                   width: int, height: int, out: np.ndarray, corners: np.ndarray) -> tuple[int, int, int, int]:
     """The stamps of a windowed frame's stars seen by a pinhole camera without distortion or
-    defocus, in one pass: the stars within ``margin`` px of a window (:func:`near_windows` of
-    their mid-exposure pixels ``xy``), their tracks at the times ``t`` (:func:`pinhole_tracks`
-    of their directions ``v`` when ``t`` has several times and the sensor turns, else ``xy``),
-    their stamps (:func:`stamp_boxes`). Returns ``(m, k, wx, wy)``: the ``m`` stars kept, the
-    ``k`` points of each track and the common stamp size; :func:`add_stars`' other arguments of
-    those stars are written into the caller's buffers (no array returned: each costs the
-    caller a boxing): ``out`` (float64, >= ``m * (2 k + 1)``) gets ``x0`` (m, k) row-major, then
-    ``y0`` (m, k), then the electrons (m); ``corners`` (int64, >= ``2 m``) gets ``x_lo`` then
-    ``y_lo``. The same values, gathered by index, the NumPy glue did (see :func:`window_stars`)."""
+    defocus, in one pass: their mid-exposure pixels, written into ``xy`` (N, 2)
+    (:func:`~emulator.sensor.camera_kernels.pinhole_project` of their directions ``v``), the
+    stars within ``margin`` px of a window (:func:`near_windows` of those pixels), their tracks
+    at the times ``t`` (:func:`pinhole_tracks` of their directions ``v`` when ``t`` has several
+    times and the sensor turns, else ``xy``), their stamps (:func:`stamp_boxes`).
+
+    Returns ``(m, k, wx, wy)``: the ``m`` stars kept, the ``k`` points of each track and the
+    common stamp size. :func:`add_stars`' other arguments of those stars go into the caller's
+    buffers (no array returned: each costs the caller a boxing): ``out`` (float64, at least
+    ``m * (2 k + 1)``) gets ``x0`` (m, k) row-major, then ``y0`` (m, k), then the electrons
+    (m); ``corners`` (int64, at least ``2 m``) gets ``x_lo`` then ``y_lo``. The same values,
+    gathered by index, the NumPy glue did (see :func:`window_stars`)."""
+    xy[:, :] = pinhole_project(v, focal_px, cx, cy)
     near = np.flatnonzero(near_windows(xy, windows, margin))
     n = near.size
     moving = rate[0] != 0.0 or rate[1] != 0.0 or rate[2] != 0.0
