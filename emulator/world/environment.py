@@ -7,12 +7,15 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from emulator.world.environment_kernel import DDOT_ADDRESS, environment_values
+from emulator.world.environment_kernel import DDOT_ADDRESS, environment_values, kepler_environment_values
 from emulator.world.ephemeris import _DIST_TERMS, _LAT_TERMS, _LON_TERMS, _moon_xyz, earth_velocity_icrf_m_s
 from emulator.world.ephemeris_kernel import sun_xyz
-from emulator.world.timescale import julian_centuries_tt
+from emulator.world.timescale import julian_centuries_tt, julian_centuries_tt_about
 
-__all__ = ["EARTH_RADIUS_M", "MOON_RADIUS_M", "SUN_RADIUS_M", "Environment", "environment_at", "sunlit_fraction"]
+__all__ = [
+    "EARTH_RADIUS_M", "MOON_RADIUS_M", "SUN_RADIUS_M", "Environment", "environment_at", "kepler_environment_at",
+    "sunlit_fraction",
+]
 
 EARTH_RADIUS_M = 6_378_137.0  # equatorial (WGS-84); Earth is treated as a sphere
 SUN_RADIUS_M = 695_700_000.0  # IAU 2015 nominal
@@ -109,6 +112,26 @@ def environment_at(
         arr.setflags(write=False)
     return _environment(t_ns, r, velocity_icrf_m_s, copy, sun_u, moon_u, earth_u, sun_d, moon_d, earth_d,
                         sun_ar, moon_ar, earth_ar, sep, v_earth)
+
+
+def kepler_environment_at(t_ns: int, unix_time_s: float, kep: np.ndarray) -> Environment:
+    """``environment_at(t_ns, unix_time_s, *KeplerPropagator.state(unix_time_s))`` in one compiled
+    call (``kep``: the propagator's constants, ``substep_kernel.kepler_position``'s layout; needs
+    :data:`~emulator.world.environment_kernel.DDOT_ADDRESS`): the same values, bit for bit. The
+    position and velocity are read-only rows of one array with the body vectors."""
+    h = EARTH_VELOCITY_HALF_STEP_S
+    t, t_ahead, t_behind = julian_centuries_tt_about(unix_time_s, h)
+    e = 1.0 - 0.002516 * t  # (the Moon's eccentricity factor's powers, as _moon_xyz takes them)
+    out, sun_d, moon_d, earth_d, sun_ar, earth_ar, moon_ar, sep = kepler_environment_values(
+        DDOT_ADDRESS, kep, unix_time_s, t, (e ** 0, e ** 1, e ** 2), _LON_TERMS, _LAT_TERMS, _DIST_TERMS,
+        t_ahead, t_behind, h, SUN_RADIUS_M, EARTH_RADIUS_M, MOON_RADIUS_M)
+    out.setflags(write=False)
+    sun_u, moon_u, earth_u, v_earth, r, vel = out
+    env = object.__new__(Environment)
+    env.__dict__.update(zip(_FIELDS, (t_ns, r, vel, sun_u, moon_u, earth_u, sun_d, moon_d, earth_d, sun_ar, moon_ar,
+                                      earth_ar, sep < earth_ar, sunlit_fraction(sun_ar, earth_ar, sep), v_earth),
+                            strict=True))
+    return env
 
 
 EARTH_VELOCITY_HALF_STEP_S = 300.0

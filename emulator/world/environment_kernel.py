@@ -21,8 +21,9 @@ import numpy as np
 from emulator.native import BLAS
 from emulator.native import ddot as _ddot
 from emulator.world.ephemeris_kernel import moon_xyz, sun_velocity_xyz, sun_xyz
+from emulator.world.substep_kernel import kepler_state
 
-__all__ = ["DDOT_ADDRESS", "blas_dot", "environment_values"]
+__all__ = ["DDOT_ADDRESS", "blas_dot", "environment_values", "kepler_environment_values"]
 
 
 DDOT_ADDRESS: int | None = None if BLAS is None else BLAS[0]
@@ -50,16 +51,10 @@ def _asin_min1(x: float) -> float:
     return math.asin(x if x < 1.0 else 1.0)  # math.asin(min(1.0, x)): Python's min keeps 1.0 unless x < 1.0
 
 
-@numba.njit(cache=True, nogil=True)
-def environment_values(fn: int, rx: float, ry: float, rz: float, t: float, powers: tuple, lon: np.ndarray,
-                       lat: np.ndarray, dist: np.ndarray, t_ahead: float, t_behind: float, half_step_s: float,
-                       sun_radius: float, earth_radius: float, moon_radius: float):
-    """``environment_at``'s numbers at ``t`` Julian centuries of TT for a spacecraft at
-    ``(rx, ry, rz)``: a (4, 3) array (Sun, Moon and Earth unit vectors, the Earth's velocity:
-    ``earth_velocity_icrf_m_s`` from ``t_ahead`` / ``t_behind``) and the distances (Sun, Moon,
-    Earth), angular radii (Sun, Earth, Moon) and the Sun-Earth separation (rad)."""
-    out = np.empty((4, 3))
-    tmp = np.empty(3)
+@numba.njit(cache=True, nogil=True, inline="always")
+def _values_into(fn: int, out: np.ndarray, tmp: np.ndarray, rx: float, ry: float, rz: float, t: float,
+                 powers: tuple, lon: np.ndarray, lat: np.ndarray, dist: np.ndarray, t_ahead: float,
+                 t_behind: float, half_step_s: float, sun_radius: float, earth_radius: float, moon_radius: float):
     sx, sy, sz = sun_xyz(t)
     mx, my, mz = moon_xyz(t, powers, lon, lat, dist)
     sun_d = _unit_into(fn, out, 0, tmp, sx - rx, sy - ry, sz - rz)
@@ -74,4 +69,40 @@ def environment_values(fn: int, rx: float, ry: float, rz: float, t: float, power
     sep = math.atan2(math.sqrt(0.0 + _ddot(fn, tmp, tmp)), 0.0 + _ddot(fn, out[0], out[2]))
     vx, vy, vz = sun_velocity_xyz(t_ahead, t_behind, half_step_s)
     out[3, 0], out[3, 1], out[3, 2] = vx, vy, vz
+    return sun_d, moon_d, earth_d, sun_ar, earth_ar, moon_ar, sep
+
+
+@numba.njit(cache=True, nogil=True)
+def environment_values(fn: int, rx: float, ry: float, rz: float, t: float, powers: tuple, lon: np.ndarray,
+                       lat: np.ndarray, dist: np.ndarray, t_ahead: float, t_behind: float, half_step_s: float,
+                       sun_radius: float, earth_radius: float, moon_radius: float):
+    """``environment_at``'s numbers at ``t`` Julian centuries of TT for a spacecraft at
+    ``(rx, ry, rz)``: a (4, 3) array (Sun, Moon and Earth unit vectors, the Earth's velocity:
+    ``earth_velocity_icrf_m_s`` from ``t_ahead`` / ``t_behind``) and the distances (Sun, Moon,
+    Earth), angular radii (Sun, Earth, Moon) and the Sun-Earth separation (rad)."""
+    out = np.empty((4, 3))
+    tmp = np.empty(3)
+    sun_d, moon_d, earth_d, sun_ar, earth_ar, moon_ar, sep = _values_into(
+        fn, out, tmp, rx, ry, rz, t, powers, lon, lat, dist, t_ahead, t_behind, half_step_s, sun_radius,
+        earth_radius, moon_radius)
+    return out, sun_d, moon_d, earth_d, sun_ar, earth_ar, moon_ar, sep
+
+
+@numba.njit(cache=True, nogil=True)
+def kepler_environment_values(fn: int, kep: np.ndarray, unix_s: float, t: float, powers: tuple, lon: np.ndarray,
+                              lat: np.ndarray, dist: np.ndarray, t_ahead: float, t_behind: float,
+                              half_step_s: float, sun_radius: float, earth_radius: float, moon_radius: float):
+    """:func:`environment_values` of a spacecraft on a Kepler orbit at ``unix_s``
+    (``KeplerPropagator.state``'s arithmetic: :func:`~emulator.world.substep_kernel.kepler_state`):
+    a (6, 3) array, :func:`environment_values`' four rows then the position and the velocity,
+    and its seven floats; one call where the propagator, the position's conversions and the
+    environment were three."""
+    out = np.empty((6, 3))
+    tmp = np.empty(3)
+    rx, ry, rz, vx, vy, vz = kepler_state(kep, unix_s)
+    out[4, 0], out[4, 1], out[4, 2] = rx, ry, rz
+    out[5, 0], out[5, 1], out[5, 2] = vx, vy, vz
+    sun_d, moon_d, earth_d, sun_ar, earth_ar, moon_ar, sep = _values_into(
+        fn, out, tmp, rx, ry, rz, t, powers, lon, lat, dist, t_ahead, t_behind, half_step_s, sun_radius,
+        earth_radius, moon_radius)
     return out, sun_d, moon_d, earth_d, sun_ar, earth_ar, moon_ar, sep

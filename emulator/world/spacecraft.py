@@ -21,7 +21,15 @@ from scipy.spatial.transform import Rotation
 from emulator.frames import matrix_from_xyzw, wxyz_from_xyzw, xyzw_from_wxyz
 from emulator.world import disturbances as dist
 from emulator.world.config import OrbitConfig, SpacecraftConfig, parse_utc
-from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment, environment_at, sunlit_fraction
+from emulator.world.environment import (
+    EARTH_RADIUS_M,
+    SUN_RADIUS_M,
+    Environment,
+    environment_at,
+    kepler_environment_at,
+    sunlit_fraction,
+)
+from emulator.world.environment_kernel import DDOT_ADDRESS
 from emulator.world.ephemeris import sun_position_icrf_m
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
 from emulator.world.orbit import KeplerPropagator, make_propagator
@@ -113,6 +121,11 @@ class Spacecraft:
             p = self._propagator
             kep = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
         self._gg_fast = self._gg_fast and kep.size > 0
+        # the environment's Kepler orbit in the same compiled call (environment.kepler_environment_at)
+        self._env_kep = None
+        if isinstance(self._propagator, KeplerPropagator) and DDOT_ADDRESS is not None:
+            p = self._propagator
+            self._env_kep = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
         self._substep_args = (d.qvel, d.ctrl, d.qfrc_applied, self._wheel_dof.astype(np.int64),
                               self._wheel_act.astype(np.int64))
         self._gg_kernel_args = (self._gg_args[0], d.qpos, int(self._qpos_bus + 3), self._gg_args[3], kep)
@@ -459,6 +472,8 @@ class Spacecraft:
     def environment(self) -> Environment:
         unix_s = self._epoch_unix_s + self.t_ns * 1e-9
         check_in_range(unix_s, "epoch_utc + t_ns")
+        if self._env_kep is not None:
+            return kepler_environment_at(self.t_ns, unix_s, self._env_kep)
         pos, vel = self._propagator.state(unix_s)  # (fresh arrays: kept, not copied)
         return environment_at(self.t_ns, unix_s, pos, vel, copy=False)
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from emulator.world.gravity_kernel import gravity_gradient_into
 
-__all__ = ["MODE_CODES", "PAR_COLUMNS", "eccentric_anomaly", "kepler_position", "substep_inputs"]
+__all__ = ["MODE_CODES", "PAR_COLUMNS", "eccentric_anomaly", "kepler_position", "kepler_state", "substep_inputs"]
 
 MODE_CODES = {"idle": 0, "torque": 1, "speed": 2, "momentum": 3}
 """The controller modes' codes in the state array's column 0 (``WheelMode.value`` -> code)."""
@@ -72,6 +72,22 @@ def kepler_position(kep: np.ndarray, unix_s: float) -> tuple[float, float, float
     ea = eccentric_anomaly(m, e)
     u, v = a * (math.cos(ea) - e), a * math.sqrt(1.0 - e * e) * math.sin(ea)
     return (kep[5] * u + kep[8] * v, kep[6] * u + kep[9] * v, kep[7] * u + kep[10] * v)
+
+
+@numba.njit(cache=True, nogil=True)
+def kepler_state(kep: np.ndarray, unix_s: float) -> tuple[float, float, float, float, float, float]:
+    """``KeplerPropagator.state`` as six floats (position m, velocity m/s), its arithmetic in its
+    order (``kep`` as :func:`kepler_position` takes it)."""
+    m0, n, epoch, e, a = kep[0], kep[1], kep[2], kep[3], kep[4]
+    ea = eccentric_anomaly(np.fmod(m0 + n * (unix_s - epoch), 2.0 * math.pi), e)
+    ce, se = math.cos(ea), math.sin(ea)
+    b = a * math.sqrt(1.0 - e * e)
+    edot = n / (1.0 - e * ce)
+    p0, p1, p2, q0, q1, q2 = kep[5], kep[6], kep[7], kep[8], kep[9], kep[10]
+    u, v = a * (ce - e), b * se
+    du, dv = -a * se * edot, b * ce * edot
+    return (p0 * u + q0 * v, p1 * u + q1 * v, p2 * u + q2 * v, p0 * du + q0 * dv, p1 * du + q1 * dv,
+            p2 * du + q2 * dv)
 
 
 @numba.njit(cache=True, nogil=True)

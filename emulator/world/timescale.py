@@ -13,7 +13,10 @@ import math
 from bisect import bisect_right
 from datetime import UTC, datetime
 
-__all__ = ["EPHEMERIS_RANGE_YEARS", "check_in_range", "gmst_rad", "jd_utc", "julian_centuries_tt", "tt_minus_utc_s"]
+__all__ = [
+    "EPHEMERIS_RANGE_YEARS", "check_in_range", "gmst_rad", "jd_utc", "julian_centuries_tt", "julian_centuries_tt_about",
+    "tt_minus_utc_s",
+]
 
 EPHEMERIS_RANGE_YEARS = (1950, 2050)
 _J2000_JD = 2451545.0
@@ -94,6 +97,20 @@ def julian_centuries_tt(unix_time_s: float) -> float:
     """Julian centuries of TT since J2000.0."""
     jd_tt = jd_utc(unix_time_s) + tt_minus_utc_s(unix_time_s) / 86400.0
     return (jd_tt - _J2000_JD) / 36525.0
+
+
+def julian_centuries_tt_about(unix_time_s: float, half_step_s: float) -> tuple[float, float, float]:
+    """``julian_centuries_tt`` of ``unix_time_s``, ``unix_time_s + half_step_s`` and ``unix_time_s -
+    half_step_s`` (the same three values), TT - UTC looked up once when the three instants share
+    an entry of the leap-second table (a frame's environment asks for the three)."""
+    ahead, behind = unix_time_s + half_step_s, unix_time_s - half_step_s
+    k = bisect_right(_LEAP_UNIX, behind)
+    if k == 0 or k != bisect_right(_LEAP_UNIX, ahead):
+        return julian_centuries_tt(unix_time_s), julian_centuries_tt(ahead), julian_centuries_tt(behind)
+    d = (_LEAP[k - 1][1] + 32.184) / 86400.0
+    return (((_UNIX_EPOCH_JD + unix_time_s / 86400.0) + d - _J2000_JD) / 36525.0,
+            ((_UNIX_EPOCH_JD + ahead / 86400.0) + d - _J2000_JD) / 36525.0,
+            ((_UNIX_EPOCH_JD + behind / 86400.0) + d - _J2000_JD) / 36525.0)
 
 
 def gmst_rad(unix_time_s: float) -> float:

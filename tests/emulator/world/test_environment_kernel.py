@@ -57,3 +57,47 @@ def test_the_compiled_environment_equals_the_python_path(monkeypatch):
 def test_bad_position_still_refused():
     with pytest.raises(ValueError, match="position_icrf_m must be a 3-vector"):
         environment.environment_at(0, 1.8e9, np.zeros(2), np.zeros(3))
+
+
+def test_the_kepler_environment_equals_the_propagators_state_through_environment_at():
+    """``kepler_environment_at`` (the orbit and the environment in one compiled call) against
+    ``environment_at`` of ``KeplerPropagator.state``: every field the same bits, over random orbits
+    and instants 1950-2049 and instants within 300 s of a leap second (TT - UTC differing between
+    the Earth velocity's two ends)."""
+    import math
+    from datetime import UTC, datetime
+
+    from emulator.world import OrbitConfig
+    from emulator.world.orbit import KeplerPropagator
+    from emulator.world.timescale import _LEAP_UNIX, julian_centuries_tt, julian_centuries_tt_about
+
+    rng = np.random.default_rng(5)
+    epoch = datetime(2026, 1, 1, tzinfo=UTC).timestamp()
+    leaps = [u + float(d) for u in _LEAP_UNIX for d in (-400.0, -300.0, -299.5, -1.0, 0.0, 0.5, 299.9, 300.0, 301.0)]
+    for k in range(400):
+        a = float(rng.uniform(6.7e6, 4.2e7))
+        e = float(rng.choice([0.0, rng.uniform(0, min(0.9, 1.0 - 6.6e6 / a))]))
+        orbit = OrbitConfig(a_m=a, e=e, i_rad=float(rng.uniform(0, math.pi)),
+                            raan_rad=float(rng.uniform(0, 2 * math.pi)), argp_rad=float(rng.uniform(0, 2 * math.pi)),
+                            nu_rad=float(rng.uniform(0, 2 * math.pi)))
+        p = KeplerPropagator(orbit, epoch)
+        kep = np.array([p._m0, p._n, p.epoch_unix_s, orbit.e, orbit.a_m, *p._p_xyz, *p._q_xyz])
+        u = leaps[k] if k < len(leaps) else float(rng.uniform(-6.3e8, 2.5e9))
+        t_ns = int(rng.integers(0, 10**12))
+        pos, vel = p.state(u)
+        assert _fields(environment.kepler_environment_at(t_ns, u, kep)) == _fields(
+            environment.environment_at(t_ns, u, pos, vel, copy=False))
+        h = float(rng.choice([300.0, 0.5, 1e4]))
+        assert julian_centuries_tt_about(u, h) == (julian_centuries_tt(u), julian_centuries_tt(u + h),
+                                                   julian_centuries_tt(u - h))
+    # a circular equatorial orbit, hand-derived: r = a (cos n t, sin n t, 0), v = a n (-sin n t, cos n t, 0)
+    a = 7.0e6
+    p = KeplerPropagator(OrbitConfig(a_m=a, e=0.0, i_rad=0.0), epoch)
+    kep = np.array([p._m0, p._n, p.epoch_unix_s, 0.0, a, *p._p_xyz, *p._q_xyz])
+    n = math.sqrt(3.986004418e14 / a ** 3)
+    env = environment.kepler_environment_at(0, epoch + 1000.0, kep)
+    c, s = math.cos(n * 1000.0), math.sin(n * 1000.0)
+    assert env.position_icrf_m == pytest.approx([a * c, a * s, 0.0], abs=1e-6)
+    assert env.velocity_icrf_m_s == pytest.approx([-a * n * s, a * n * c, 0.0], abs=1e-9)
+    assert env.earth_icrf == pytest.approx([-c, -s, 0.0], abs=1e-12)
+    assert not env.position_icrf_m.flags.writeable
