@@ -29,6 +29,7 @@ from emulator.sensor.sky_kernels import (
     BLAS_ADDRESSES,
     aberrate_blas,
     body_vectors,
+    pinhole_query,
     pinhole_select,
     pinhole_view_select,
     rows_within_gather,
@@ -196,7 +197,21 @@ class Sky:
         angle = camera.half_diagonal_rad + max(margin_px, 0.0) / camera.focal_length_px \
             + 2.0 * speed / SPEED_OF_LIGHT_M_S + 1e-6
         angle = min(angle, math.pi)
-        rows, u = self._candidates(boresight_icrf, 2.0 * np.sin(angle / 2.0), angle, mag_limit)
+        chord = 2.0 * np.sin(angle / 2.0)
+        grow = -margin_px
+        if (BLAS_ADDRESSES is not None and self._unit is self.stars.unit_icrf and not camera.has_distortion
+                and m.dtype == _F8 and m.flags.c_contiguous):
+            # the cone filter, the aberration and the selection in one compiled call (sky_kernels.py)
+            b0, b1, b2 = boresight_icrf.tolist()
+            found = pinhole_query(BLAS_ADDRESSES, self._unit, self._candidate_rows(boresight_icrf, angle, mag_limit),
+                                  b0, b1, b2, chord * chord, self._ids, self._mag, vel is not None,
+                                  _NO_VELOCITY if vel is None else vel, SPEED_OF_LIGHT_M_S, m,
+                                  (float(camera.focal_length_px), float(camera.cx), float(camera.cy), -0.5 + grow,
+                                   camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow))
+            out = object.__new__(StarsInView)  # StarsInView(*found), its __dict__ at once
+            out.__dict__.update(zip(_STARS_FIELDS, found, strict=True))
+            return out
+        rows, u = self._candidates(boresight_icrf, chord, angle, mag_limit)
         if self._unit is not self.stars.unit_icrf:  # (a catalogue not in float64: its own values)
             u = self.stars.unit_icrf[rows]
         if vel is not None and rows.size:
@@ -207,7 +222,6 @@ class Sky:
         # camera.in_image(xy, -margin_px) and a finite x, then the kept rows brightest first (a
         # stable sort), gathered: one compiled pass (with the projection for a pinhole camera, and
         # u @ m.T by NumPy's own BLAS call when u and m are C-contiguous float64)
-        grow = -margin_px
         bounds = (-0.5 + grow, camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow)
         pinhole = rows.size and not camera.has_distortion
         if (pinhole and BLAS_ADDRESSES is not None and u.dtype == _F8 and u.flags.c_contiguous
@@ -235,6 +249,14 @@ class Sky:
         boresight lies inside that wide one (its angle from the wide cone's axis at most the wide
         half-angle less ``angle``: the cone's own angle may change from query to query, e.g. with
         the aberration's speed term, without a new tree query)."""
+        b0, b1, b2 = boresight_icrf.tolist()
+        return rows_within_gather(self._unit, self._candidate_rows(boresight_icrf, angle, mag_limit), b0, b1, b2,
+                                  chord * chord)
+
+    def _candidate_rows(self, boresight_icrf: np.ndarray, angle: float, mag_limit: float | None) -> np.ndarray:
+        """The sorted catalogue rows of the cached wide cone holding the cone of half-angle
+        ``angle`` about ``boresight_icrf`` (queried from the tree when none does): see
+        :meth:`_candidates`."""
         c = None
         for e in self._cache:
             room = e[1] - angle - 1e-9  # how far the boresight may be from the wide cone's axis
@@ -250,11 +272,11 @@ class Sky:
             rows.sort()  # catalogue order is brightest first
             c = (boresight_icrf, wide_angle, mag_limit, rows)
             self._cache = [c, *self._cache[:CANDIDATE_CACHE_SIZE - 1]]
-        b0, b1, b2 = boresight_icrf.tolist()
-        return rows_within_gather(self._unit, c[3], b0, b1, b2, chord * chord)
+        return c[3]
 
 
 _STARS_FIELDS = ("ids", "v_sensor", "mag", "xy")
+_NO_VELOCITY = np.zeros(3)  # (pinhole_query's velocity argument when there is none: not read)
 
 CANDIDATE_CACHE_SIZE = 8
 """How many candidate cones :meth:`Sky.stars_in_view` keeps (tracker heads sharing one sky)."""

@@ -19,8 +19,8 @@ from emulator.native import BLAS, gemv_rows, times_transpose
 from emulator.native import ddot as _ddot
 from emulator.sensor.camera_kernels import aberrate_rows
 
-__all__ = ["BLAS_ADDRESSES", "aberrate_blas", "body_vectors", "pinhole_select", "pinhole_view_select", "rows_within",
-           "rows_within_gather", "select_in_view"]
+__all__ = ["BLAS_ADDRESSES", "aberrate_blas", "body_vectors", "pinhole_query", "pinhole_select", "pinhole_view_select",
+           "rows_within", "rows_within_gather", "select_in_view"]
 
 
 BLAS_ADDRESSES: tuple[int, int, int] | None = BLAS
@@ -162,3 +162,22 @@ def pinhole_view_select(dgemv: int, dgemm: int, rows: np.ndarray, ids: np.ndarra
     v = np.empty((u.shape[0], 3))
     times_transpose(dgemm, dgemv, u, m, v)
     return pinhole_select(rows, ids, mag, v, focal_px, cx, cy, x_lo, x_hi, y_lo, y_hi)
+
+
+@numba.njit(cache=True, nogil=True)
+def pinhole_query(blas: tuple, unit: np.ndarray, candidates: np.ndarray, b0: float, b1: float, b2: float,
+                  chord2: float, ids: np.ndarray, mag: np.ndarray, aberrate: bool, velocity: np.ndarray, c: float,
+                  m: np.ndarray, camera: tuple):
+    """The sky query of a pinhole camera in one call: the ``candidates`` within the chord
+    (:func:`rows_within_gather`), their directions aberrated when ``aberrate``
+    (:func:`aberrate_blas` of ``velocity``, the speed of light ``c``), then
+    :func:`pinhole_view_select` (``blas``: NumPy's (ddot, dgemv, dgemm); ``camera``: focal
+    length, cx, cy and the four bounds); for no star in the cone, the empty selection
+    :func:`select_in_view` makes of no rows. The same calls on the same data: the same bits."""
+    rows, u = rows_within_gather(unit, candidates, b0, b1, b2, chord2)
+    f, cx, cy, x_lo, x_hi, y_lo, y_hi = camera
+    if rows.shape[0] == 0:
+        return select_in_view(rows, np.empty(0, np.bool_), ids, mag, np.zeros((0, 3)), np.zeros((0, 2)))
+    if aberrate:
+        u = aberrate_blas(blas[0], blas[1], u, velocity, c)
+    return pinhole_view_select(blas[1], blas[2], rows, ids, mag, u, m, f, cx, cy, x_lo, x_hi, y_lo, y_hi)

@@ -155,3 +155,69 @@ def test_pinhole_view_select_is_numpys_product_then_the_selection():
                                   *bounds)
         want = pinhole_select(rows, ids, mag, u @ m.T, 4700.0, 511.5, 511.5, *bounds)
         assert [a.tobytes() for a in got] == [a.tobytes() for a in want], k
+
+
+def test_pinhole_query_is_the_cone_the_aberration_and_the_selection_in_numpy():
+    """The fused sky query against its steps in NumPy: the cone (``rows_within``), the gather,
+    ``sky._aberrate`` (or none), ``u @ m.T`` and ``pinhole_select``; empty cones included."""
+    from scipy.spatial.transform import Rotation
+
+    from emulator.sensor.sky import SPEED_OF_LIGHT_M_S, _aberrate
+    from emulator.sensor.sky_kernels import BLAS_ADDRESSES, pinhole_query, pinhole_select
+
+    rng = np.random.default_rng(41)
+    unit = rng.normal(size=(2000, 3))
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    ids, mag = np.arange(2000) + 3, np.round(rng.uniform(0, 6, 2000), 1)
+    camera = (4700.0, 511.5, 511.5, -3.5, 1026.5, -3.5, 1026.5)
+    sizes = []
+    for k in range(600):
+        m = Rotation.random(random_state=k).as_matrix()
+        b = m[2]
+        chord2 = (2 * math.sin(math.radians(float(rng.choice([0.01, 5.0, 9.0]))) / 2)) ** 2
+        candidates = np.sort(rng.choice(2000, size=int(rng.integers(0, 2000)), replace=False)).astype(np.int64)
+        velocity = rng.normal(size=3) * 3e4 if k % 3 else None
+        got = pinhole_query(BLAS_ADDRESSES, unit, candidates, *b.tolist(), chord2, ids, mag, velocity is not None,
+                            np.zeros(3) if velocity is None else velocity, SPEED_OF_LIGHT_M_S, m, camera)
+        d = unit[candidates] - b
+        rows = candidates[np.einsum("ij,ij->i", d, d) <= chord2]
+        u = unit[rows]
+        if velocity is not None and len(rows):
+            u = _aberrate(u, velocity)
+        want = pinhole_select(rows, ids, mag, u @ m.T, *camera)
+        assert [a.tobytes() for a in got] == [a.tobytes() for a in want], k
+        assert [(a.dtype, a.shape) for a in got] == [(a.dtype, a.shape) for a in want], k
+        sizes.append(len(got[0]))
+    assert min(sizes) == 0 and max(sizes) > 10  # empty fields and full ones both met
+
+
+def test_stars_in_view_fast_path_equals_the_numpy_path(monkeypatch):
+    """``Sky.stars_in_view`` through ``pinhole_query`` and through the NumPy path (no BLAS
+    addresses): the same stars, bytes and dtypes, with and without aberration."""
+    from scipy.spatial.transform import Rotation
+
+    import emulator.sensor.sky as sky
+    from catalog import StarCatalog
+    from emulator.sensor.camera import Camera
+
+    rng = np.random.default_rng(43)
+    unit = rng.normal(size=(20000, 3))
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    cat = StarCatalog(ids=np.arange(20000) + 1, unit_icrf=unit, mag=np.sort(np.round(rng.uniform(0, 7, 20000), 1)),
+                      epoch=2026.0, source_hash="test")
+    camera = Camera.from_fov(1024, 1024, 17.0)
+    cases = []
+    for k in range(150):
+        m = Rotation.random(random_state=100 + k).as_matrix()
+        velocity = rng.normal(size=3) * 3e4 if k % 2 else None
+        cases.append((m, velocity, float(rng.choice([0.0, 3.0, -2.0])), [None, 5.0][k % 3 == 0]))
+    fast = [sky.Sky(cat).stars_in_view(m, camera, observer_velocity_icrf_m_s=v, margin_px=g, mag_limit=lim)
+            for m, v, g, lim in cases]
+    monkeypatch.setattr(sky, "BLAS_ADDRESSES", None)
+    slow = [sky.Sky(cat).stars_in_view(m, camera, observer_velocity_icrf_m_s=v, margin_px=g, mag_limit=lim)
+            for m, v, g, lim in cases]
+    for a, b in zip(fast, slow, strict=True):
+        for f in ("ids", "v_sensor", "mag", "xy"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert (x.dtype, x.shape, x.tobytes()) == (y.dtype, y.shape, y.tobytes())
+    assert sum(len(s) for s in fast) > 1000
