@@ -233,17 +233,22 @@ class Simulation:
         sc.step_to(t_ns)
         # the attitudes in plain floats (one quaternion product, one matrix per head): scipy's
         # Rotation costs ~30-70 us a call here, and the frame made a dozen of them
-        body_from_icrf = sc.attitude_xyzw()
         sensor_from_body = sc.sensor_from_body_xyzw(self.scenario.tracker.sensor)  # the fixed mount
-        sensor_from_icrf_xyzw = compose_xyzw(sensor_from_body, body_from_icrf)
-        sensor_from_icrf = matrix_from_xyzw(sensor_from_icrf_xyzw)
+        geometry = sc.sensor_geometry(sensor_from_body, self._mount_matrix(sensor_from_body))
+        if geometry is not None:  # one compiled call (world/geometry_kernel.py), the same values
+            m, body_from_icrf, sensor_from_icrf_xyzw, rate_body = geometry
+            sensor_from_icrf, rate_sensor = m[:3], m[3]
+        else:
+            body_from_icrf = sc.attitude_xyzw()
+            sensor_from_icrf_xyzw = compose_xyzw(sensor_from_body, body_from_icrf)
+            sensor_from_icrf = matrix_from_xyzw(sensor_from_icrf_xyzw)
+            rate_body = sc.rate_body_tuple()
+            rate_sensor = self._mount_matrix(sensor_from_body) @ rate_body
         env = sc.environment()
         velocity = None
         if self.scenario.tracker.aberration:
             velocity = np.asarray(env.earth_velocity_icrf_m_s) + np.asarray(env.velocity_icrf_m_s)
         bodies = bright_body_check(sensor_from_icrf, self.camera, env)
-        rate_body = sc.rate_body_tuple()
-        rate_sensor = self._mount_matrix(sensor_from_body) @ rate_body
         others = []
         for head in self.heads[1:]:
             mount = sc.sensor_from_body_xyzw(head.sensor)

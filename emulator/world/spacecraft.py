@@ -31,6 +31,7 @@ from emulator.world.environment import (
 )
 from emulator.world.environment_kernel import DDOT_ADDRESS
 from emulator.world.ephemeris import sun_position_icrf_m
+from emulator.world.geometry_kernel import DGEMV_ADDRESS, sensor_geometry
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
 from emulator.world.orbit import KeplerPropagator, make_propagator
 from emulator.world.ray_kernel import RAY_ADDRESSES, cast
@@ -400,6 +401,18 @@ class Spacecraft:
             n = math.sqrt(w * w + x * x + y * y + z * z)
             cached = self._inv_mounts[sid] = (key, (-x / n, -y / n, -z / n, w / n))
         return cached[1]
+
+    def sensor_geometry(self, sensor_from_body: tuple, mount_matrix: np.ndarray) -> tuple | None:
+        """The frame loop's attitudes and rates in one compiled call (``geometry_kernel.py``) for a
+        head's mount (:meth:`sensor_from_body_xyzw`) and its C-contiguous float64 matrix:
+        ``(m, body_from_icrf, sensor_from_icrf_xyzw, rate_body)`` with ``m`` a (4, 3) array, rows
+        0-2 ``matrix_from_xyzw(sensor_from_icrf_xyzw)``, row 3 ``mount_matrix @ rate_body``; the
+        same values as :meth:`attitude_xyzw`, ``compose_xyzw``, :meth:`rate_body_tuple` and
+        NumPy's matmul. None without NumPy's BLAS (the caller's Python path)."""
+        if DGEMV_ADDRESS is None:
+            return None
+        return sensor_geometry(DGEMV_ADDRESS, self._qpos, self._qpos_bus, self._qvel, self._qvel_bus,
+                               sensor_from_body, mount_matrix)
 
     def sensor_from_icrf(self, name: str = "tracker") -> Rotation:
         return self.body_from_sensor(name).inv() * self.attitude()

@@ -106,3 +106,29 @@ def test_an_object_with_plain_radii_takes_the_general_path():
     with pytest.raises(ValueError, match="sun_icrf must be a finite non-zero 3-vector"):
         _environment_from(dataclasses.replace(environment_at(0, 1.8e9, np.array([6.9e6, 0.0, 0.0]), np.zeros(3)),
                                               sun_icrf=np.array([np.nan, 0.0, 1.0])))
+
+
+def test_the_compiled_geometry_and_environment_equal_the_python_paths(monkeypatch):
+    """A turning spacecraft's frames with the frame loop's compiled sensor geometry and Kepler
+    environment, and with their Python paths (no BLAS address, no Kepler constants): every
+    exposure value and every frame result the same bits."""
+    import emulator.world.spacecraft as spacecraft
+
+    def run(python: bool) -> list:
+        sc = scenario_from_dict({"name": "g", "seed": 5, "duration_s": 1.0, "flight_computer": {"kind": "external"},
+                                 "spacecraft": {"initial_rate_deg_s": [0.4, -0.3, 0.8]}})
+        sim = Simulation(sc)
+        if python:
+            sim.spacecraft._env_kep = None
+        out = []
+        while not sim.done():
+            exp = sim.begin_frame()
+            out.append((exp.sensor_from_icrf.tobytes(), exp.sensor_from_icrf_xyzw, exp.body_from_icrf,
+                        exp.rate_body, exp.rate_sensor.tobytes(), repr(exp.env), exp.velocity.tobytes(),
+                        repr(exp.bodies), repr(sim.finish_frame(exp))))
+        return out
+
+    fast = run(False)
+    monkeypatch.setattr(spacecraft, "DGEMV_ADDRESS", None)
+    assert run(True) == fast
+    assert len(fast) == 11 and len({f[1] for f in fast}) == 11  # (turning: a new attitude every frame)
