@@ -382,8 +382,8 @@ class Simulation:
         casts from the head's site) does not hide, when the head's ``occlusion`` is on."""
         if not head.config.occlusion or not self.spacecraft.config.panels or len(stars.ids) == 0:
             return stars
-        distance = self.spacecraft.ray_distances(stars.v_sensor, head.sensor)
-        if distance.max() < 0.0:  # nothing hit (-1 each): every star seen
+        distance, none = self.spacecraft.ray_distances_none(stars.v_sensor, head.sensor)
+        if none:  # nothing hit (-1 each): every star seen
             return stars
         seen = ~(distance >= 0.0)
         return StarsInView(np.asarray(stars.ids)[seen], np.asarray(stars.v_sensor)[seen],

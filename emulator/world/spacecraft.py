@@ -90,6 +90,8 @@ class Spacecraft:
         self.data = mujoco.MjData(self.model)
         self._qpos, self._qvel = self.data.qpos, self.data.qvel  # (views of its buffers, held)
         self._scratch = mujoco.MjData(self.model)
+        self._opt = self.model.opt  # (its options, held: each attribute access builds a wrapper)
+        self._integrating = False  # a wheel in speed or momentum mode when last packed (_pack_wheels)
         self._wheel_par: tuple | None = None  # (wheel bank, its parameter rows): _pack_wheels
         self._ray_data: mujoco.MjData | None = None  # the ray casts' own (``_cast``)
         self._rays_rigid = False
@@ -226,7 +228,7 @@ class Spacecraft:
         if t_ns == self.t_ns:
             return
         m, d = self.model, self.data
-        opt = m.opt
+        opt = self._opt
         nominal = opt.timestep
         step, dt_nominal = mujoco.mj_step, self._dt_ns
         # the substep's inputs in one compiled call (substep_kernel.py); the controllers' state
@@ -237,6 +239,7 @@ class Spacecraft:
         motor, friction, mu, epoch = self._motor, self._friction, dist.EARTH_MU_M3_S2, self._epoch_unix_s
         python_torque = not self._gg_fast
         t = self.t_ns  # a local, written back after every step (the Python torque path reads the attribute)
+        shortened = False
         try:
             whole = (t_ns - t) // dt_nominal
             if self._compiled_steps and whole:
@@ -251,6 +254,7 @@ class Spacecraft:
                     dt_ns, dt_s = dt_nominal, nominal
                 else:  # the shortened last step
                     dt_s = opt.timestep = dt_ns * 1e-9
+                    shortened = True
                 substep_inputs(qvel, ctrl, qfrc, dof, act, par, state, motor, friction, dt_s,
                                gg_out, qpos, q0, inertia, kep, epoch + t * 1e-9, mu)
                 if python_torque:
@@ -259,8 +263,10 @@ class Spacecraft:
                 t += dt_ns
                 self.t_ns = t
         finally:
-            opt.timestep = nominal
-            self._unpack_wheels(state)
+            if shortened:
+                opt.timestep = nominal
+            if self._integrating:  # (a speed or momentum loop: the only modes whose integrator moves)
+                self._unpack_wheels(state)
 
     def step(self, n: int = 1) -> None:
         self.step_to(self.t_ns + n * self._dt_ns)
@@ -280,6 +286,7 @@ class Spacecraft:
             cached = self._wheel_par = (self.wheel_bank, np.array(rows, dtype=float).reshape(len(rows), 8))
         codes = MODE_CODES  # keyed by the mode's value (an Enum member's hash is a Python call)
         state = [(codes[c.mode._value_], c.setpoint, c.integrator) for c in controllers]
+        self._integrating = any(row[0] >= 2 for row in state)  # speed (2) or momentum (3)
         return cached[1], np.array(state, dtype=float).reshape(len(state), 3)
 
     def _unpack_wheels(self, state: np.ndarray) -> None:
@@ -507,6 +514,11 @@ class Spacecraft:
     def ray_distances(self, directions_sensor: np.ndarray, sensor: str = "tracker") -> np.ndarray:
         """:meth:`occluded`'s ray casts: the distance (m) to the first occluder along each of the (N, 3)
         sensor-frame directions, -1 where nothing is hit (``occluded`` is ``>= 0``)."""
+        return self.ray_distances_none(directions_sensor, sensor)[0]
+
+    def ray_distances_none(self, directions_sensor: np.ndarray, sensor: str = "tracker") -> tuple[np.ndarray, bool]:
+        """:meth:`ray_distances` and whether no ray hit (``distances.max() < 0.0``: a NaN counts
+        as a hit; True for no rays), as the compiled casts find it without a NumPy reduction."""
         sid = self._site(sensor)
         dirs = directions_sensor
         if type(dirs) is not np.ndarray or dirs.dtype != _F8 or dirs.ndim != 2:  # (an (N, 3) float array as is)
@@ -522,11 +534,12 @@ class Spacecraft:
         if (RAY_ADDRESSES is not None and self._rays_rigid and self._ngeom and len(dirs)
                 and dirs.dtype == _F8 and dirs.flags.c_contiguous):
             # the product and the casts in one compiled call (ray_kernel.py: the same bits and hits)
-            dist, _, finite = cast(RAY_ADDRESSES, self._model_address, self._ray_data_address, dirs,
-                                   cached[1].T, origin, _OCCLUDER_MASK)
+            dist, none, finite = cast(RAY_ADDRESSES, self._model_address, self._ray_data_address, dirs,
+                                      cached[1].T, origin, _OCCLUDER_MASK)
             if finite:
-                return dist
-        return self._cast(origin, dirs @ cached[1], distances=True)
+                return dist, none
+        dist = self._cast(origin, dirs @ cached[1], distances=True)
+        return dist, not len(dist) or bool(dist.max() < 0.0)
 
     def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray, distances: bool = False) -> np.ndarray:
         """Ray casts in the bus frame (the ray data places the bus at the identity pose): hit or not

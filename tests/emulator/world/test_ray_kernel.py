@@ -31,10 +31,17 @@ def test_the_compiled_casts_equal_the_numpy_and_binding_path(monkeypatch):
         n = 1 + k % 40  # one row (NumPy's vector-matrix product) and more (its matrix product)
         d = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-2, 2, size=(n, 1))
         cases.append(d)
+    cases += [c[:1] for c in cases[:40]]  # (single rays: many of them miss everything)
     fast = [sc.ray_distances(d).tobytes() for d in cases]
+    fast_none = [sc.ray_distances_none(d)[1] for d in cases]
     monkeypatch.setattr(spacecraft, "RAY_ADDRESSES", None)
     slow = [sc.ray_distances(d).tobytes() for d in cases]
+    slow_none = [sc.ray_distances_none(d)[1] for d in cases]
     assert fast == slow
+    # "no ray hit" as the distances' maximum below zero says, on both paths
+    assert fast_none == slow_none == [bool(np.frombuffer(b).max() < 0.0) for b in fast]
+    assert any(fast_none) and not all(fast_none)
+    assert sc.ray_distances_none(np.zeros((0, 3)))[1] is True
     hits = np.concatenate([np.frombuffer(b) for b in fast])
     assert 0.05 < (hits >= 0).mean() < 0.6  # both hits and misses
 
