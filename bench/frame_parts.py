@@ -75,8 +75,9 @@ if args.tracking_only:
     import emulator.sensor.background_field as background_field
     import emulator.sensor.psf as psf
 
-    # (the loop's ray casts: ray_distances where the code has it, else occluded)
-    wrap(spc.Spacecraft, "ray_distances" if hasattr(spc.Spacecraft, "ray_distances") else "occluded", "occlusion rays")
+    # (the loop's ray casts: ray_distances_none, else ray_distances, else occluded: what the code has)
+    rays = next(n for n in ("ray_distances_none", "ray_distances", "occluded") if hasattr(spc.Spacecraft, n))
+    wrap(spc.Spacecraft, rays, "occlusion rays")
     wrap(psf.StarImager, "add", "render: stars")
     wrap(background_field.BackgroundField, "draw", "render: background")
 

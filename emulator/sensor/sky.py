@@ -202,9 +202,11 @@ class Sky:
         if (BLAS_ADDRESSES is not None and self._unit is self.stars.unit_icrf and not camera.has_distortion
                 and m.dtype == _F8 and m.flags.c_contiguous):
             # the cone filter, the aberration and the selection in one compiled call (sky_kernels.py)
+            # (on the cone's own compact copies of its rows' vectors, ids and magnitudes: a frame reads
+            # ~40 kB in order instead of ~1500 scattered rows of the whole catalogue's arrays)
             b0, b1, b2 = boresight_icrf.tolist()
-            found = pinhole_query(BLAS_ADDRESSES, self._unit, self._candidate_rows(boresight_icrf, angle, mag_limit),
-                                  b0, b1, b2, chord * chord, self._ids, self._mag, vel is not None,
+            local, unit, ids, mag = self._candidate_cone(boresight_icrf, angle, mag_limit)[4]
+            found = pinhole_query(BLAS_ADDRESSES, unit, local, b0, b1, b2, chord * chord, ids, mag, vel is not None,
                                   _NO_VELOCITY if vel is None else vel, SPEED_OF_LIGHT_M_S, m,
                                   (float(camera.focal_length_px), float(camera.cx), float(camera.cy), -0.5 + grow,
                                    camera.width - 0.5 - grow, -0.5 + grow, camera.height - 0.5 - grow))
@@ -257,6 +259,11 @@ class Sky:
         """The sorted catalogue rows of the cached wide cone holding the cone of half-angle
         ``angle`` about ``boresight_icrf`` (queried from the tree when none does): see
         :meth:`_candidates`."""
+        return self._candidate_cone(boresight_icrf, angle, mag_limit)[3]
+
+    def _candidate_cone(self, boresight_icrf: np.ndarray, angle: float, mag_limit: float | None) -> tuple:
+        """The cache entry of :meth:`_candidate_rows`: (axis, wide half-angle, mag limit, rows,
+        (``arange(len(rows))``, and the rows' unit vectors, ids and magnitudes: compact copies))."""
         c = None
         for e in self._cache:
             room = e[1] - angle - 1e-9  # how far the boresight may be from the wide cone's axis
@@ -270,9 +277,10 @@ class Sky:
             if mag_limit is not None and rows.size:
                 rows = rows[self.stars.mag[rows] <= mag_limit]
             rows.sort()  # catalogue order is brightest first
-            c = (boresight_icrf, wide_angle, mag_limit, rows)
+            compact = (np.arange(rows.size, dtype=np.int64), self._unit[rows], self._ids[rows], self._mag[rows])
+            c = (boresight_icrf, wide_angle, mag_limit, rows, compact)
             self._cache = [c, *self._cache[:CANDIDATE_CACHE_SIZE - 1]]
-        return c[3]
+        return c
 
 
 _STARS_FIELDS = ("ids", "v_sensor", "mag", "xy")
@@ -504,20 +512,27 @@ def _status(sun_v: np.ndarray, earth_v: np.ndarray, moon_v: np.ndarray, sun_r: f
     """:func:`bright_body_check`'s BodyStatus of the sensor-frame vectors and angular radii (the
     objects' ``__dict__`` filled at once)."""
     views = []
+    sun_on = lit > 0.0  # eclipsed (sunlit fraction 0): the Sun cannot blind the sensor
+    new = object.__new__
     for v, radius, limit, limb_aware in ((sun_v, sun_r, exclusion.sun_rad, False),
                                          (earth_v, earth_r, exclusion.earth_limb_rad, True),
                                          (moon_v, moon_r, exclusion.moon_limb_rad, True)):
         x, y, z = v.tolist()
         theta = math.atan2(math.hypot(x, y), z)
         limb = theta - radius
-        on = lit > 0.0 or limb_aware  # eclipsed (sunlit fraction 0): the Sun cannot blind the sensor
-        out = object.__new__(BodyView)
-        out.__dict__.update(zip(_VIEW_FIELDS, (v, float(radius), theta, limb,
-                                               on and bool((limb if limb_aware else theta) < limit),
-                                               on and bool(limb < half_diag)), strict=True))
+        on = sun_on or limb_aware
+        out = new(BodyView)
+        d = out.__dict__  # (the fields in their order, stored one by one: no zip, no tuple)
+        d["v_sensor"] = v
+        d["radius_rad"] = float(radius)
+        d["boresight_angle_rad"] = theta
+        d["limb_angle_rad"] = limb
+        d["excluded"] = on and bool((limb if limb_aware else theta) < limit)
+        d["in_fov"] = on and bool(limb < half_diag)
         views.append(out)
-    status = object.__new__(BodyStatus)
-    status.__dict__.update(sun=views[0], earth=views[1], moon=views[2], sunlit_fraction=float(lit))
+    status = new(BodyStatus)
+    d = status.__dict__
+    d["sun"], d["earth"], d["moon"], d["sunlit_fraction"] = views[0], views[1], views[2], float(lit)
     return status
 
 
@@ -537,7 +552,6 @@ def _fast_kind_cached(kind: type) -> bool:
     return ok
 
 
-_VIEW_FIELDS = ("v_sensor", "radius_rad", "boresight_angle_rad", "limb_angle_rad", "excluded", "in_fov")
 _BODY_ENV_FIELDS = ("sun_icrf", "moon_icrf", "earth_icrf", "sun_radius_rad", "moon_radius_rad", "earth_radius_rad",
                     "sunlit_fraction")
 
