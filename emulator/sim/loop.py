@@ -155,6 +155,8 @@ class Simulation:
         from emulator.firmware.detect_windows import detect_windows
 
         sc = self.spacecraft
+        mount = sc.sensor_from_body_xyzw(self.scenario.tracker.sensor)
+        sc.sensor_geometry(mount, self._mount_matrix(mount))  # (its compiled call loaded: answer unused)
         for head in self.heads:
             sensor_from_icrf = sc.sensor_from_icrf(head.sensor)
             bodies = bright_body_check(sensor_from_icrf, head.camera, sc.environment())
