@@ -21,8 +21,17 @@ from scipy.spatial.transform import Rotation
 from emulator.frames import matrix_from_xyzw, wxyz_from_xyzw, xyzw_from_wxyz
 from emulator.world import disturbances as dist
 from emulator.world.config import OrbitConfig, SpacecraftConfig, parse_utc
-from emulator.world.environment import EARTH_RADIUS_M, SUN_RADIUS_M, Environment, environment_at, sunlit_fraction
+from emulator.world.environment import (
+    EARTH_RADIUS_M,
+    SUN_RADIUS_M,
+    Environment,
+    environment_at,
+    kepler_environment_at,
+    sunlit_fraction,
+)
+from emulator.world.environment_kernel import DDOT_ADDRESS
 from emulator.world.ephemeris import sun_position_icrf_m
+from emulator.world.geometry_kernel import DGEMV_ADDRESS, sensor_geometry
 from emulator.world.mjcf import BUS_BODY, OCCLUDER_GROUP, build_mjcf, sensor_site, wheel_actuator, wheel_joint
 from emulator.world.orbit import KeplerPropagator, make_propagator
 from emulator.world.ray_kernel import RAY_ADDRESSES, cast
@@ -81,6 +90,8 @@ class Spacecraft:
         self.data = mujoco.MjData(self.model)
         self._qpos, self._qvel = self.data.qpos, self.data.qvel  # (views of its buffers, held)
         self._scratch = mujoco.MjData(self.model)
+        self._opt = self.model.opt  # (its options, held: each attribute access builds a wrapper)
+        self._integrating = False  # a wheel in speed or momentum mode when last packed (_pack_wheels)
         self._wheel_par: tuple | None = None  # (wheel bank, its parameter rows): _pack_wheels
         self._ray_data: mujoco.MjData | None = None  # the ray casts' own (``_cast``)
         self._rays_rigid = False
@@ -113,6 +124,11 @@ class Spacecraft:
             p = self._propagator
             kep = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
         self._gg_fast = self._gg_fast and kep.size > 0
+        # the environment's Kepler orbit in the same compiled call (environment.kepler_environment_at)
+        self._env_kep = None
+        if isinstance(self._propagator, KeplerPropagator) and DDOT_ADDRESS is not None:
+            p = self._propagator
+            self._env_kep = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
         self._substep_args = (d.qvel, d.ctrl, d.qfrc_applied, self._wheel_dof.astype(np.int64),
                               self._wheel_act.astype(np.int64))
         self._gg_kernel_args = (self._gg_args[0], d.qpos, int(self._qpos_bus + 3), self._gg_args[3], kep)
@@ -212,7 +228,7 @@ class Spacecraft:
         if t_ns == self.t_ns:
             return
         m, d = self.model, self.data
-        opt = m.opt
+        opt = self._opt
         nominal = opt.timestep
         step, dt_nominal = mujoco.mj_step, self._dt_ns
         # the substep's inputs in one compiled call (substep_kernel.py); the controllers' state
@@ -223,6 +239,7 @@ class Spacecraft:
         motor, friction, mu, epoch = self._motor, self._friction, dist.EARTH_MU_M3_S2, self._epoch_unix_s
         python_torque = not self._gg_fast
         t = self.t_ns  # a local, written back after every step (the Python torque path reads the attribute)
+        shortened = False
         try:
             whole = (t_ns - t) // dt_nominal
             if self._compiled_steps and whole:
@@ -237,6 +254,7 @@ class Spacecraft:
                     dt_ns, dt_s = dt_nominal, nominal
                 else:  # the shortened last step
                     dt_s = opt.timestep = dt_ns * 1e-9
+                    shortened = True
                 substep_inputs(qvel, ctrl, qfrc, dof, act, par, state, motor, friction, dt_s,
                                gg_out, qpos, q0, inertia, kep, epoch + t * 1e-9, mu)
                 if python_torque:
@@ -245,8 +263,10 @@ class Spacecraft:
                 t += dt_ns
                 self.t_ns = t
         finally:
-            opt.timestep = nominal
-            self._unpack_wheels(state)
+            if shortened:
+                opt.timestep = nominal
+            if self._integrating:  # (a speed or momentum loop: the only modes whose integrator moves)
+                self._unpack_wheels(state)
 
     def step(self, n: int = 1) -> None:
         self.step_to(self.t_ns + n * self._dt_ns)
@@ -266,6 +286,7 @@ class Spacecraft:
             cached = self._wheel_par = (self.wheel_bank, np.array(rows, dtype=float).reshape(len(rows), 8))
         codes = MODE_CODES  # keyed by the mode's value (an Enum member's hash is a Python call)
         state = [(codes[c.mode._value_], c.setpoint, c.integrator) for c in controllers]
+        self._integrating = any(row[0] >= 2 for row in state)  # speed (2) or momentum (3)
         return cached[1], np.array(state, dtype=float).reshape(len(state), 3)
 
     def _unpack_wheels(self, state: np.ndarray) -> None:
@@ -388,6 +409,18 @@ class Spacecraft:
             cached = self._inv_mounts[sid] = (key, (-x / n, -y / n, -z / n, w / n))
         return cached[1]
 
+    def sensor_geometry(self, sensor_from_body: tuple, mount_matrix: np.ndarray) -> tuple | None:
+        """The frame loop's attitudes and rates in one compiled call (``geometry_kernel.py``) for a
+        head's mount (:meth:`sensor_from_body_xyzw`) and its C-contiguous float64 matrix:
+        ``(m, body_from_icrf, sensor_from_icrf_xyzw, rate_body)`` with ``m`` a (4, 3) array, rows
+        0-2 ``matrix_from_xyzw(sensor_from_icrf_xyzw)``, row 3 ``mount_matrix @ rate_body``; the
+        same values as :meth:`attitude_xyzw`, ``compose_xyzw``, :meth:`rate_body_tuple` and
+        NumPy's matmul. None without NumPy's BLAS (the caller's Python path)."""
+        if DGEMV_ADDRESS is None:
+            return None
+        return sensor_geometry(DGEMV_ADDRESS, self._qpos, self._qpos_bus, self._qvel, self._qvel_bus,
+                               sensor_from_body, mount_matrix)
+
     def sensor_from_icrf(self, name: str = "tracker") -> Rotation:
         return self.body_from_sensor(name).inv() * self.attitude()
 
@@ -459,6 +492,8 @@ class Spacecraft:
     def environment(self) -> Environment:
         unix_s = self._epoch_unix_s + self.t_ns * 1e-9
         check_in_range(unix_s, "epoch_utc + t_ns")
+        if self._env_kep is not None:
+            return kepler_environment_at(self.t_ns, unix_s, self._env_kep)
         pos, vel = self._propagator.state(unix_s)  # (fresh arrays: kept, not copied)
         return environment_at(self.t_ns, unix_s, pos, vel, copy=False)
 
@@ -479,6 +514,11 @@ class Spacecraft:
     def ray_distances(self, directions_sensor: np.ndarray, sensor: str = "tracker") -> np.ndarray:
         """:meth:`occluded`'s ray casts: the distance (m) to the first occluder along each of the (N, 3)
         sensor-frame directions, -1 where nothing is hit (``occluded`` is ``>= 0``)."""
+        return self.ray_distances_none(directions_sensor, sensor)[0]
+
+    def ray_distances_none(self, directions_sensor: np.ndarray, sensor: str = "tracker") -> tuple[np.ndarray, bool]:
+        """:meth:`ray_distances` and whether no ray hit (``distances.max() < 0.0``: a NaN counts
+        as a hit; True for no rays), as the compiled casts find it without a NumPy reduction."""
         sid = self._site(sensor)
         dirs = directions_sensor
         if type(dirs) is not np.ndarray or dirs.dtype != _F8 or dirs.ndim != 2:  # (an (N, 3) float array as is)
@@ -494,11 +534,12 @@ class Spacecraft:
         if (RAY_ADDRESSES is not None and self._rays_rigid and self._ngeom and len(dirs)
                 and dirs.dtype == _F8 and dirs.flags.c_contiguous):
             # the product and the casts in one compiled call (ray_kernel.py: the same bits and hits)
-            dist, _, finite = cast(RAY_ADDRESSES, self._model_address, self._ray_data_address, dirs,
-                                   cached[1].T, origin, _OCCLUDER_MASK)
+            dist, none, finite = cast(RAY_ADDRESSES, self._model_address, self._ray_data_address, dirs,
+                                      cached[1].T, origin, _OCCLUDER_MASK)
             if finite:
-                return dist
-        return self._cast(origin, dirs @ cached[1], distances=True)
+                return dist, none
+        dist = self._cast(origin, dirs @ cached[1], distances=True)
+        return dist, not len(dist) or bool(dist.max() < 0.0)
 
     def _cast(self, origin_body: np.ndarray, dirs_body: np.ndarray, distances: bool = False) -> np.ndarray:
         """Ray casts in the bus frame (the ray data places the bus at the identity pose): hit or not
