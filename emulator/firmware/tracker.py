@@ -290,6 +290,12 @@ class Tracker:
         st.planned = (*key, readout)
         return readout
 
+    def plan_boxes(self, readout: Readout) -> np.ndarray | None:
+        """``readout``'s windows as the int64 (N, 4) array its tuple was made from, row for row,
+        when ``readout`` is this tracker's last plan and has them (else None). Read only."""
+        planned = self._plan_boxes
+        return planned[1] if planned is not None and planned[0] is readout else None
+
     def full_frame_next(self) -> bool:
         """Whether the next frame is read in full for a reason known now, before its time: not
         in TRACKING, acquiring (one solution since lock), the periodic search due, or windowing

@@ -140,20 +140,23 @@ class Renderer:
         bodies: BodyStatus | None = None,
         cosmic_rays: bool = True,
         windows: Sequence[tuple[int, int, int, int]] | None = None,
+        window_rows: np.ndarray | None = None,
     ) -> RenderResult:
         """One frame of ``stars`` (apparent sensor-frame directions at mid-exposure).
 
         ``rate_sensor_rad_s`` is the sensor's angular velocity in its own frame (smear);
         ``exposure_s`` overrides the sensor's exposure; ``bodies`` adds stray light and discs;
         ``windows`` (``(x0, y0, x1, y1)`` half-open pixel boxes, clipped and merged) renders those
-        pixels only (:mod:`emulator.sensor.windows`); None is the full frame.
+        pixels only (:mod:`emulator.sensor.windows`); None is the full frame. ``window_rows``: the
+        same ``windows`` (a tuple of 4-tuples) as an int64 (N, 4) array, row for row (a readout
+        plan's boxes), spares converting them (see :func:`emulator.sensor.windows.merged_boxes`).
         """
         t_exp, rate = self._check(stars, rng, rate_sensor_rad_s, exposure_s)
         cam = self.camera
         if windows is None:
             boxes = n_px = merged = None
         else:  # merged, int64 rows; their pixels; as a tuple of tuples
-            boxes, n_px, merged = merged_boxes(windows, cam.width, cam.height)
+            boxes, n_px, merged = merged_boxes(windows, cam.width, cam.height, window_rows)
         # 1. background: electrons of dark, sky and stray light -> ADU with read noise
         frame, sat_adu = self.background.draw(int(rng.integers(0, SEED_BOUND)), t_exp, bodies, boxes, n_px)
         # 2. stars: photons -> photo-electrons (Poisson) -> ADU, into the frame

@@ -24,12 +24,20 @@ def merge_windows(windows: Sequence[Sequence[int]], width: int, height: int) -> 
     return [tuple(b) for b in window_boxes(windows, width, height).tolist()]
 
 
-def merged_boxes(windows: Sequence[Sequence[int]], width: int,
-                 height: int) -> tuple[np.ndarray, int, tuple[Window, ...]]:
+def merged_boxes(windows: Sequence[Sequence[int]], width: int, height: int,
+                 rows: np.ndarray | None = None) -> tuple[np.ndarray, int, tuple[Window, ...]]:
     """``(boxes, n_px, merged)``: :func:`window_boxes`, the boxes' number of pixels and
     :func:`merge_windows` as a tuple (``windows`` itself when it is a tuple of 4-tuples of
-    ``int`` that clipping and merging leave as they are: a tracker's windows, usually)."""
-    rows = _python_int_rows(windows)
+    ``int`` that clipping and merging leave as they are: a tracker's windows, usually).
+
+    ``rows``: ``windows`` already as an int64 (N, 4) array, row for row (a readout plan's boxes,
+    which its tuple of tuples was made from): used as they are instead of converting ``windows``
+    again (ignored unless an int64 array of ``len(windows)`` rows of 4 and ``windows`` a tuple)."""
+    if (type(rows) is np.ndarray and rows.dtype == np.int64 and rows.ndim == 2 and rows.shape[1] == 4
+            and type(windows) is tuple and rows.shape[0] == len(windows)):
+        rows = (rows, True)
+    else:
+        rows = _python_int_rows(windows)
     if rows is None:
         boxes = window_boxes(windows, width, height)
         merged = tuple(map(tuple, boxes.tolist()))

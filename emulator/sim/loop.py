@@ -295,7 +295,8 @@ class Simulation:
         # the tracker's readout plan before the exposure is read: windows in TRACKING
         readout = self.tracker.plan(t_ns, exp.exposure_s)
         result = self._render(shown, readout.windows, rng=self.rng, rate_sensor_rad_s=exp.rate_sensor,
-                              exposure_s=exp.exposure_s, bodies=bodies)
+                              exposure_s=exp.exposure_s, bodies=bodies,
+                              window_rows=self.tracker.plan_boxes(readout) if readout.windows else None)
         blinded = forced or bodies.blinded_by
         if effects is not None and effects.drop:
             output = None
@@ -370,7 +371,8 @@ class Simulation:
             forced = "sun"
         readout = head.tracker.plan(exp.t_ns, exp.exposure_s)
         result = self._render(stars, readout.windows, rng=head.rng, rate_sensor_rad_s=rate_sensor,
-                              exposure_s=exp.exposure_s, bodies=bodies, renderer=head.renderer)
+                              exposure_s=exp.exposure_s, bodies=bodies, renderer=head.renderer,
+                              window_rows=head.tracker.plan_boxes(readout) if readout.windows else None)
         blinded = forced or bodies.blinded_by
         output = None
         if effects is None or not effects.drop:

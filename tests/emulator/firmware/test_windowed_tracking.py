@@ -62,6 +62,22 @@ def test_the_tracker_says_ahead_which_frames_it_reads_in_full():
     assert ahead[:-1] == [r != "tracking" for r in readouts]
 
 
+def test_the_plans_boxes_are_its_windows_row_for_row():
+    sim = _sim(1.5)
+    seen = 0
+    while not sim.done():
+        fr = sim.step_frame()
+        readout = sim.tracker._readout
+        rows = sim.tracker.plan_boxes(readout)
+        if fr.output.readout == "tracking":
+            assert rows.dtype == np.int64 and [tuple(r) for r in rows.tolist()] == list(readout.windows)
+            seen += 1
+        else:
+            assert readout.windows == () and (rows is None or len(rows) == 0)
+        assert sim.tracker.plan_boxes(dataclasses.replace(readout)) is None  # an equal readout, not the plan's
+    assert seen >= 3
+
+
 def test_the_tracker_reads_nothing_outside_its_windows(frames):
     # the same run with every pixel outside the readout windows filled with a bright garbage
     # level (a windowed render leaves them 0) gives the same outputs: the firmware reads only

@@ -66,6 +66,24 @@ def test_merged_boxes_count_the_pixels_and_hand_back_windows_already_merged():
         merged_boxes(((0, 0, 4, 4), (5, 5, 5, 9)), 1024, 1024)
 
 
+def test_merged_boxes_use_the_callers_int64_rows_as_given():
+    # a readout plan's tuple and the array it was made from: the same merge, the caller's tuple back
+    given = ((20, 0, 30, 5), (0, 10, 10, 20))
+    rows = np.array(given, np.int64)
+    boxes, n_px, merged = merged_boxes(given, 1024, 1024, rows)
+    assert merged is given and n_px == 10 * 5 + 10 * 10 and boxes.tolist() == [[20, 0, 30, 5], [0, 10, 10, 20]]
+    assert boxes is not rows  # (a new array: the caller's is not handed on to be kept)
+    overlapping = ((0, 0, 10, 10), (5, 5, 15, 15), (-5, 30, 5, 40))
+    boxes, n_px, merged = merged_boxes(overlapping, 1024, 1024, np.array(overlapping, np.int64))
+    assert merged == ((0, 0, 15, 15), (0, 30, 5, 40)) and n_px == 225 + 50
+    # rows that are not int64 (N, 4) of len(windows) rows, or windows not a tuple: ignored (converted anew)
+    for bad in (np.array(given, np.int32), np.array(given[:1], np.int64), np.zeros((2, 3), np.int64), list(given)):
+        assert merged_boxes(given, 1024, 1024, bad)[2] is given
+    assert merged_boxes(list(given), 1024, 1024, rows)[2] == given
+    with pytest.raises(ValueError, match=r"windows\[1\] = \(5, 5, 5, 9\) is empty"):
+        merged_boxes(((0, 0, 4, 4), (5, 5, 5, 9)), 1024, 1024, np.array([(0, 0, 4, 4), (5, 5, 5, 9)], np.int64))
+
+
 @pytest.mark.parametrize("windows, message", [
     ([(0, 0, 4, 4), (0, 0, 2**70, 4)], r"windows\[1\] must be 4 integers"),  # beyond int64
     ([[0, 0, 4, 4], [5, 5, 5, 9]], r"windows\[1\] = \(5, 5, 5, 9\) is empty"),
