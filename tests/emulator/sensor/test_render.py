@@ -235,6 +235,11 @@ def test_bad_render_input_raises(rng):
         r.render(st, rng=3)
     with pytest.raises(ValueError, match="rate_sensor_rad_s"):
         r.render(st, rng=rng, rate_sensor_rad_s=np.array([np.nan, 0, 0]))
+    for bad in (np.nan, np.inf, -np.inf):
+        v = np.array(st.v_sensor, float)
+        v[0, 1] = bad
+        with pytest.raises(ValueError, match="v_sensor must be finite unit vectors"):
+            r.render(StarsInView(st.ids, v, st.mag, st.xy), rng=rng)
 
 
 @pytest.mark.parametrize("name", ["paper", "sagitta", "st16rt2"])
