@@ -100,7 +100,7 @@ def _axis_profiles(c: float, sigma: float, n: int, e: np.ndarray, de_dc: np.ndar
 @numba.njit(cache=True, nogil=True)
 def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, gain: float, hess: np.ndarray,
               grad: np.ndarray, ex: np.ndarray, dxc: np.ndarray, dxs: np.ndarray, ey: np.ndarray, dyc: np.ndarray,
-              dys: np.ndarray) -> float:
+              dys: np.ndarray, px: np.ndarray) -> float:
     """Negative log-likelihood at ``p`` (x, y, flux, background, sigma), with the normal matrix
     ``hess`` (5, 5: J^T W J) and gradient ``grad`` (5: J^T W r) written in place; the caller
     uses their first 4 rows and columns when sigma is fixed.
@@ -113,17 +113,24 @@ def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, g
     was ~30 % of a windowed frame's fits). It rounds differently from a sum of logs (~1e-15
     relative), and the likelihood only decides whether a trial point is kept, so the fitted
     parameters change only if a trial's likelihood ties the best kept one to that precision.
+
+    The sums are taken in three passes over the pixels, each adding to its own accumulators in
+    the pixels' order: the first computes each pixel's weight, weighted residual, PSF value and
+    Jacobian terms into ``px`` (6, >= n * n: the unsaturated pixels, in order) with the
+    likelihood; the second the gradient and the position-flux block of the normal matrix; the
+    third its background and sigma rows. Every sum is the same sequence of the same operations
+    as in one pass, so the results are the same bits; 22 accumulators in one loop do not fit the
+    16 SSE/AVX registers and spilled (one pass was ~20 % slower).
     """
     n = win.shape[0]
     _axis_profiles(p[0], p[4], n, ex, dxc, dxs)
     _axis_profiles(p[1], p[4], n, ey, dyc, dys)
     f, bg = p[2], p[3]
     fg, noise2 = f / gain, noise * noise
-    h00 = h10 = h11 = h20 = h21 = h22 = h30 = h31 = h32 = h33 = h40 = h41 = h42 = h43 = h44 = 0.0
-    g0 = g1 = g2 = g3 = g4 = 0.0
     chi2 = 0.0
     log_var = 0.0
     prod = 1.0  # the variances' product since the last logarithm
+    m = 0  # unsaturated pixels so far
     for i in range(n):
         eyi, fey, fdyc, fdys = ey[i], f * ey[i], f * dyc[i], f * dys[i]
         for j in range(n):
@@ -139,28 +146,42 @@ def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, g
             if not 1e-150 < prod < 1e150:  # (never under- or overflows: each var is in (0, 1e158))
                 log_var += math.log(prod)
                 prod = 1.0
-            j0, j1, j4 = fey * dxc[j], fdyc * ex[j], fdys * ex[j] + fey * dxs[j]
-            g0 += wr * j0
-            g1 += wr * j1
-            g2 += wr * psf
-            g3 += wr
-            g4 += wr * j4
-            w0, w1, w2, w4 = w * j0, w * j1, w * psf, w * j4
-            h00 += w0 * j0
-            h10 += w1 * j0
-            h11 += w1 * j1
-            h20 += w2 * j0
-            h21 += w2 * j1
-            h22 += w2 * psf
-            h30 += w0
-            h31 += w1
-            h32 += w2
-            h33 += w
-            h40 += w4 * j0
-            h41 += w4 * j1
-            h42 += w4 * psf
-            h43 += w4
-            h44 += w4 * j4
+            px[0, m] = w
+            px[1, m] = wr
+            px[2, m] = psf
+            px[3, m] = fey * dxc[j]
+            px[4, m] = fdyc * ex[j]
+            px[5, m] = fdys * ex[j] + fey * dxs[j]
+            m += 1
+    g0 = g1 = g2 = g3 = g4 = 0.0
+    h00 = h10 = h11 = h20 = h21 = h22 = 0.0
+    for q in range(m):
+        w, wr, psf, j0, j1, j4 = px[0, q], px[1, q], px[2, q], px[3, q], px[4, q], px[5, q]
+        g0 += wr * j0
+        g1 += wr * j1
+        g2 += wr * psf
+        g3 += wr
+        g4 += wr * j4
+        w0, w1, w2 = w * j0, w * j1, w * psf
+        h00 += w0 * j0
+        h10 += w1 * j0
+        h11 += w1 * j1
+        h20 += w2 * j0
+        h21 += w2 * j1
+        h22 += w2 * psf
+    h30 = h31 = h32 = h33 = h40 = h41 = h42 = h43 = h44 = 0.0
+    for q in range(m):
+        w, psf, j0, j1, j4 = px[0, q], px[2, q], px[3, q], px[4, q], px[5, q]
+        w0, w1, w2, w4 = w * j0, w * j1, w * psf, w * j4
+        h30 += w0
+        h31 += w1
+        h32 += w2
+        h33 += w
+        h40 += w4 * j0
+        h41 += w4 * j1
+        h42 += w4 * psf
+        h43 += w4
+        h44 += w4 * j4
     nll = (log_var + math.log(prod)) + chi2
     lower = ((0, 0, h00), (1, 0, h10), (1, 1, h11), (2, 0, h20), (2, 1, h21), (2, 2, h22), (3, 0, h30),
              (3, 1, h31), (3, 2, h32), (3, 3, h33), (4, 0, h40), (4, 1, h41), (4, 2, h42), (4, 3, h43),
@@ -218,8 +239,9 @@ def _fit_stars(wins: np.ndarray, unsat: np.ndarray, params: np.ndarray, noise: f
 @numba.njit(cache=True, nogil=True)
 def _fit_scratch(n: int) -> np.ndarray:
     """The work arrays of :func:`_fit_stars_with` for windows up to ``n`` px across, in one
-    allocation (rows: 6 axis profiles of n, then 5x5 matrices and 5-vectors)."""
-    return np.zeros(6 * n + 6 * 25 + 6 * 5)
+    allocation (rows: 6 axis profiles of n, then 5x5 matrices and 5-vectors, then the per-pixel
+    terms of :func:`_evaluate`, 6 x n x n)."""
+    return np.zeros(6 * n + 6 * 25 + 6 * 5 + 6 * n * n)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -241,6 +263,7 @@ def _fit_stars_with(wins: np.ndarray, unsat: np.ndarray, params: np.ndarray, noi
     low, li = mats[4, :npar, :npar], mats[5, :npar, :npar]
     step, ast = vecs[2, :npar], vecs[3, :npar]
     kept, trial = vecs[4], vecs[5]
+    px = work[o + 6 * 25 + 6 * 5:o + 6 * 25 + 6 * 5 + 6 * n * n].reshape((6, n * n))
     for s in range(m):
         kept[:] = params[s]
         trial[:] = params[s]
@@ -248,7 +271,8 @@ def _fit_stars_with(wins: np.ndarray, unsat: np.ndarray, params: np.ndarray, noi
         lam = 1e-4
         done = False
         for _ in range(iterations):
-            nll = _evaluate(wins[s], unsat[s], trial, noise, gain, hess_t, grad_t, ex, dxc, dxs, ey, dyc, dys)
+            nll = _evaluate(wins[s], unsat[s], trial, noise, gain, hess_t, grad_t, ex, dxc, dxs, ey, dyc, dys,
+                            px)
             better = nll <= best
             if better:
                 hmax = 0.0

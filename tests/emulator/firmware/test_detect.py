@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import cv2
@@ -299,7 +300,7 @@ def test_normal_equations_match_pixel_psf_and_its_finite_differences():
         win = model(q) + rng.normal(0, noise, (n, n))
         unsat = rng.random((n, n)) > 0.1  # some pixels left out
         hess, grad = np.zeros((5, 5)), np.zeros(5)
-        nll = _fit._evaluate(win, unsat, q, noise, gain, hess, grad, *bufs)
+        nll = _fit._evaluate(win, unsat, q, noise, gain, hess, grad, *bufs, np.empty((6, n * n)))
         var = (model(q) - q[3]) / gain + noise ** 2
         r = win - model(q)
         np.testing.assert_allclose(nll, np.sum((np.log(var) + r * r / var)[unsat]), rtol=1e-12)
@@ -312,6 +313,59 @@ def test_normal_equations_match_pixel_psf_and_its_finite_differences():
         np.testing.assert_allclose(hess, jw @ jac[:, unsat].T, rtol=1e-6, atol=1e-9 * np.abs(hess).max())
         np.testing.assert_allclose(grad, jw @ r[unsat], rtol=1e-6, atol=1e-6 * np.abs(grad).max())
 
+
+
+def _one_pass_sums(win, unsat, q, noise, gain, ex, dxc, dxs, ey, dyc, dys):
+    """The likelihood and normal equations as one pass over the pixels in plain Python floats
+    (IEEE doubles, each operation rounded as the compiled code's), from the axis profiles."""
+    n = win.shape[0]
+    f, bg = q[2], q[3]
+    fg, noise2 = f / gain, noise * noise
+    acc = dict.fromkeys(("h00 h10 h11 h20 h21 h22 h30 h31 h32 h33 h40 h41 h42 h43 h44 g0 g1 g2 g3 g4 "
+                         "chi2 logv").split(), 0.0)
+    prod = 1.0
+    for i in range(n):
+        fey, fdyc, fdys = f * ey[i], f * dyc[i], f * dys[i]
+        for j in range(n):
+            if not unsat[i, j]:
+                continue
+            psf = float(ey[i]) * float(ex[j])
+            var = psf * fg + noise2
+            r = float(win[i, j]) - (f * psf + bg)
+            w = 1.0 / var
+            wr = w * r
+            acc["chi2"] += wr * r
+            prod *= var
+            if not 1e-150 < prod < 1e150:
+                acc["logv"] += math.log(prod)
+                prod = 1.0
+            jac = (float(fey * dxc[j]), float(fdyc * ex[j]), psf, 1.0, float(fdys * ex[j] + fey * dxs[j]))
+            for a in range(5):
+                acc[f"g{a}"] += wr * jac[a] if a != 3 else wr
+                for b in range(a + 1):
+                    acc[f"h{a}{b}"] += (w * jac[a]) * jac[b] if b != 3 else w * jac[a]
+    nll = (acc["logv"] + math.log(prod)) + acc["chi2"]
+    hess = np.array([[acc[f"h{max(a, b)}{min(a, b)}"] for b in range(5)] for a in range(5)])
+    return nll, hess, np.array([acc[f"g{a}"] for a in range(5)])
+
+
+def test_normal_equations_are_the_one_pass_sums_bit_for_bit():
+    """The compiled three-pass sums equal the one-pass sums exactly (the same operations on each
+    accumulator in the pixels' order), saturated pixels left out, windows of 5-13 px."""
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        n = int(rng.integers(5, 14))
+        q = np.array([rng.uniform(1, n - 2), rng.uniform(1, n - 2), rng.uniform(20, 3e4), rng.uniform(0, 300),
+                      rng.uniform(0.4, 2.5)])
+        win = q[3] + rng.normal(0, 5, (n, n)) + rng.uniform(0, 3e3, (n, n)) * (rng.random((n, n)) < 0.1)
+        unsat = rng.random((n, n)) > 0.1
+        bufs = [np.empty(n) for _ in range(6)]
+        hess, grad = np.zeros((5, 5)), np.zeros(5)
+        nll = _fit._evaluate(win, unsat, q, 4.0, 1.7, hess, grad, *bufs, np.empty((6, n * n)))
+        want = _one_pass_sums(win, unsat, q, 4.0, 1.7, *bufs)
+        assert nll == want[0]
+        np.testing.assert_array_equal(hess, want[1])
+        np.testing.assert_array_equal(grad, want[2])
 
 def _group(rng, m, n, sigma=1.0, flux=3000.0):
     """Noisy stars centred near the middle of n x n windows, with start parameters."""
