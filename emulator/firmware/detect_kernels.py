@@ -347,7 +347,7 @@ def fit_spots(img: np.ndarray, peak: np.ndarray, bounds: np.ndarray, bg0: np.nda
                 my += v * yy
         t3 += 1e-9
         p[0, 0], p[0, 1], p[0, 2], p[0, 3], p[0, 4] = mx / t3, my / t3, max(tot, 1.0), b, sigma0
-        work[:] = 0.0
+        work[:work.shape[0] - 6 * n_max * n_max] = 0.0  # (not the per-pixel terms: written before read)
         _fit_stars_with(win, unsat, p, noise, gain, fit_sigma, iterations, abs_tol, rel_tol, lower, upper, work)
         params[s] = p[0]
     return params, ox, oy, sat
