@@ -119,8 +119,8 @@ def _evaluate(win: np.ndarray, unsat: np.ndarray, p: np.ndarray, noise: float, g
     Jacobian terms into ``px`` (6, >= n * n: the unsaturated pixels, in order) with the
     likelihood; the second the gradient and the position-flux block of the normal matrix; the
     third its background and sigma rows. Every sum is the same sequence of the same operations
-    as in one pass, so the results are the same bits; 22 accumulators in one loop do not fit the
-    16 SSE/AVX registers and spilled (one pass was ~20 % slower).
+    as in one pass, so the results are the same bits. One pass was ~20 % slower (measured; the
+    likely cause, not checked in the assembly: its 22 accumulators exceed the 16 vector registers).
     """
     n = win.shape[0]
     _axis_profiles(p[0], p[4], n, ex, dxc, dxs)
