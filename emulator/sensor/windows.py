@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from emulator.sensor.render_kernels import clip_and_merge, first_empty, merge_boxes
+from emulator.sensor.render_kernels import merge_boxes
 
 __all__ = ["Window", "merge_windows", "merged_boxes", "window_boxes"]
 
@@ -43,10 +43,7 @@ def merged_boxes(windows: Sequence[Sequence[int]], width: int, height: int,
         merged = tuple(map(tuple, boxes.tolist()))
         return boxes, sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in merged), merged
     arr, tuples = rows
-    k, boxes, n_px, same = merge_boxes(arr, int(width), int(height))
-    if k >= 0:
-        raise ValueError(f"windows[{k}] = {tuple(arr[k].tolist())} is empty: a window needs x1 > x0 and y1 > y0 "
-                         "(half-open box)")
+    boxes, n_px, same = _merged(arr, width, height)
     return boxes, n_px, (windows if same and tuples else tuple(map(tuple, boxes.tolist())))
 
 
@@ -54,12 +51,7 @@ def window_boxes(windows: Sequence[Sequence[int]], width: int, height: int) -> n
     """:func:`merge_windows` as an int64 array of ``(x0, y0, x1, y1)`` rows (for the compiled passes)."""
     rows = _python_int_rows(windows)
     if rows is not None:  # the firmware's boxes: validated as they are built
-        arr = rows[0]
-        k = first_empty(arr)
-        if k >= 0:
-            raise ValueError(f"windows[{k}] = {tuple(arr[k].tolist())} is empty: a window needs x1 > x0 and y1 > y0 "
-                             "(half-open box)")
-        return clip_and_merge(arr, int(width), int(height))
+        return _merged(rows[0], width, height)[0]
     if isinstance(windows, (str, bytes)) or not isinstance(windows, (Sequence, np.ndarray)):
         raise ValueError(f"windows must be a sequence of (x0, y0, x1, y1) boxes or None, got {type(windows).__name__}")
     try:
@@ -70,12 +62,17 @@ def window_boxes(windows: Sequence[Sequence[int]], width: int, height: int) -> n
         bad = next(((k, w) for k, w in enumerate(windows)
                     if np.ndim(w) != 1 or len(w) != 4 or np.asarray(w).dtype.kind not in "iu"), (0, windows[0]))
         raise ValueError(f"windows[{bad[0]}] must be 4 integers (x0, y0, x1, y1) in pixels, got {bad[1]!r}")
-    arr = np.ascontiguousarray(arr.reshape(-1, 4), dtype=np.int64)
-    k = first_empty(arr)
+    return _merged(np.ascontiguousarray(arr.reshape(-1, 4), dtype=np.int64), width, height)[0]
+
+
+def _merged(arr: np.ndarray, width: int, height: int) -> tuple[np.ndarray, int, bool]:
+    """``arr``'s int64 boxes clipped and merged (:func:`merge_boxes`), their pixel count and whether
+    they are ``arr`` unchanged; a clear error for the first empty box."""
+    k, boxes, n_px, same = merge_boxes(arr, int(width), int(height))
     if k >= 0:
         raise ValueError(f"windows[{k}] = {tuple(arr[k].tolist())} is empty: a window needs x1 > x0 and y1 > y0 "
                          "(half-open box)")
-    return clip_and_merge(arr, int(width), int(height))
+    return boxes, n_px, same
 
 
 def _python_int_rows(windows: object) -> tuple[np.ndarray, bool] | None:
