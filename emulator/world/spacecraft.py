@@ -119,16 +119,14 @@ class Spacecraft:
                          np.ascontiguousarray(self._inertia_body, dtype=float))
         # the compiled substep (substep_kernel.py): the Kepler orbit's constants when the
         # gravity gradient alone is on (else empty: the Python disturbances follow the kernel)
-        kep = np.zeros(0)
-        if self._gg_fast and isinstance(self._propagator, KeplerPropagator):
+        orbit = None  # a Kepler orbit's constants (substep_kernel.kepler_position's layout)
+        if isinstance(self._propagator, KeplerPropagator):
             p = self._propagator
-            kep = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
+            orbit = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
+        kep = orbit if self._gg_fast and orbit is not None else np.zeros(0)
         self._gg_fast = self._gg_fast and kep.size > 0
         # the environment's Kepler orbit in the same compiled call (environment.kepler_environment_at)
-        self._env_kep = None
-        if isinstance(self._propagator, KeplerPropagator) and DDOT_ADDRESS is not None:
-            p = self._propagator
-            self._env_kep = np.array([p._m0, p._n, p.epoch_unix_s, p.orbit.e, p.orbit.a_m, *p._p_xyz, *p._q_xyz])
+        self._env_kep = orbit if DDOT_ADDRESS is not None else None
         self._substep_args = (d.qvel, d.ctrl, d.qfrc_applied, self._wheel_dof.astype(np.int64),
                               self._wheel_act.astype(np.int64))
         self._gg_kernel_args = (self._gg_args[0], d.qpos, int(self._qpos_bus + 3), self._gg_args[3], kep)

@@ -66,12 +66,10 @@ def eccentric_anomaly(m: float, e: float) -> float:
 
 @numba.njit(cache=True, nogil=True)
 def kepler_position(kep: np.ndarray, unix_s: float) -> tuple[float, float, float]:
-    """``KeplerPropagator.position_xyz``: ``kep`` = (m0, n, epoch_unix_s, e, a, P (3), Q (3))."""
-    m0, n, epoch, e, a = kep[0], kep[1], kep[2], kep[3], kep[4]
-    m = np.fmod(m0 + n * (unix_s - epoch), 2.0 * math.pi)  # C fmod (exact: any correct one gives these bits)
-    ea = eccentric_anomaly(m, e)
-    u, v = a * (math.cos(ea) - e), a * math.sqrt(1.0 - e * e) * math.sin(ea)
-    return (kep[5] * u + kep[8] * v, kep[6] * u + kep[9] * v, kep[7] * u + kep[10] * v)
+    """``KeplerPropagator.position_xyz``: ``kep`` = (m0, n, epoch_unix_s, e, a, P (3), Q (3));
+    :func:`kepler_state`'s position (the same arithmetic)."""
+    x, y, z, _, _, _ = kepler_state(kep, unix_s)
+    return (x, y, z)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -79,6 +77,7 @@ def kepler_state(kep: np.ndarray, unix_s: float) -> tuple[float, float, float, f
     """``KeplerPropagator.state`` as six floats (position m, velocity m/s), its arithmetic in its
     order (``kep`` as :func:`kepler_position` takes it)."""
     m0, n, epoch, e, a = kep[0], kep[1], kep[2], kep[3], kep[4]
+    # C fmod (exact: any correct one gives these bits)
     ea = eccentric_anomaly(np.fmod(m0 + n * (unix_s - epoch), 2.0 * math.pi), e)
     ce, se = math.cos(ea), math.sin(ea)
     b = a * math.sqrt(1.0 - e * e)
