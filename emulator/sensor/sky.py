@@ -252,17 +252,12 @@ class Sky:
         half-angle less ``angle``: the cone's own angle may change from query to query, e.g. with
         the aberration's speed term, without a new tree query)."""
         b0, b1, b2 = boresight_icrf.tolist()
-        return rows_within_gather(self._unit, self._candidate_rows(boresight_icrf, angle, mag_limit), b0, b1, b2,
+        return rows_within_gather(self._unit, self._candidate_cone(boresight_icrf, angle, mag_limit)[3], b0, b1, b2,
                                   chord * chord)
 
-    def _candidate_rows(self, boresight_icrf: np.ndarray, angle: float, mag_limit: float | None) -> np.ndarray:
-        """The sorted catalogue rows of the cached wide cone holding the cone of half-angle
-        ``angle`` about ``boresight_icrf`` (queried from the tree when none does): see
-        :meth:`_candidates`."""
-        return self._candidate_cone(boresight_icrf, angle, mag_limit)[3]
-
     def _candidate_cone(self, boresight_icrf: np.ndarray, angle: float, mag_limit: float | None) -> tuple:
-        """The cache entry of :meth:`_candidate_rows`: (axis, wide half-angle, mag limit, rows,
+        """The cached wide cone holding the cone of half-angle ``angle`` about ``boresight_icrf``
+        (queried from the tree when none does; see :meth:`_candidates`): (axis, wide half-angle, mag limit, sorted rows,
         (``arange(len(rows))``, and the rows' unit vectors, ids and magnitudes: compact copies))."""
         c = None
         for e in self._cache:
