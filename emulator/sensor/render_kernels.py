@@ -547,9 +547,9 @@ def window_stars(frame: np.ndarray, prnu: np.ndarray, stamps: np.ndarray, corner
     """:func:`add_stars_pooled` of the ``m`` stars whose stamps :func:`window_stamps` wrote into
     ``stamps`` and ``corners`` (tracks of ``k`` points, stamps ``wy`` x ``wx``)."""
     mk = m * k
-    _add_stars(frame, prnu, stamps[:mk].reshape((m, k)), stamps[mk:2 * mk].reshape((m, k)), sigma_x, sigma_y,
-               corners[:m], corners[m:2 * m], wx, wy, stamps[2 * mk:2 * mk + m], gain_e_per_adu, sat_adu, seed,
-               pooled_below)
+    add_stars_pooled(frame, prnu, stamps[:mk].reshape((m, k)), stamps[mk:2 * mk].reshape((m, k)), sigma_x, sigma_y,
+                     corners[:m], corners[m:2 * m], wx, wy, stamps[2 * mk:2 * mk + m], gain_e_per_adu, sat_adu, seed,
+                     pooled_below)
 
 
 @numba.njit(cache=True, nogil=True)
